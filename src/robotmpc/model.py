@@ -1,0 +1,384 @@
+"""The two-link arm: parameters, dynamics and energy.
+
+State ``x = [q1, q2, dq1, dq2]`` (rad, rad/s; q1 from the horizontal, q2 relative to
+link 1), input ``u = [u1, u2]`` (joint torques, N m). The equations of motion are
+
+    B(q) ddq + C(q, dq) dq + g(q) = u
+
+with the eight-parameter form of ``../shared/reference/benchmark.md``::
+
+    B(q)    = [[b1 + b2 cos q2, b3 + b4 cos q2],
+               [b3 + b4 cos q2, b5           ]]
+    C(q,dq) = -c1 sin q2 [[dq2, dq1 + dq2], [-dq1, 0]]
+    g(q)    = [g1 cos q1 + g2 cos(q1 + q2), g2 cos(q1 + q2)]
+
+The expression builders (``mass_matrix``, ``coriolis_matrix``, ``gravity_vector``,
+``state_derivative``) are pure and accept CasADi symbols (SX/MX) as well as numbers, so
+the same model feeds the optimal-control transcription and the numeric plant.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robotmpc.errors import ConfigError
+
+__all__ = [
+    "N_INPUTS",
+    "N_STATES",
+    "ArmModel",
+    "ArmParameters",
+    "arm_model",
+    "coriolis_matrix",
+    "forward_dynamics",
+    "gravity_vector",
+    "mass_matrix",
+    "mechanical_energy",
+    "potential_energy",
+    "state_derivative",
+]
+
+N_STATES = 4
+N_INPUTS = 2
+PARAMETER_NAMES = ("b1", "b2", "b3", "b4", "b5", "c1", "g1", "g2")
+_PASSIVITY_RTOL = 1e-9
+
+
+@dataclass(frozen=True)
+class ArmParameters:
+    """The eight parameters of the two-link arm (b, c in kg m^2; g in N m).
+
+    Construction validates that every value is finite and that the mass matrix B(q) is
+    symmetric positive definite for every q2; otherwise a ``ConfigError`` says why.
+    """
+
+    b1: float
+    b2: float
+    b3: float
+    b4: float
+    b5: float
+    c1: float
+    g1: float
+    g2: float
+    name: str = "custom"
+
+    def __post_init__(self) -> None:
+        for field in PARAMETER_NAMES:
+            value = getattr(self, field)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise ConfigError(f"arm parameter `{field}` must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ConfigError(f"arm parameter `{field}` must be finite, got {value}")
+            object.__setattr__(self, field, float(value))
+        # B11 = b1 + b2 cos q2 is linear in cos q2 and det B is concave in cos q2 (its
+        # cos^2 coefficient is -b4^2), so both are smallest at cos q2 = +-1.
+        for cos_q2 in (1.0, -1.0):
+            b11 = self.b1 + self.b2 * cos_q2
+            b12 = self.b3 + self.b4 * cos_q2
+            det = b11 * self.b5 - b12 * b12
+            q2_text = "0" if cos_q2 > 0 else "pi"
+            if b11 <= 0.0:
+                raise ConfigError(
+                    f"arm parameters make B(q) indefinite: B11 = b1 + b2 cos q2 = {b11:g} <= 0 "
+                    f"at q2 = {q2_text}; need b1 > |b2|"
+                )
+            if self.b5 <= 0.0:
+                raise ConfigError(f"arm parameters make B(q) indefinite: b5 = {self.b5:g} <= 0")
+            if det <= 0.0:
+                raise ConfigError(
+                    f"arm parameters make B(q) singular or indefinite: det B = {det:g} <= 0 at "
+                    f"q2 = {q2_text}; need (b1 +- b2) b5 > (b3 +- b4)^2"
+                )
+
+    # -- named parameter sets -------------------------------------------------------------
+
+    @classmethod
+    def benchmark(cls) -> ArmParameters:
+        """The exercise's given values, with which the report's numbers were computed."""
+        return cls(200.0, 50.0, 23.5, 25.0, 122.5, -25.0, 784.8, 245.3, name="benchmark")
+
+    @classmethod
+    def mismatched(cls) -> ArmParameters:
+        """The report's wrong controller model (section 3c): b1 = 180, b2 = 45."""
+        return dataclasses.replace(cls.benchmark(), b1=180.0, b2=45.0, name="mismatched")
+
+    @classmethod
+    def from_physical(
+        cls,
+        m1: float,
+        m2: float,
+        m3: float,
+        J1: float,
+        J2: float,
+        l1: float,
+        l2: float,
+        g: float = 9.81,
+        *,
+        name: str = "physical",
+    ) -> ArmParameters:
+        """Parameters of a rigid two-link arm (report section 1a).
+
+        Masses m1, m2 of the links (kg, centre of mass at mid-length), m3 of a tip payload,
+        inertias J1, J2 about the links' centres (kg m^2), lengths l1, l2 (m), gravity g
+        (m/s^2). The result is passive: b4 = c1 = b2/2 and b5 = b3.
+        """
+        values = {"m1": m1, "m2": m2, "m3": m3, "J1": J1, "J2": J2, "l1": l1, "l2": l2, "g": g}
+        for key, value in values.items():
+            if not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ConfigError(f"physical parameter `{key}` must be a finite number, got {value!r}")
+        for key in ("m1", "m2", "m3", "J1", "J2", "g"):
+            if values[key] < 0.0:
+                raise ConfigError(f"physical parameter `{key}` must be >= 0, got {values[key]}")
+        for key in ("l1", "l2"):
+            if values[key] <= 0.0:
+                raise ConfigError(f"physical parameter `{key}` must be > 0, got {values[key]}")
+        b1 = J1 + J2 + l1**2 * m1 / 4 + l1**2 * m2 + l1**2 * m3 + l2**2 * m2 / 4 + l2**2 * m3
+        b2 = l1 * l2 * m2 + 2 * l1 * l2 * m3
+        b3 = J2 + l2**2 * m2 / 4 + l2**2 * m3
+        return cls(
+            b1=b1,
+            b2=b2,
+            b3=b3,
+            b4=b2 / 2,
+            b5=b3,
+            c1=b2 / 2,
+            g1=(m1 / 2 + m2 + m3) * l1 * g,
+            g2=(m2 / 2 + m3) * l2 * g,
+            name=name,
+        )
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], *, name: str = "custom") -> ArmParameters:
+        """Parameters from a mapping with exactly the keys b1..b5, c1, g1, g2 (and optional name)."""
+        allowed = set(PARAMETER_NAMES) | {"name"}
+        unknown = sorted(set(data) - allowed)
+        if unknown:
+            raise ConfigError(f"unknown arm parameter `{unknown[0]}`; allowed: {', '.join(PARAMETER_NAMES)}")
+        missing = [key for key in PARAMETER_NAMES if key not in data]
+        if missing:
+            raise ConfigError(f"arm parameter `{missing[0]}` is missing")
+        values = {key: data[key] for key in PARAMETER_NAMES}
+        return cls(**values, name=str(data.get("name", name)))
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> ArmParameters:
+        """Read parameters from a TOML file.
+
+        The file holds either the eight parameters at top level (or in an ``[arm]`` table),
+        or a ``[physical]`` table with m1, m2, m3, J1, J2, l1, l2 and optional g.
+        """
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"parameter file `{path}` does not exist") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"parameter file `{path}` is not valid TOML: {exc}") from None
+        if "physical" in data:
+            physical = dict(data["physical"])
+            allowed = {"m1", "m2", "m3", "J1", "J2", "l1", "l2", "g"}
+            unknown = sorted(set(physical) - allowed)
+            if unknown:
+                raise ConfigError(
+                    f"unknown physical parameter `{unknown[0]}` in `{path}`; allowed: "
+                    + ", ".join(sorted(allowed))
+                )
+            try:
+                return cls.from_physical(**physical, name=path.stem)
+            except TypeError as exc:
+                raise ConfigError(f"`[physical]` in `{path}`: {exc}") from None
+        table = data.get("arm", data)
+        return cls.from_mapping(table, name=path.stem)
+
+    @classmethod
+    def named(cls, spec: str) -> ArmParameters:
+        """``"benchmark"``, ``"mismatched"`` or the path of a TOML file."""
+        if spec == "benchmark":
+            return cls.benchmark()
+        if spec == "mismatched":
+            return cls.mismatched()
+        if spec.endswith(".toml"):
+            return cls.from_toml(spec)
+        raise ConfigError(f"parameters must be `benchmark`, `mismatched` or a FILE.toml, got `{spec}`")
+
+    # -- properties ----------------------------------------------------------------------
+
+    def as_dict(self) -> dict[str, float]:
+        """The eight parameters by name."""
+        return {key: float(getattr(self, key)) for key in PARAMETER_NAMES}
+
+    def scaled(self, **factors: float) -> ArmParameters:
+        """A copy with some parameters multiplied by factors, e.g. ``scaled(b1=0.9, b2=1.1)``."""
+        unknown = sorted(set(factors) - set(PARAMETER_NAMES))
+        if unknown:
+            raise ConfigError(f"unknown arm parameter `{unknown[0]}`")
+        changes = {key: getattr(self, key) * factor for key, factor in factors.items()}
+        return dataclasses.replace(self, **changes, name=f"{self.name}-scaled")
+
+    @property
+    def is_passive(self) -> bool:
+        """True when dB/dt - 2C is skew-symmetric (b2 = 2 c1 = 2 b4).
+
+        Then the mechanical energy obeys dE/dt = dq' u. Rigid-body arms are passive; the
+        benchmark set (c1 = -b4) is not.
+        """
+        scale = max(abs(self.b2), abs(self.b4), abs(self.c1), 1.0)
+        return (
+            abs(self.b2 - 2 * self.c1) <= _PASSIVITY_RTOL * scale
+            and abs(self.b4 - self.c1) <= _PASSIVITY_RTOL * scale
+        )
+
+    @property
+    def is_rigid_body(self) -> bool:
+        """True when the parameters can come from ``from_physical``: passive and b5 = b3."""
+        return self.is_passive and abs(self.b5 - self.b3) <= _PASSIVITY_RTOL * max(abs(self.b3), 1.0)
+
+
+# -- expression builders (CasADi symbols or numbers) ----------------------------------------
+
+
+def mass_matrix(p: ArmParameters, q: Any) -> Any:
+    """B(q), 2x2, kg m^2; q = [q1, q2] in rad."""
+    c2 = ca.cos(q[1])
+    b12 = p.b3 + p.b4 * c2
+    return ca.vertcat(ca.horzcat(p.b1 + p.b2 * c2, b12), ca.horzcat(b12, p.b5))
+
+
+def coriolis_matrix(p: ArmParameters, q: Any, dq: Any) -> Any:
+    """C(q, dq), 2x2, kg m^2/s; the Coriolis and centrifugal torques are C(q, dq) dq."""
+    s2 = ca.sin(q[1])
+    return -p.c1 * s2 * ca.vertcat(ca.horzcat(dq[1], dq[0] + dq[1]), ca.horzcat(-dq[0], 0))
+
+
+def gravity_vector(p: ArmParameters, q: Any) -> Any:
+    """g(q), 2x1, N m."""
+    c12 = ca.cos(q[0] + q[1])
+    return ca.vertcat(p.g1 * ca.cos(q[0]) + p.g2 * c12, p.g2 * c12)
+
+
+def potential_energy(p: ArmParameters, q: Any) -> Any:
+    """V(q) = g1 sin q1 + g2 sin(q1 + q2), J; its gradient is g(q)."""
+    return p.g1 * ca.sin(q[0]) + p.g2 * ca.sin(q[0] + q[1])
+
+
+def mechanical_energy(p: ArmParameters, x: Any) -> Any:
+    """E(x) = dq' B(q) dq / 2 + V(q), J."""
+    q, dq = x[0:2], x[2:4]
+    return 0.5 * ca.dot(dq, ca.mtimes(mass_matrix(p, q), dq)) + potential_energy(p, q)
+
+
+def state_derivative(p: ArmParameters, x: Any, u: Any) -> Any:
+    """dx/dt = [dq, B(q)^-1 (u - C(q, dq) dq - g(q))], 4x1."""
+    q, dq = x[0:2], x[2:4]
+    rhs = u - ca.mtimes(coriolis_matrix(p, q, dq), dq) - gravity_vector(p, q)
+    # Closed-form inverse of the 2x2 mass matrix: cheaper to differentiate than ca.solve.
+    b = mass_matrix(p, q)
+    det = b[0, 0] * b[1, 1] - b[0, 1] * b[1, 0]
+    ddq1 = (b[1, 1] * rhs[0] - b[0, 1] * rhs[1]) / det
+    ddq2 = (-b[1, 0] * rhs[0] + b[0, 0] * rhs[1]) / det
+    return ca.vertcat(dq[0], dq[1], ddq1, ddq2)
+
+
+# -- compiled model ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """CasADi functions of one parameter set, built once.
+
+    Attributes
+    ----------
+    f:
+        ``f(x[4], u[2]) -> xdot[4]``, the state derivative.
+    inverse:
+        ``inverse(x[4], ddq[2]) -> u[2]``, the torques that give the accelerations ddq.
+    energy:
+        ``energy(x[4]) -> E``, the mechanical energy in J.
+    """
+
+    params: ArmParameters
+    f: ca.Function
+    inverse: ca.Function
+    energy: ca.Function
+    mass: ca.Function
+    coriolis: ca.Function
+    gravity: ca.Function
+
+    @classmethod
+    def build(cls, params: ArmParameters) -> ArmModel:
+        x = ca.SX.sym("x", N_STATES)
+        u = ca.SX.sym("u", N_INPUTS)
+        ddq = ca.SX.sym("ddq", 2)
+        q, dq = x[0:2], x[2:4]
+        torque = (
+            ca.mtimes(mass_matrix(params, q), ddq)
+            + ca.mtimes(coriolis_matrix(params, q, dq), dq)
+            + gravity_vector(params, q)
+        )
+        return cls(
+            params=params,
+            f=ca.Function("f", [x, u], [state_derivative(params, x, u)], ["x", "u"], ["xdot"]),
+            inverse=ca.Function("inverse_dynamics", [x, ddq], [torque], ["x", "ddq"], ["u"]),
+            energy=ca.Function("energy", [x], [mechanical_energy(params, x)], ["x"], ["E"]),
+            mass=ca.Function("B", [x], [mass_matrix(params, q)], ["x"], ["B"]),
+            coriolis=ca.Function("C", [x], [coriolis_matrix(params, q, dq)], ["x"], ["C"]),
+            gravity=ca.Function("g", [x], [gravity_vector(params, q)], ["x"], ["g"]),
+        )
+
+    def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """Numeric dx/dt for x of shape (4,) or (n, 4) and u of shape (2,) or (n, 2)."""
+        return _batched(self.f, x, u)
+
+
+def _as_batch(value: ArrayLike, width: int, name: str) -> tuple[NDArray[np.float64], bool]:
+    array = np.asarray(value, dtype=float)
+    if array.ndim == 1 and array.shape[0] == width:
+        return array[None, :], False
+    if array.ndim == 2 and array.shape[1] == width:
+        return array, True
+    raise ConfigError(f"`{name}` must have shape ({width},) or (n, {width}), got {array.shape}")
+
+
+def _batched(function: ca.Function, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+    xs, x_batched = _as_batch(x, N_STATES, "x")
+    us, u_batched = _as_batch(u, N_INPUTS, "u")
+    if x_batched and u_batched and xs.shape[0] != us.shape[0]:
+        raise ConfigError(f"`x` and `u` batches differ in length: {xs.shape[0]} and {us.shape[0]}")
+    n = max(xs.shape[0], us.shape[0])
+    xs = np.broadcast_to(xs, (n, N_STATES))
+    us = np.broadcast_to(us, (n, N_INPUTS))
+    out = np.asarray(function.map(n)(xs.T, us.T)).T if n > 1 else np.asarray(function(xs[0], us[0])).T
+    return out if (x_batched or u_batched) else out[0]
+
+
+@lru_cache(maxsize=64)
+def arm_model(params: ArmParameters) -> ArmModel:
+    """The compiled model of a parameter set (memoised: parameters are immutable)."""
+    return ArmModel.build(params)
+
+
+def forward_dynamics(params: ArmParameters, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+    """dx/dt of the arm, numeric.
+
+    Parameters
+    ----------
+    params: the arm.
+    x: state(s), shape (4,) or (n, 4): [q1, q2, dq1, dq2] in rad and rad/s.
+    u: input(s), shape (2,) or (n, 2): joint torques in N m.
+
+    Returns
+    -------
+    array of shape (4,), or (n, 4) for a batch: [dq1, dq2, ddq1, ddq2].
+    """
+    return arm_model(params).state_derivative(x, u)
