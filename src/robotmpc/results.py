@@ -110,8 +110,16 @@ class OcpResult:
             "u": self.u.tolist(),
         }
 
-    def peak_order(self) -> str:
-        """Which joint's speed peaks first: ``"joint2-earlier"`` or ``"joint2-later"``."""
-        peak1 = int(np.argmax(np.abs(self.x[:, 2])))
-        peak2 = int(np.argmax(np.abs(self.x[:, 3])))
-        return "joint2-earlier" if peak2 < peak1 else "joint2-later"
+    def peak_times(self) -> tuple[float, float]:
+        """Times (s) at which |dq1| and |dq2| peak on the grid."""
+        return float(self.t[np.argmax(np.abs(self.x[:, 2]))]), float(self.t[np.argmax(np.abs(self.x[:, 3]))])
+
+    def joint_order(self) -> str:
+        """Which local optimum this is, by the criterion of the report's guiding constraints.
+
+        ``"joint2-later"`` when joint 1 is the faster one early on (mean of dq1 - dq2 over
+        t < tf/6 is >= 0), else ``"joint2-earlier"``.
+        """
+        early = self.t < self.t[0] + (self.tf - self.t[0]) / 6
+        lead = float(np.mean(self.x[early, 2] - self.x[early, 3]))
+        return "joint2-later" if lead >= 0 else "joint2-earlier"

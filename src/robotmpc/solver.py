@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -268,5 +269,7 @@ def _is_plain(value: Any) -> bool:
 
 
 def _first_line(exc: BaseException) -> str:
+    """The solver's own words, without CasADi's source-file prefix."""
     lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
-    return lines[-1] if lines else type(exc).__name__
+    text = lines[-1] if lines else type(exc).__name__
+    return re.sub(r"^.*?\.(?:cpp|hpp):\d+:\s*", "", text)

@@ -1,0 +1,324 @@
+"""Figures of optimal-control solutions, drawn on non-interactive Agg figures.
+
+Every function builds and returns a fresh ``matplotlib.figure.Figure`` with an Agg canvas;
+nothing touches pyplot's global state, so the functions are safe in scripts, tests and
+worker processes alike. ``save_figure`` writes a figure to a PNG file.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.legend import Legend
+from matplotlib.lines import Line2D
+
+from robotmpc.errors import ConfigError
+from robotmpc.problems import Bounds
+from robotmpc.results import OcpResult
+
+__all__ = ["plot_series", "plot_trajectories", "save_figure"]
+
+_LineStyle = Literal["-", "--", "-.", ":"]
+_BOUND_COLOUR = "0.35"
+_BOUND_STYLES: tuple[_LineStyle, _LineStyle] = ("--", ":")
+_TARGET_COLOUR = "0.2"
+# With one result the joints are told apart by colour; with several, colour marks the result
+# and the line style the joint.
+_JOINT_COLOURS = ("C0", "C1")
+_JOINT_STYLES: tuple[_LineStyle, _LineStyle] = ("-", "-.")
+
+
+def _new_figure(figsize: tuple[float, float]) -> Figure:
+    fig = Figure(figsize=figsize, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _check_results(results: Sequence[OcpResult]) -> list[OcpResult]:
+    if isinstance(results, OcpResult):
+        raise ConfigError("`results` must be a sequence of OcpResult; wrap a single result in a list")
+    checked = list(results)
+    if not checked:
+        raise ConfigError("`results` must contain at least one OcpResult, got an empty sequence")
+    for i, result in enumerate(checked):
+        if not isinstance(result, OcpResult):
+            raise ConfigError(f"`results[{i}]` must be an OcpResult, got {type(result).__name__}")
+        n = result.t.shape[0] - 1
+        if result.t.ndim != 1 or n < 1:
+            raise ConfigError(f"`results[{i}].t` must have shape (N+1,) with N >= 1, got {result.t.shape}")
+        if result.x.shape != (n + 1, 4):
+            raise ConfigError(f"`results[{i}].x` must have shape ({n + 1}, 4), got {result.x.shape}")
+        if result.u.shape != (n, 2):
+            raise ConfigError(f"`results[{i}].u` must have shape ({n}, 2), got {result.u.shape}")
+    return checked
+
+
+def _default_labels(results: Sequence[OcpResult]) -> list[str]:
+    tfs = [r.tf for r in results]
+    differ = any(not math.isclose(tf, tfs[0], rel_tol=1e-9, abs_tol=1e-12) for tf in tfs)
+    labels = [f"tf {r.tf:.3f} s" if differ else f"cost {r.cost:.4g}" for r in results]
+    return [
+        label if r.success else f"{label} [{r.status.value}]"
+        for label, r in zip(labels, results, strict=True)
+    ]
+
+
+def _check_labels(labels: Sequence[str] | None, results: Sequence[OcpResult]) -> list[str]:
+    if labels is None:
+        return _default_labels(results)
+    if isinstance(labels, str):
+        raise ConfigError("`labels` must be a sequence of strings, one per result, not a single string")
+    checked = [str(label) for label in labels]
+    if len(checked) != len(results):
+        raise ConfigError(f"`labels` must have one entry per result ({len(results)}), got {len(checked)}")
+    return checked
+
+
+def _draw_bound_pairs(ax: Axes, limits: tuple[float, float], symbol: str) -> None:
+    """Lines at +-limit: one dashed pair if both joints share the limit, else dashed for joint 1
+    and dotted for joint 2."""
+    pairs: list[tuple[float, str, _LineStyle]]
+    if math.isclose(limits[0], limits[1]):
+        pairs = [(limits[0], rf"$\pm {symbol}_{{\max}}$", "--")]
+    else:
+        pairs = [
+            (limit, rf"$\pm {symbol}_{{\max,{j + 1}}}$", style)
+            for j, (limit, style) in enumerate(zip(limits, _BOUND_STYLES, strict=True))
+        ]
+    for limit, label, style in pairs:
+        for value in (limit, -limit):
+            ax.axhline(value, color=_BOUND_COLOUR, linestyle=style, linewidth=1.0, label=label)
+            label = "_nolegend_"
+
+
+def plot_trajectories(
+    results: Sequence[OcpResult],
+    *,
+    labels: Sequence[str] | None = None,
+    bounds: Bounds | None = None,
+    x_target: Sequence[float] | None = None,
+    title: str | None = None,
+) -> Figure:
+    """Joint angles, velocities and input torques of open-loop solutions over time.
+
+    Three rows share the time axis (s): angles q1, q2 (rad); velocities dq1, dq2 (rad/s);
+    torques u1, u2 (N m) as stairs, u[k] held on [t[k], t[k+1]) up to tf. With one result
+    the joints are told apart by colour; with several, each result has its colour and
+    joint 2 is drawn dash-dotted.
+
+    Parameters
+    ----------
+    results:
+        One or more solutions, overlaid; each needs t (N+1,), x (N+1, 4), u (N, 2).
+    labels:
+        One legend entry per result. Default: ``"cost ..."``, or ``"tf ... s"`` when the
+        end times differ; a failed solve's default label names its status.
+    bounds:
+        When given, +-dq_max (rad/s) and +-u_max (N m) are drawn as dashed lines.
+    x_target:
+        The results' common target state, shape (4,) (rad, rad/s); its angles are drawn as
+        dotted lines on the angle plot.
+    title:
+        Figure title.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        With three axes (angles, velocities, torques), top to bottom.
+
+    Raises
+    ------
+    ConfigError
+        If ``results`` is empty or malformed, ``labels`` does not match it in length, or
+        ``x_target`` does not have shape (4,).
+    """
+    checked = _check_results(results)
+    names = _check_labels(labels, checked)
+    if bounds is not None and not isinstance(bounds, Bounds):
+        raise ConfigError(f"`bounds` must be Bounds or None, got {type(bounds).__name__}")
+    target: np.ndarray | None = None
+    if x_target is not None:
+        target = np.asarray(x_target, dtype=float)
+        if target.shape != (4,):
+            raise ConfigError(f"`x_target` must have shape (4,), got {target.shape}")
+
+    fig = _new_figure((8.0, 8.0))
+    axes = fig.subplots(3, 1, sharex=True)
+    ax_q, ax_dq, ax_u = axes
+    single = len(checked) == 1
+
+    for i, result in enumerate(checked):
+        for j in range(2):
+            colour = _JOINT_COLOURS[j] if single else f"C{i % 10}"
+            style: _LineStyle = "-" if single else _JOINT_STYLES[j]
+            ax_q.plot(
+                result.t,
+                result.x[:, j],
+                color=colour,
+                linestyle=style,
+                linewidth=1.6,
+                label=f"$q_{j + 1}$" if single else "_nolegend_",
+            )
+            ax_dq.plot(
+                result.t,
+                result.x[:, 2 + j],
+                color=colour,
+                linestyle=style,
+                linewidth=1.6,
+                label=rf"$\dot q_{j + 1}$" if single else "_nolegend_",
+            )
+            ax_u.stairs(
+                result.u[:, j],
+                result.t,
+                baseline=None,
+                color=colour,
+                linestyle=style,
+                linewidth=1.6,
+                label=f"$u_{j + 1}$" if single else "_nolegend_",
+            )
+
+    if target is not None:
+        for j, label in enumerate(("target", "_nolegend_")):
+            ax_q.axhline(target[j], color=_TARGET_COLOUR, linestyle=":", linewidth=1.4, label=label)
+    if bounds is not None:
+        _draw_bound_pairs(ax_dq, bounds.dq_max, r"\dot q")
+        _draw_bound_pairs(ax_u, bounds.u_max, "u")
+
+    if not single:
+        # Joint entries as black proxies of the line styles, ahead of the bound/target entries.
+        symbols = ("q_{}", r"\dot q_{}", "u_{}")
+        for ax, symbol in zip(axes, symbols, strict=True):
+            proxies = [
+                Line2D([], [], color="k", linestyle=_JOINT_STYLES[j], label=f"${symbol.format(j + 1)}$")
+                for j in range(2)
+            ]
+            handles, _ = ax.get_legend_handles_labels()
+            ax.legend(handles=[*proxies, *handles], loc="center left", bbox_to_anchor=(1.01, 0.5))
+    else:
+        for ax in axes:
+            ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5))
+
+    if single:
+        result_handles = [Line2D([], [], linestyle="none")]
+    else:
+        result_handles = [Line2D([], [], color=f"C{i % 10}", linewidth=2.0) for i in range(len(checked))]
+    # The results' legend sits above the angle plot, beside the joints' legend of that axes.
+    results_legend = Legend(
+        ax_q,
+        result_handles,
+        names,
+        loc="lower center",
+        bbox_to_anchor=(0.5, 1.0),
+        ncols=min(len(names), 4),
+        handlelength=0.0 if single else 2.0,
+        frameon=False,
+    )
+    ax_q.add_artist(results_legend)
+    results_legend.set_clip_on(False)  # else the layout takes it for clipped and leaves no room
+
+    ax_q.set_ylabel("angle (rad)")
+    ax_dq.set_ylabel("velocity (rad/s)")
+    ax_u.set_ylabel("torque (N m)")
+    ax_u.set_xlabel("time t (s)")
+    t_start = min(float(r.t[0]) for r in checked)
+    t_end = max(float(r.t[-1]) for r in checked)
+    ax_u.set_xlim(t_start, t_end)
+    for ax in axes:
+        ax.grid(True, alpha=0.4)
+    if title is not None:
+        fig.suptitle(title)
+    return fig
+
+
+def plot_series(
+    x_values: Sequence[float] | Sequence[str],
+    series: Mapping[str, Sequence[float]],
+    *,
+    xlabel: str,
+    ylabel: str,
+    title: str | None = None,
+    logx: bool = False,
+) -> Figure:
+    """One line with markers per named series over common x values (e.g. cost over N).
+
+    Parameters
+    ----------
+    x_values:
+        The abscissae, shape (M,): numbers (e.g. N) or category names (e.g. integrators).
+    series:
+        Name -> values, each of shape (M,); NaN leaves a gap (e.g. a failed solve).
+    xlabel, ylabel:
+        Axis labels, with units.
+    title:
+        Figure title.
+    logx:
+        Logarithmic x axis (numeric ``x_values`` only).
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        With one axes.
+
+    Raises
+    ------
+    ConfigError
+        If ``x_values`` or ``series`` is empty, a series' length differs from ``x_values``',
+        or ``logx`` is asked of category names.
+    """
+    xs: list[float | str] = list(x_values)
+    if not xs:
+        raise ConfigError("`x_values` must not be empty")
+    if not series:
+        raise ConfigError("`series` must contain at least one named sequence of values")
+    categorical = any(isinstance(x, str) for x in xs)
+    if categorical and logx:
+        raise ConfigError("`logx=True` needs numeric `x_values`, got category names")
+    if categorical and not all(isinstance(x, str) for x in xs):
+        raise ConfigError("`x_values` must be all numbers or all strings, not a mix")
+    data: dict[str, np.ndarray] = {}
+    for name, values in series.items():
+        array = np.asarray(values, dtype=float)
+        if array.shape != (len(xs),):
+            raise ConfigError(
+                f"`series[{name!r}]` must have one value per x value ({len(xs)}), got shape {array.shape}"
+            )
+        data[name] = array
+
+    fig = _new_figure((7.0, 4.5))
+    ax = fig.subplots()
+    markers = ("o", "s", "^", "D", "v", "P", "X", "*")
+    for k, (name, array) in enumerate(data.items()):
+        ax.plot(xs, array, marker=markers[k % len(markers)], linewidth=1.5, label=name)
+    if logx:
+        ax.set_xscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(True, alpha=0.4)
+    ax.legend()
+    if title is not None:
+        ax.set_title(title)
+    return fig
+
+
+def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 120) -> Path:
+    """Write ``fig`` to ``path`` as PNG, creating parent directories; return the path.
+
+    Raises
+    ------
+    ConfigError
+        If ``path`` does not end in ``.png``.
+    """
+    target = Path(path)
+    if target.suffix.lower() != ".png":
+        raise ConfigError(f"`path` must end in .png, got {str(target)!r}")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(target, format="png", dpi=dpi)
+    return target
