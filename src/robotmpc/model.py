@@ -355,7 +355,9 @@ def _batched(function: ca.Function, x: ArrayLike, u: ArrayLike) -> NDArray[np.fl
     us, u_batched = _as_batch(u, N_INPUTS, "u")
     if x_batched and u_batched and xs.shape[0] != us.shape[0]:
         raise ConfigError(f"`x` and `u` batches differ in length: {xs.shape[0]} and {us.shape[0]}")
-    n = max(xs.shape[0], us.shape[0])
+    n = xs.shape[0] if x_batched else us.shape[0]
+    if n == 0:
+        return np.zeros((0, N_STATES))
     xs = np.broadcast_to(xs, (n, N_STATES))
     us = np.broadcast_to(us, (n, N_INPUTS))
     out = np.asarray(function.map(n)(xs.T, us.T)).T if n > 1 else np.asarray(function(xs[0], us[0])).T
