@@ -259,3 +259,34 @@ def test_bad_solve_arguments():
 
 def test_exact_terminal_is_default():
     assert isinstance(FixedTimeProblem().terminal, ExactTerminal)
+
+
+def test_state_weight_and_terminal_set():
+    """Regulation ingredients: the trapezoidal state cost and the ellipsoidal terminal constraint."""
+    from robotmpc import EllipsoidalTerminalSet
+
+    Q = np.diag([100.0, 100.0, 1.0, 1.0])
+    P = np.diag([1e4, 1e4, 1e3, 1e3])
+    problem = FixedTimeProblem(
+        x0=(1.2, 0.3, 0.0, 0.0),
+        tf=2.0,
+        N=20,
+        R=(1e-3, 1e-3),
+        Q=Q,
+        terminal=SoftTerminal(1.0, P=P),
+        terminal_set=EllipsoidalTerminalSet(P, alpha=1.0),
+    )
+    r = OcpSolver(problem).solve()
+    assert r.success
+    e = r.x - np.asarray(REPORT_TARGET)
+    node = np.einsum("ki,ij,kj->k", e, Q, e)
+    trapezoid = 0.1 * (node[1:-1].sum() + 0.5 * (node[0] + node[-1]))
+    inputs = 0.1 * 1e-3 * float(np.sum(r.u**2))
+    assert r.stage_cost == pytest.approx(trapezoid + inputs, rel=1e-8)
+    assert float(e[-1] @ P @ e[-1]) <= 1.0 + 1e-6
+    with pytest.raises(ConfigError, match="terminal set `P` must be positive definite"):
+        EllipsoidalTerminalSet(np.zeros((4, 4)), 1.0)
+    with pytest.raises(ConfigError, match="`alpha` must be a finite number > 0"):
+        EllipsoidalTerminalSet(np.eye(4), 0.0)
+    with pytest.raises(ConfigError, match="`Q` must be positive semidefinite"):
+        FixedTimeProblem(Q=-np.eye(4))

@@ -5,6 +5,7 @@ from robotmpc.integrators import RK4, Collocation, ExplicitEuler, Heun, Integrat
 from robotmpc.model import ArmModel, ArmParameters, arm_model, forward_dynamics
 from robotmpc.problems import (
     Bounds,
+    EllipsoidalTerminalSet,
     ExactTerminal,
     FixedTimeProblem,
     GuidingConstraints,
@@ -25,6 +26,7 @@ __all__ = [
     "Bounds",
     "Collocation",
     "ConfigError",
+    "EllipsoidalTerminalSet",
     "ExactTerminal",
     "ExplicitEuler",
     "FixedTimeProblem",

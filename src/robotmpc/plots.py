@@ -11,7 +11,7 @@ import math
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -24,7 +24,10 @@ from robotmpc.errors import ConfigError
 from robotmpc.problems import Bounds
 from robotmpc.results import OcpResult
 
-__all__ = ["plot_series", "plot_trajectories", "save_figure"]
+if TYPE_CHECKING:
+    from robotmpc.closed_loop import ClosedLoopResult
+
+__all__ = ["plot_closed_loop", "plot_series", "plot_trajectories", "save_figure"]
 
 _LineStyle = Literal["-", "--", "-.", ":"]
 _BOUND_COLOUR = "0.35"
@@ -322,3 +325,60 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 120) ->
     target.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(target, format="png", dpi=dpi)
     return target
+
+
+def plot_closed_loop(
+    result: ClosedLoopResult,
+    *,
+    bounds: Bounds | None = None,
+    x_target: Sequence[float] | None = None,
+    title: str | None = None,
+) -> Figure:
+    """The report's closed-loop layout (figures 10 to 12) in four rows.
+
+    Angles (rad) with the estimates at the sampling times as markers; velocities (rad/s)
+    with their bounds; the applied inputs (N m) as stairs; and every step's planned inputs
+    overlaid as thin stairs (they coincide without noise or mismatch, figure 10).
+    """
+    from robotmpc.closed_loop import ClosedLoopResult as _ClosedLoopResult
+
+    if not isinstance(result, _ClosedLoopResult):
+        raise ConfigError(f"`result` must be a ClosedLoopResult, got {type(result).__name__}")
+    bounds = bounds or result.settings.bounds
+    fig = _new_figure((8.0, 10.0))
+    axes = fig.subplots(4, 1, sharex=True)
+    for j in range(2):
+        colour = _JOINT_COLOURS[j]
+        axes[0].plot(result.t_dense, result.x_dense[:, j], color=colour, label=f"$q_{j + 1}$")
+        axes[0].plot(result.t_samples, result.x_hat[:, j], "o", ms=3, color=colour, alpha=0.6)
+        axes[1].plot(result.t_dense, result.x_dense[:, 2 + j], color=colour, label=rf"$\dot q_{j + 1}$")
+        axes[1].plot(result.t_samples, result.x_hat[:, 2 + j], "o", ms=3, color=colour, alpha=0.6)
+        if result.u.shape[0]:
+            axes[2].stairs(
+                result.u[:, j],
+                result.t[: result.u.shape[0] + 1],
+                baseline=None,
+                color=colour,
+                label=f"$u_{j + 1}$",
+            )
+        for plan in result.plans:
+            axes[3].stairs(plan.u[:, j], plan.t, baseline=None, color=colour, alpha=0.35, linewidth=0.8)
+    axes[0].plot([], [], "o", ms=3, color="0.4", label="estimate")
+    if x_target is not None:
+        for value in list(x_target)[:2]:
+            axes[0].axhline(value, color=_TARGET_COLOUR, linestyle=":", linewidth=1.0)
+    _draw_bound_pairs(axes[1], bounds.dq_max, r"\dot q")
+    for ax in axes[2:]:
+        _draw_bound_pairs(ax, bounds.u_max, "u")
+    axes[3].plot([], [], color="C0", alpha=0.5, label="plans, joint 1")
+    axes[3].plot([], [], color="C1", alpha=0.5, label="plans, joint 2")
+    labels = ("angle (rad)", "velocity (rad/s)", "applied torque (N m)", "planned torque (N m)")
+    for ax, label in zip(axes, labels, strict=True):
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.4)
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
+    axes[-1].set_xlabel("time t (s)")
+    axes[-1].set_xlim(0.0, float(result.settings.tf))
+    if title:
+        fig.suptitle(title)
+    return fig

@@ -21,6 +21,7 @@ __all__ = [
     "REPORT_START",
     "REPORT_TARGET",
     "Bounds",
+    "EllipsoidalTerminalSet",
     "ExactTerminal",
     "FixedTimeProblem",
     "GuidingConstraints",
@@ -112,6 +113,37 @@ class SoftTerminal:
 TerminalCondition = ExactTerminal | SoftTerminal
 
 
+@dataclass(frozen=True)
+class EllipsoidalTerminalSet:
+    """The terminal constraint (x(tf) - x_target)' P (x(tf) - x_target) <= alpha.
+
+    ``P`` is 4x4 symmetric positive definite, ``alpha`` > 0 (Chen and Allgower's Omega_alpha).
+    """
+
+    P: tuple[tuple[float, ...], ...]
+    alpha: float
+
+    def __post_init__(self) -> None:
+        p = _square_matrix(self.P, "terminal set `P`")
+        if np.linalg.eigvalsh(p).min() <= 0:
+            raise ConfigError("terminal set `P` must be positive definite")
+        object.__setattr__(self, "P", tuple(tuple(float(v) for v in row) for row in p))
+        object.__setattr__(self, "alpha", _positive(self.alpha, "alpha"))
+
+    @property
+    def P_matrix(self) -> np.ndarray:
+        return np.asarray(self.P, dtype=float)
+
+
+def _square_matrix(value: Any, name: str) -> np.ndarray:
+    p = np.asarray(value, dtype=float)
+    if p.shape != (4, 4) or not np.all(np.isfinite(p)):
+        raise ConfigError(f"{name} must be a finite 4x4 matrix, got shape {p.shape}")
+    if not np.allclose(p, p.T, rtol=1e-10, atol=1e-12):
+        raise ConfigError(f"{name} must be symmetric")
+    return p
+
+
 class JointOrder(enum.Enum):
     """Which joint's velocity peaks first, as the report's guiding constraints force it."""
 
@@ -154,6 +186,10 @@ class GuidingConstraints:
 class FixedTimeProblem:
     """Rest-to-rest with fixed end time: min integral u'Ru dt (+ terminal penalty).
 
+    With ``Q`` the stage cost also weights the state error, integral (x - x_target)' Q
+    (x - x_target) dt by the trapezoidal rule on the grid (for regulation, Chen-Allgower);
+    ``terminal_set`` adds the constraint x(tf) in an ellipsoid around the target.
+
     The horizon is [t0, tf] in s, split into N equal intervals of piecewise-constant input.
     ``t0 > 0`` describes the tail of a shrinking-horizon MPC problem; guiding-constraint
     windows stay fractions of tf counted from 0.
@@ -169,6 +205,8 @@ class FixedTimeProblem:
     bounds: Bounds = field(default_factory=Bounds)
     guide: GuidingConstraints | None = None
     t0: float = 0.0
+    Q: tuple[tuple[float, ...], ...] | None = None
+    terminal_set: EllipsoidalTerminalSet | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, ArmParameters):
@@ -186,6 +224,18 @@ class FixedTimeProblem:
         if not (isinstance(self.t0, (int, float)) and math.isfinite(self.t0) and 0 <= self.t0 < self.tf):
             raise ConfigError(f"`t0` must satisfy 0 <= t0 < tf = {self.tf}, got {self.t0}")
         object.__setattr__(self, "t0", float(self.t0))
+        if self.Q is not None:
+            q = _square_matrix(self.Q, "`Q`")
+            if np.linalg.eigvalsh(q).min() < -1e-12 * max(1.0, float(np.abs(q).max())):
+                raise ConfigError("`Q` must be positive semidefinite")
+            object.__setattr__(self, "Q", tuple(tuple(float(v) for v in row) for row in q))
+        if self.terminal_set is not None and not isinstance(self.terminal_set, EllipsoidalTerminalSet):
+            raise ConfigError("`terminal_set` must be an EllipsoidalTerminalSet or None")
+
+    @property
+    def Q_matrix(self) -> np.ndarray | None:
+        """The state weight of the stage cost, (4, 4), or None."""
+        return None if self.Q is None else np.asarray(self.Q, dtype=float)
 
     @property
     def h(self) -> float:

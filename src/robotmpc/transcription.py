@@ -188,6 +188,13 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
         lbw.append(problem.tf_min)
         ubw.append(problem.tf_max)
 
+    state_weight = problem.Q_matrix if isinstance(problem, FixedTimeProblem) else None
+    if state_weight is not None:
+        # Trapezoidal rule for integral (x - x_target)' Q (x - x_target) dt on the grid.
+        q_dm = ca.DM(state_weight)
+        node_costs = [ca.bilin(q_dm, xs[k] - p_target, xs[k] - p_target) for k in range(N + 1)]
+        stage_cost += h * (sum(node_costs[1:-1]) + 0.5 * (node_costs[0] + node_costs[-1]))
+
     error = xs[N] - p_target
     if isinstance(problem.terminal, ExactTerminal):
         g_parts.append(error)
@@ -197,6 +204,11 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     else:
         assert isinstance(problem.terminal, SoftTerminal)
         terminal_cost = p_weight * ca.bilin(ca.DM(problem.terminal.P_matrix), error, error)
+
+    if isinstance(problem, FixedTimeProblem) and problem.terminal_set is not None:
+        g_parts.append(ca.bilin(ca.DM(problem.terminal_set.P_matrix), error, error))
+        lbg.append(-inf)
+        ubg.append(problem.terminal_set.alpha)
 
     # Guiding constraints dq1 - dq2 at every node; unguided nodes get infinite bounds.
     # Node k lies at the fraction (t0 + k h) / tf of the end time (k / N for free time).

@@ -1,0 +1,168 @@
+"""``robotmpc mpc``: one closed loop of shrinking-horizon NMPC (report section 3)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robotmpc.cli.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    arm_parameters,
+    nonnegative_float,
+    nonnegative_floats,
+    nonnegative_int,
+    positive_float,
+)
+from robotmpc.cli.ocp import add_model_options, bounds_from, guide_from, integrator_from
+from robotmpc.closed_loop import (
+    ClosedLoopResult,
+    ClosedLoopScenario,
+    EstimatorKind,
+    ShrinkingHorizonMpc,
+    ShrinkingHorizonSettings,
+    TerminalWeightSchedule,
+    run_scenario,
+)
+from robotmpc.problems import ExactTerminal, SoftTerminal, TerminalCondition
+
+ORDER = 20
+logger = logging.getLogger("robotmpc")
+
+
+def _terminal(args: argparse.Namespace) -> TerminalCondition:
+    return ExactTerminal() if args.terminal == "hard" else SoftTerminal(args.weight)
+
+
+def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
+    """The closed-loop scenario the options describe."""
+    delta = args.tf if args.open_loop else args.delta
+    settings = ShrinkingHorizonSettings(
+        params=arm_parameters(args.controller_params),
+        tf=args.tf,
+        h=args.h,
+        delta=delta,
+        R=args.R,
+        terminal=_terminal(args),
+        schedule=TerminalWeightSchedule(args.terminal_weight),
+        fallback_weight=args.fallback_weight if args.terminal == "hard" else None,
+        bounds=bounds_from(args),
+        guide=guide_from(args),
+        integrator=integrator_from(args),
+    )
+    noise = args.noise_std
+    estimator = args.estimator or ("noisy" if max(noise) > 0 else "exact")
+    return ClosedLoopScenario(
+        settings=settings,
+        plant_params=arm_parameters(args.plant_params),
+        estimator=EstimatorKind(estimator),
+        noise_std=noise,
+        ekf_process_std=args.ekf_process_std,
+        disturbance_std=args.disturbance_std,
+        seed=args.seed,
+    )
+
+
+def _print_summary(result: ClosedLoopResult) -> None:
+    times = result.solve_times
+    error = ", ".join(f"{v:+.4f}" for v in result.terminal_error)
+    print(f"steps           {len(result.steps)} ({result.failures} failed)")
+    print(f"terminal error  [{error}]  (x(tf) - x_target; rad, rad, rad/s, rad/s)")
+    print(f"energy          {result.energy:.6e}  (integral of u'Ru dt)")
+    print(f"solve time      median {np.median(times) * 1e3:.1f} ms, max {np.max(times) * 1e3:.1f} ms")
+    print(f"plan deviation  {result.max_plan_deviation():.3g} N m (consecutive plans, common interval)")
+    variation = ", ".join(f"{v:.1f}" for v in result.input_variation())
+    print(f"input variation [{variation}] N m over the last second")
+    if not result.plant_ok:
+        print(f"plant           FAILED: {result.plant_message}")
+
+
+def _cmd_mpc(args: argparse.Namespace) -> int:
+    scenario = scenario_from(args)
+    controller = ShrinkingHorizonMpc(scenario.settings)
+    controller.prebuild()
+    result = run_scenario(scenario, controller)
+    if args.json:
+        record = result.to_dict(include_plans=args.plans)
+        record["build_time_s"] = controller.build_time_s
+        print(json.dumps(record))
+    else:
+        _print_summary(result)
+    if args.plot is not None:
+        from robotmpc.plots import plot_closed_loop, save_figure
+
+        mode = "open loop" if args.open_loop else f"closed loop, delta = {scenario.settings.delta:g} s"
+        figure = plot_closed_loop(result, x_target=scenario.settings.x_target, title=mode)
+        logger.info("wrote %s", save_figure(figure, args.plot))
+    if not result.plant_ok:
+        print(f"robotmpc: plant integration failed: {result.plant_message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
+    """Options of a closed-loop scenario (shared with other closed-loop commands)."""
+    parser.add_argument("--tf", type=positive_float, default=3.0, help="fixed end time in s (default 3)")
+    parser.add_argument(
+        "--delta", type=positive_float, default=0.2, help="control interval in s (default 0.2)"
+    )
+    parser.add_argument("--h", type=positive_float, default=0.1, help="OCP interval in s (default 0.1)")
+    parser.add_argument(
+        "--open-loop", action="store_true", help="one solve, the whole plan applied (delta = tf)"
+    )
+    parser.add_argument("--controller-params", default="benchmark", metavar="benchmark|mismatched|FILE.toml")
+    parser.add_argument("--plant-params", default="benchmark", metavar="benchmark|mismatched|FILE.toml")
+    add_model_options(parser)
+    parser.set_defaults(terminal="soft")
+    parser.add_argument(
+        "--terminal-weight",
+        choices=[s.value for s in TerminalWeightSchedule],
+        default="fixed",
+        help="fixed w, or shrinking w (tf - tk)/tf (default fixed)",
+    )
+    parser.add_argument(
+        "--fallback-weight",
+        type=nonnegative_float,
+        default=1e10,
+        help="with --terminal hard: soft weight of the retry when the exact state is out of reach (default 1e10)",
+    )
+    parser.add_argument(
+        "--noise-std",
+        type=nonnegative_floats(4, "0.1 or 0.1,0.1,0.2,0.2"),
+        default=(0.0, 0.0, 0.0, 0.0),
+        metavar="S or S1,S2,S3,S4",
+        help="sensor noise standard deviation (rad, rad/s) (default 0)",
+    )
+    parser.add_argument(
+        "--estimator",
+        choices=[k.value for k in EstimatorKind],
+        default=None,
+        help="default: exact without noise, noisy with it",
+    )
+    parser.add_argument(
+        "--ekf-process-std", type=nonnegative_float, default=0.05, help="EKF model-error intensity"
+    )
+    parser.add_argument(
+        "--disturbance-std",
+        type=nonnegative_floats(2, "5 or 5,2"),
+        default=(0.0, 0.0),
+        metavar="S or S1,S2",
+        help="torque disturbance standard deviation on the plant, N m (default 0)",
+    )
+    parser.add_argument("--seed", type=nonnegative_int, default=0, help="noise seed (default 0)")
+
+
+def register(commands: Any) -> None:
+    mpc = commands.add_parser("mpc", help="run one closed loop of shrinking-horizon NMPC (report section 3)")
+    add_closed_loop_options(mpc)
+    mpc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    mpc.add_argument("--plans", action="store_true", help="with --json: include every step's plan")
+    mpc.add_argument("--plot", type=Path, metavar="FILE.png", help="states, inputs and the plans (figure 10)")
+    mpc.add_argument("--verbose", action="store_true", help="log every step")
+    mpc.set_defaults(handler=_cmd_mpc)

@@ -1,0 +1,194 @@
+"""``robotmpc ocp`` and ``robotmpc mintime``: one open-loop optimal-control problem."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from robotmpc.cli.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    UsageError,
+    arm_parameters,
+    diagonal,
+    nonnegative_float,
+    positive_float,
+    positive_int,
+    solver_output_to_stderr,
+)
+from robotmpc.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
+from robotmpc.problems import (
+    Bounds,
+    ExactTerminal,
+    FixedTimeProblem,
+    GuidingConstraints,
+    JointOrder,
+    MinimumTimeProblem,
+    SoftTerminal,
+    TerminalCondition,
+)
+from robotmpc.results import OcpResult
+from robotmpc.solver import IpoptOptions, OcpSolver
+from robotmpc.transcription import MultipleShooting
+
+ORDER = 10
+logger = logging.getLogger("robotmpc")
+
+
+def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10,10") -> None:
+    """Options shared by every command that poses the rest-to-rest problem."""
+    parser.add_argument(
+        "--R",
+        type=diagonal,
+        default=diagonal(default_r),
+        metavar="R1,R2",
+        help=f"diagonal of the input weight (default {default_r})",
+    )
+    parser.add_argument(
+        "--terminal", choices=("hard", "soft"), default="hard", help="terminal state (default hard)"
+    )
+    parser.add_argument(
+        "--weight", type=nonnegative_float, default=1e7, help="soft terminal weight w (default 1e7)"
+    )
+    parser.add_argument("--integrator", choices=INTEGRATOR_NAMES, default="rk4", help="default rk4")
+    parser.add_argument("--substeps", type=positive_int, default=1, help="explicit integrator sub-steps")
+    parser.add_argument("--degree", type=positive_int, default=3, help="collocation degree (default 3)")
+    parser.add_argument(
+        "--scheme", choices=("legendre", "radau"), default="legendre", help="collocation points"
+    )
+    parser.add_argument(
+        "--guide",
+        choices=("none", *(order.value for order in JointOrder)),
+        default="none",
+        help="the report's guiding constraints",
+    )
+    parser.add_argument(
+        "--windowed", action="store_true", help="guiding constraints on tf/12..tf/6, 5tf/6..11tf/12"
+    )
+    parser.add_argument(
+        "--u-max", type=positive_float, default=1000.0, help="input bound in N m (default 1000)"
+    )
+    parser.add_argument(
+        "--dq-max",
+        type=positive_float,
+        default=1.5 * math.pi,
+        help="velocity bound in rad/s (default 3 pi/2)",
+    )
+
+
+def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -> None:
+    parser.add_argument(
+        "--params",
+        default="benchmark",
+        metavar="benchmark|mismatched|FILE.toml",
+        help="arm parameters (default: benchmark)",
+    )
+    parser.add_argument("--N", type=positive_int, default=30, help="number of intervals (default 30)")
+    if fixed_time:
+        parser.add_argument("--tf", type=positive_float, default=3.0, help="end time in s (default 3)")
+    add_model_options(parser, default_r="10,10" if fixed_time else "0,0")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument("--plot", type=Path, metavar="FILE.png", help="draw states and inputs")
+    parser.add_argument("--verbose", action="store_true", help="show the solver's iterations")
+
+
+def terminal_from(args: argparse.Namespace) -> TerminalCondition:
+    return SoftTerminal(args.weight) if args.terminal == "soft" else ExactTerminal()
+
+
+def guide_from(args: argparse.Namespace) -> GuidingConstraints | None:
+    if args.guide == "none":
+        if args.windowed:
+            raise UsageError("--windowed needs --guide joint2-later or joint2-earlier")
+        return None
+    return GuidingConstraints(JointOrder(args.guide), windowed=args.windowed)
+
+
+def integrator_from(args: argparse.Namespace) -> Integrator:
+    return integrator_from_name(
+        args.integrator, substeps=args.substeps, degree=args.degree, scheme=args.scheme
+    )
+
+
+def bounds_from(args: argparse.Namespace) -> Bounds:
+    return Bounds(u_max=(args.u_max, args.u_max), dq_max=(args.dq_max, args.dq_max))
+
+
+def _print_result(result: OcpResult, as_json: bool) -> None:
+    if as_json:
+        print(json.dumps(result.to_dict()))
+        return
+    error = ", ".join(f"{v:+.3e}" for v in result.terminal_error)
+    peak1, peak2 = result.peak_times()
+    print(f"status          {result.status.value} ({result.solver_status}): {result.message}")
+    print(f"cost            {result.cost:.6e}")
+    print(f"stage cost      {result.stage_cost:.6e}")
+    print(f"terminal cost   {result.terminal_cost:.6e}")
+    print(f"tf              {result.tf:.6f} s")
+    print(f"iterations      {result.iterations}")
+    print(f"solve time      {result.solve_time_s * 1e3:.1f} ms")
+    print(f"terminal error  [{error}]  (x(tf) - x_target)")
+    print(f"optimum type    {result.joint_order()} (speed peaks at {peak1:.2f} s, {peak2:.2f} s)")
+
+
+def _solve_and_report(
+    problem: FixedTimeProblem | MinimumTimeProblem, args: argparse.Namespace, title: str
+) -> int:
+    options = IpoptOptions(print_level=5 if args.verbose else 0)
+    solver = OcpSolver(problem, MultipleShooting(integrator_from(args)), options)
+    with solver_output_to_stderr(args.json and args.verbose):
+        result = solver.solve()
+    _print_result(result, args.json)
+    if args.plot is not None:
+        from robotmpc.plots import plot_trajectories, save_figure
+
+        figure = plot_trajectories([result], bounds=problem.bounds, title=title, x_target=problem.x_target)
+        logger.info("wrote %s", save_figure(figure, args.plot))
+    if not result.success:
+        print(f"robotmpc: {result.message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def _cmd_ocp(args: argparse.Namespace) -> int:
+    problem = FixedTimeProblem(
+        params=arm_parameters(args.params),
+        tf=args.tf,
+        N=args.N,
+        R=args.R,
+        terminal=terminal_from(args),
+        bounds=bounds_from(args),
+        guide=guide_from(args),
+    )
+    return _solve_and_report(problem, args, f"fixed end time tf = {args.tf:g} s, N = {args.N}")
+
+
+def _cmd_mintime(args: argparse.Namespace) -> int:
+    problem = MinimumTimeProblem(
+        params=arm_parameters(args.params),
+        N=args.N,
+        R=args.R,
+        terminal=terminal_from(args),
+        bounds=bounds_from(args),
+        guide=guide_from(args),
+        tf_guess=args.tf_guess,
+    )
+    return _solve_and_report(
+        problem, args, f"minimum time, R = diag({args.R[0]:g}, {args.R[1]:g}), N = {args.N}"
+    )
+
+
+def register(commands: Any) -> None:
+    ocp = commands.add_parser("ocp", help="solve the fixed-end-time problem (report section 2a/b)")
+    _add_problem_options(ocp, fixed_time=True)
+    ocp.set_defaults(handler=_cmd_ocp)
+
+    mintime = commands.add_parser("mintime", help="solve the minimum-time problem (report section 2c-e)")
+    _add_problem_options(mintime, fixed_time=False)
+    mintime.add_argument("--tf-guess", type=positive_float, default=3.0, help="initial guess of tf in s")
+    mintime.set_defaults(handler=_cmd_mintime)
