@@ -58,6 +58,11 @@ class IpoptOptions:
     warm_start: bool = False
     extra: Mapping[str, Any] = field(default_factory=dict)
 
+    def __hash__(self) -> int:
+        # ``extra`` is a mapping; hash its items so that settings holding options can key caches.
+        fields = (self.tol, self.acceptable_tol, self.max_iter, self.max_wall_time_s, self.print_level)
+        return hash((*fields, self.linear_solver, self.warm_start, tuple(sorted(self.extra.items()))))
+
     def __post_init__(self) -> None:
         if not (self.tol > 0 and self.acceptable_tol > 0):
             raise ConfigError("IPOPT `tol` and `acceptable_tol` must be > 0")
