@@ -574,8 +574,19 @@ def test_from_toml_errors(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"unknown physical parameter `mass`"):
         ArmParameters.from_toml(unknown)
     incomplete = _write(tmp_path / "incomplete.toml", "[physical]\nm1 = 1.0\nm2 = 1.0\n")
-    with pytest.raises(ConfigError, match=r"`\[physical\]` in `.*incomplete\.toml`"):
+    with pytest.raises(ConfigError, match=r"physical parameter `J1` is missing in `.*incomplete\.toml`"):
         ArmParameters.from_toml(incomplete)
+    with pytest.raises(ConfigError, match=r"`physical` in `.*scalar\.toml` must be a table"):
+        ArmParameters.from_toml(_write(tmp_path / "scalar.toml", "physical = 3\n"))
+    with pytest.raises(ConfigError, match=r"unknown key `b1` in `.*both\.toml` beside the `\[arm\]` table"):
+        ArmParameters.from_toml(_write(tmp_path / "both.toml", "b1 = 2.0\n[arm]\nb2 = 1.0\n"))
+    with pytest.raises(ConfigError, match=r"cannot be read"):
+        ArmParameters.from_toml(tmp_path)
+    with pytest.raises(ConfigError, match=r"`x` must be an array of numbers"):
+        forward_dynamics(ArmParameters.benchmark(), ["a", "b", "c", "d"], [0.0, 0.0])
+    with pytest.raises(ConfigError, match=r"physical parameter `m1` must be a finite number"):
+        ArmParameters.from_physical(True, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    assert ArmParameters(np.int64(200), 50, 23.5, 25, 122.5, -25, 784.8, 245.3).b1 == 200.0
     physical_text = "[physical]\nm1 = -1\nm2 = 1\nm3 = 0\nJ1 = 0\nJ2 = 0\nl1 = 1\nl2 = 1\n"
     with pytest.raises(ConfigError, match=r"`m1` must be >= 0"):
         ArmParameters.from_toml(_write(tmp_path / "negative.toml", physical_text))

@@ -76,7 +76,9 @@ class ArmParameters:
     def __post_init__(self) -> None:
         for field in PARAMETER_NAMES:
             value = getattr(self, field)
-            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+            if isinstance(value, (bool, np.bool_)) or not isinstance(
+                value, (int, float, np.integer, np.floating)
+            ):
                 raise ConfigError(f"arm parameter `{field}` must be a number, got {value!r}")
             if not math.isfinite(value):
                 raise ConfigError(f"arm parameter `{field}` must be finite, got {value}")
@@ -135,7 +137,11 @@ class ArmParameters:
         """
         values = {"m1": m1, "m2": m2, "m3": m3, "J1": J1, "J2": J2, "l1": l1, "l2": l2, "g": g}
         for key, value in values.items():
-            if not isinstance(value, (int, float)) or not math.isfinite(value):
+            if (
+                isinstance(value, (bool, np.bool_))
+                or not isinstance(value, (int, float, np.integer, np.floating))
+                or not math.isfinite(value)
+            ):
                 raise ConfigError(f"physical parameter `{key}` must be a finite number, got {value!r}")
         for key in ("m1", "m2", "m3", "J1", "J2", "g"):
             if values[key] < 0.0:
@@ -183,9 +189,13 @@ class ArmParameters:
             data = tomllib.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
             raise ConfigError(f"parameter file `{path}` does not exist") from None
+        except (IsADirectoryError, PermissionError, UnicodeDecodeError) as exc:
+            raise ConfigError(f"parameter file `{path}` cannot be read: {exc}") from None
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"parameter file `{path}` is not valid TOML: {exc}") from None
         if "physical" in data:
+            if not isinstance(data["physical"], dict):
+                raise ConfigError(f"`physical` in `{path}` must be a table of m1, m2, m3, J1, J2, l1, l2, g")
             physical = dict(data["physical"])
             allowed = {"m1", "m2", "m3", "J1", "J2", "l1", "l2", "g"}
             unknown = sorted(set(physical) - allowed)
@@ -194,10 +204,16 @@ class ArmParameters:
                     f"unknown physical parameter `{unknown[0]}` in `{path}`; allowed: "
                     + ", ".join(sorted(allowed))
                 )
-            try:
-                return cls.from_physical(**physical, name=path.stem)
-            except TypeError as exc:
-                raise ConfigError(f"`[physical]` in `{path}`: {exc}") from None
+            missing = sorted(allowed - {"g"} - set(physical))
+            if missing:
+                raise ConfigError(f"physical parameter `{missing[0]}` is missing in `{path}`")
+            return cls.from_physical(**physical, name=path.stem)
+        if "arm" in data:
+            extra = sorted(set(data) - {"arm"})
+            if extra:
+                raise ConfigError(f"unknown key `{extra[0]}` in `{path}` beside the `[arm]` table")
+            if not isinstance(data["arm"], dict):
+                raise ConfigError(f"`arm` in `{path}` must be a table of b1..b5, c1, g1, g2")
         table = data.get("arm", data)
         return cls.from_mapping(table, name=path.stem)
 
@@ -342,7 +358,10 @@ class ArmModel:
 
 
 def _as_batch(value: ArrayLike, width: int, name: str) -> tuple[NDArray[np.float64], bool]:
-    array = np.asarray(value, dtype=float)
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"`{name}` must be an array of numbers, got {value!r}") from None
     if array.ndim == 1 and array.shape[0] == width:
         return array[None, :], False
     if array.ndim == 2 and array.shape[1] == width:
