@@ -1,51 +1,60 @@
-"""``robotmpc run``: the main job on the built-in default scenario."""
+"""``robotmpc run`` (the main job) and ``robotmpc report`` (rebuild its page from stored data)."""
 
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 from typing import Any
 
-from robotmpc.cli.common import EXIT_OK, positive_int, progress_printer
-from robotmpc.model import ArmParameters
+from robotmpc.cli.common import EXIT_FAILED, EXIT_OK, UsageError, positive_int, progress_printer
 
 ORDER = 90
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from robotmpc.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
-    from robotmpc.reproduction.figures import write_closed_loop_figures, write_open_loop_figures
+    from robotmpc.main_job import load_scenario, run_main_job
 
-    out: Path = args.out
-    figures_folder = out / "figures"
-    out.mkdir(parents=True, exist_ok=True)
-    progress = progress_printer(False)
+    scenario = load_scenario(args.scenario)
+    if args.seeds is not None:
+        scenario = scenario.model_copy(update={"seeds": args.seeds})
     started = time.perf_counter()
-    open_loop = reproduce_open_loop(ArmParameters.benchmark(), progress=progress)
-    figures = write_open_loop_figures(open_loop, figures_folder)
-    closed_loop = reproduce_closed_loop(seeds=args.seeds, progress=progress)
-    figures += write_closed_loop_figures(closed_loop, figures_folder)
-    sections = {"open_loop": open_loop.rows, "closed_loop": closed_loop.rows}
-    for name, rows in sections.items():
-        (out / f"{name}_table.txt").write_text(format_table(rows) + "\n", encoding="utf-8")
-        (out / f"{name}_rows.json").write_text(
-            json.dumps({"rows": [row.to_dict() for row in rows]}, indent=1), encoding="utf-8"
-        )
-        print(format_table(rows), end="\n\n")
-    print(f"wrote the tables to {out}/ and {len(figures)} figures to {figures_folder}/")
-    print(f"wall time {time.perf_counter() - started:.0f} s")
+    result = run_main_job(scenario, args.out, progress=progress_printer(False))
+    print(f"report: {result.report.resolve()}")
+    print(
+        f"wall time {time.perf_counter() - started:.0f} s ("
+        + ", ".join(f"{part} {seconds:.0f} s" for part, seconds in result.wall_times_s.items())
+        + ")"
+    )
     return EXIT_OK
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from robotmpc.reports.html import build_report
+
+    folder: Path = args.folder
+    if not (folder / "manifest.json").exists():
+        raise UsageError(
+            f"robotmpc report: `{folder}` holds no run (no manifest.json); run `robotmpc run --out DIR` first"
+        )
+    path = build_report(folder)
+    print(f"report: {path.resolve()}")
+    return EXIT_OK if path.exists() else EXIT_FAILED
+
+
 def register(commands: Any) -> None:
-    run = commands.add_parser("run", help="the main job: reproduce the report and write the results")
-    run.add_argument("--out", type=Path, default=Path("robotmpc-results"), help="results folder")
+    run = commands.add_parser("run", help="the main job: reproduce the whole report and write an HTML report")
     run.add_argument(
-        "--seeds",
-        type=positive_int,
-        default=20,
-        help="seeds per noisy closed-loop configuration (default 20)",
+        "scenario", nargs="?", type=Path, help="a scenario TOML file (default: the built-in scenario)"
+    )
+    run.add_argument(
+        "--out", type=Path, default=Path("robotmpc-results"), help="results folder (default robotmpc-results)"
+    )
+    run.add_argument(
+        "--seeds", type=positive_int, default=None, help="seeds per noisy closed-loop case (default 20)"
     )
     run.set_defaults(handler=_cmd_run)
+
+    report = commands.add_parser("report", help="rebuild report.html from a run's stored data (no solving)")
+    report.add_argument("folder", type=Path, help="the results folder of a run")
+    report.set_defaults(handler=_cmd_report)

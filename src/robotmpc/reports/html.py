@@ -1,0 +1,281 @@
+"""The self-contained HTML report of a run: tables beside the report's values, figures, animations.
+
+``build_report(out)`` reads only what a run stored in ``out`` (``manifest.json``, ``data/``,
+``figures/``, ``animations/``) and writes ``out/report.html`` with every image embedded, so
+the page reads offline and can be mailed as one file. Nothing is solved here.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["build_report"]
+
+SECTION2_FIGURES = (
+    ("figure2_local_optima.png", "Figure 2: the two local optima picked by the guiding constraints."),
+    ("figure3_soft_terminal.png", "Figure 3: the terminal penalty weight trades terminal error for energy."),
+    ("figure4_cost_over_N.png", "Figure 4: cost over the number of intervals."),
+    ("figure4_iterations_over_N.png", "Figure 4: IPOPT iterations over the number of intervals."),
+    ("figure5_cost_over_integrator.png", "Figure 5: cost over integrators at N = 30."),
+    ("figure6_minimum_time.png", "Figure 6: minimum time, bang-bang on joint 1."),
+    (
+        "figure7_minimum_time_regularised.png",
+        "Figure 7: minimum time with a small input regulariser on joint 2.",
+    ),
+)
+SECTION3_FIGURES = (
+    (
+        "figure9_input_hold.png",
+        "Figure 9: zero-order hold reproduces the OCP; linear interpolation does not.",
+    ),
+    ("figure10_plans_report_settings.png", "Figure 10: the plans coincide (report's settings)."),
+    ("figure10_plans_robotmpc_settings.png", "Figure 10: the plans coincide (robotmpc's settings)."),
+    ("figure11a_open_loop_robotmpc_settings.png", "Figure 11a: open loop with the mismatched model."),
+    (
+        "figure11b_closed_loop_robotmpc_settings.png",
+        "Figure 11b: closed loop with the mismatched model, 0.2 s.",
+    ),
+    ("figure11a_open_loop_report_settings.png", "Figure 11a with the report's weight."),
+    ("figure11b_closed_loop_report_settings.png", "Figure 11b with the report's weight."),
+    ("figure12_statistics.png", "Figure 12 as statistics over seeds."),
+)
+ANIMATIONS = (
+    ("open_loop_optimum.gif", "The open-loop optimum (tf = 3 s, N = 30)."),
+    ("minimum_time.gif", "The minimum-time motion with a small regulariser on joint 2."),
+    ("closed_loop.gif", "A closed loop with the mismatched model, delta = 0.1 s."),
+)
+
+EXPLANATIONS = {
+    "open_loop": [
+        "The report's costs are local optima from one initial guess. From a linear interpolation "
+        "of the states IPOPT reaches a lower optimum, 6.146e6, in fewer iterations; RK4, Legendre "
+        "and Radau collocation agree on it, and the unguided solve lands on the same point.",
+        "With the guiding constraints exactly as the report writes them, joint2-later gives the "
+        "higher optimum (within 0.3 % of the report's 6.8751e6) and joint2-earlier the lower one: "
+        "the report attributes its lower optimum to joint2-later. Optima are compared by rank of cost.",
+        "The minimum time is 2.268 s against the report's 2.303 s: again a better local optimum "
+        "(random restarts find nothing lower). The R = diag(0, 1e-6) time is 1.05 % above our own "
+        "R = 0 time but below the report's R = 0 time, so the two percentages do not compare; "
+        "R = diag(0, 1e-4) matches the report to 5e-4 s.",
+    ],
+    "closed_loop": [
+        "With a fixed soft weight the nominal shrinking-horizon loop repeats the open-loop soft "
+        "solution (principle of optimality), so the report's stated w = 1e7 ends 0.22 rad from the "
+        "target, far above its Table 3. robotmpc's settings (exact terminal state, soft retry at "
+        "w = 1e10 where it is out of reach) meet the table's magnitudes.",
+        "Open loop with the mismatched model drifts further than in the report (1.5-2.6 against "
+        "0.5-1.1): the drift depends on the plan, and robotmpc's lower-cost optimum moves faster late "
+        "in the motion. Feedback reduces the error by two orders of magnitude in both.",
+        "The report's noisy runs are single draws; here each case is run over many seeds. The "
+        "shrinking weight calms the trembling (input total variation over the last second) and "
+        "raises the terminal error, as the report says.",
+    ],
+}
+
+_STYLE = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 0 auto; max-width: 1100px;
+       padding: 1.5rem; color: #1d1d1f; line-height: 1.45; }
+h1 { margin-bottom: 0.2rem; } h2 { border-bottom: 2px solid #ddd; padding-bottom: 0.2rem; margin-top: 2.2rem; }
+.subtitle { color: #555; margin-top: 0; }
+.cards { display: flex; flex-wrap: wrap; gap: 0.8rem; margin: 1rem 0; }
+.card { border: 1px solid #ddd; border-radius: 8px; padding: 0.6rem 0.9rem; min-width: 11rem; background: #fafafa; }
+.card .value { font-size: 1.35rem; font-weight: 600; } .card .label { color: #555; font-size: 0.85rem; }
+table { border-collapse: collapse; width: 100%; font-size: 0.85rem; margin: 0.8rem 0; }
+th, td { border-bottom: 1px solid #e4e4e4; padding: 0.25rem 0.45rem; text-align: left; vertical-align: top; }
+th { background: #f2f2f2; position: sticky; top: 0; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
+td.better { color: #0a7a2f; } td.worse { color: #b3261e; }
+figure { margin: 1rem 0; } figure img { max-width: 100%; border: 1px solid #eee; }
+figcaption { color: #444; font-size: 0.9rem; }
+.animations { display: flex; flex-wrap: wrap; gap: 1rem; } .animations figure { flex: 1 1 300px; }
+.note { background: #f6f8fa; border-left: 4px solid #8ab; padding: 0.5rem 0.8rem; margin: 0.6rem 0; }
+code { background: #f2f2f2; padding: 0 0.2rem; border-radius: 3px; }
+"""
+
+# Checks run by the page itself; a browser test reads their verdict from the body's attributes.
+_SCRIPT = """
+window.robotmpcErrors = [];
+window.addEventListener('error', function (e) { window.robotmpcErrors.push(String(e.message || e)); });
+(function () {
+  var original = console.error;
+  console.error = function () { window.robotmpcErrors.push(Array.prototype.join.call(arguments, ' ')); original.apply(console, arguments); };
+})();
+window.addEventListener('load', function () {
+  var images = Array.prototype.slice.call(document.images);
+  var broken = images.filter(function (img) { return !(img.complete && img.naturalWidth > 0); });
+  document.body.setAttribute('data-images', String(images.length));
+  document.body.setAttribute('data-broken-images', String(broken.length));
+  document.body.setAttribute('data-errors', String(window.robotmpcErrors.length));
+  document.body.setAttribute('data-checked', 'yes');
+});
+"""
+
+
+def _load_json(path: Path) -> Any:
+    return json.loads(path.read_text(encoding="utf-8")) if path.exists() else None
+
+
+def _number(value: Any) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if value == 0 or (math.isfinite(value) and 1e-3 <= abs(value) < 1e5):
+            return f"{value:.5g}"
+        return f"{value:.4e}"
+    return html.escape(str(value))
+
+
+def _relative(value: Any) -> str:
+    return "-" if value is None else f"{100 * value:+.2f}%"
+
+
+def _rows_table(rows: Sequence[dict[str, Any]]) -> str:
+    header = "".join(
+        f"<th>{name}</th>"
+        for name in ("experiment", "quantity", "report", "robotmpc", "difference", "relative", "explanation")
+    )
+    body = []
+    for row in rows:
+        quantity = row["quantity"] + (f" [{row['unit']}]" if row.get("unit") else "")
+        body.append(
+            "<tr>"
+            f"<td>{html.escape(row['experiment'])}</td>"
+            f"<td>{html.escape(quantity)}</td>"
+            f"<td class='num'>{_number(row.get('report'))}</td>"
+            f"<td class='num'>{_number(row.get('robotmpc'))}</td>"
+            f"<td class='num'>{_number(row.get('difference'))}</td>"
+            f"<td class='num'>{_relative(row.get('relative_difference'))}</td>"
+            f"<td>{html.escape(row.get('note') or '')}</td>"
+            "</tr>"
+        )
+    return f"<table><thead><tr>{header}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _embedded(path: Path, mime: str) -> str:
+    return f"data:{mime};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
+
+
+def _figures(folder: Path, entries: Iterable[tuple[str, str]], mime: str = "image/png") -> str:
+    parts = []
+    for name, caption in entries:
+        path = folder / name
+        if path.exists():
+            parts.append(
+                f"<figure><img src='{_embedded(path, mime)}' alt='{html.escape(caption)}'>"
+                f"<figcaption>{html.escape(caption)}</figcaption></figure>"
+            )
+    return "\n".join(parts)
+
+
+def _notes(key: str) -> str:
+    return "".join(f"<p class='note'>{html.escape(text)}</p>" for text in EXPLANATIONS.get(key, []))
+
+
+def _find(rows: Sequence[dict[str, Any]], experiment: str, quantity: str) -> float | None:
+    for row in rows:
+        if row["experiment"] == experiment and row["quantity"] == quantity:
+            value = row.get("robotmpc")
+            return float(value) if value is not None else None
+    return None
+
+
+def _cards(open_rows: Sequence[dict[str, Any]], closed_rows: Sequence[dict[str, Any]]) -> str:
+    cards = []
+    cost = _find(open_rows, "exact terminal, N=30", "cost")
+    if cost is not None:
+        cards.append(("energy-optimal cost, tf = 3 s", f"{cost:.4e}", "report 6.5404e6"))
+    tf = _find(open_rows, "minimum time, R=diag(0, 0), N=30", "tf")
+    if tf is not None:
+        cards.append(("minimum time", f"{tf:.4f} s", "report 2.303 s"))
+    experiment = "Table 3, closed loop, mismatched, 0.1 s; robotmpc (exact terminal)"
+    q1, q2 = _find(closed_rows, experiment, "|error q1|"), _find(closed_rows, experiment, "|error q2|")
+    if q1 is not None and q2 is not None:
+        cards.append(("closed loop, wrong model, 0.1 s", f"{max(q1, q2):.4f} rad", "largest angle error"))
+    return (
+        "<div class='cards'>"
+        + "".join(
+            f"<div class='card'><div class='value'>{html.escape(value)}</div>"
+            f"<div class='label'>{html.escape(label)}<br>{html.escape(hint)}</div></div>"
+            for label, value, hint in cards
+        )
+        + "</div>"
+    )
+
+
+def _stability_section(record: dict[str, Any] | None) -> str:
+    if not record:
+        return ""
+    scalars = {
+        key: value for key, value in record.items() if isinstance(value, (int, float, str)) and key != "note"
+    }
+    matrices = {
+        key: value for key, value in record.items() if isinstance(value, list) and key in ("K", "P", "A", "B")
+    }
+    lines = ["<h2>Stability: terminal cost and region (section 3e)</h2>"]
+    if "note" in record:
+        lines.append(f"<p class='note'>{html.escape(str(record['note']))}</p>")
+    lines.append("<table><tbody>")
+    lines += [
+        f"<tr><th>{html.escape(key)}</th><td class='num'>{_number(value)}</td></tr>"
+        for key, value in scalars.items()
+    ]
+    lines.append("</tbody></table>")
+    for key, matrix in matrices.items():
+        rows = "".join(
+            "<tr>" + "".join(f"<td class='num'>{_number(v)}</td>" for v in row) + "</tr>" for row in matrix
+        )
+        lines.append(f"<p><b>{html.escape(key)}</b></p><table><tbody>{rows}</tbody></table>")
+    return "\n".join(lines)
+
+
+def build_report(out: str | Path) -> Path:
+    """Write ``out/report.html`` from the data a run stored in ``out``; returns its path."""
+    out = Path(out)
+    manifest = _load_json(out / "manifest.json") or {}
+    open_rows = (_load_json(out / "data" / "open_loop_rows.json") or {}).get("rows", [])
+    closed_rows = (_load_json(out / "data" / "closed_loop_rows.json") or {}).get("rows", [])
+    stability = _load_json(out / "data" / "stability.json")
+    figures = out / "figures"
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        "<meta name='viewport' content='width=device-width, initial-scale=1'>",
+        "<title>robotmpc: rest-to-rest control of a two-link arm</title>",
+        f"<style>{_STYLE}</style><script>{_SCRIPT}</script></head><body>",
+        "<h1>Rest-to-rest control of a two-link arm</h1>",
+        "<p class='subtitle'>The report's study reproduced by robotmpc: every table beside the "
+        "report's value, every figure redrawn, with animations of the arm.</p>",
+        _cards(open_rows, closed_rows),
+    ]
+    if open_rows:
+        parts += [
+            "<h2>Section 2: open-loop optimal control and minimum time</h2>",
+            _notes("open_loop"),
+            _rows_table(open_rows),
+            _figures(figures, SECTION2_FIGURES),
+        ]
+    if closed_rows:
+        parts += [
+            "<h2>Section 3: closed-loop shrinking-horizon NMPC</h2>",
+            _notes("closed_loop"),
+            _rows_table(closed_rows),
+            _figures(figures, SECTION3_FIGURES),
+        ]
+    parts.append(_stability_section(stability))
+    animations = _figures(out / "animations", ANIMATIONS, mime="image/gif")
+    if animations:
+        parts += ["<h2>Animations</h2>", f"<div class='animations'>{animations}</div>"]
+    parts += [
+        "<h2>Run settings, versions and wall times</h2>",
+        f"<pre>{html.escape(json.dumps({k: manifest.get(k) for k in ('scenario', 'versions', 'git_revision', 'machine', 'started', 'wall_times_s')}, indent=1))}</pre>",
+        "</body></html>",
+    ]
+    path = out / "report.html"
+    temporary = path.with_suffix(".html.tmp")
+    temporary.write_text("\n".join(parts), encoding="utf-8")
+    temporary.replace(path)
+    return path
