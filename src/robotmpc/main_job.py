@@ -34,7 +34,7 @@ __all__ = ["MainJobResult", "MainScenario", "load_scenario", "run_main_job", "wr
 
 logger = logging.getLogger(__name__)
 
-PARTS = ("open_loop", "closed_loop", "animations")
+PARTS = ("open_loop", "closed_loop", "stability", "animations")
 
 
 class MainScenario(BaseModel):
@@ -50,6 +50,8 @@ class MainScenario(BaseModel):
     n_sweep: tuple[int, ...] = Field(default=(10, 20, 30, 60, 100, 200), min_length=1)
     min_time_n: tuple[int, ...] = Field(default=(30, 60, 120, 240), min_length=1)
     params: str = Field(default="benchmark", description="benchmark, mismatched or FILE.toml (open loop)")
+    horizon: float = Field(default=3.0, gt=0, le=20, description="receding-horizon T in s (stability part)")
+    region_grid: int = Field(default=7, ge=2, le=101, description="region-of-attraction grid points per axis")
 
     def model_post_init(self, context: Any) -> None:
         unknown = [part for part in self.parts if part not in PARTS]
@@ -211,6 +213,20 @@ def run_main_job(
         write_json_atomic(data / "trajectories.json", trajectories)
         finish("closed_loop", started)
 
+    if "stability" in scenario.parts:
+        started = time.perf_counter()
+        say("section 3e: terminal cost and region after Chen and Allgower, receding-horizon NMPC")
+        record, receding = stability_part(scenario, figures, progress=lambda message: say(f"  {message}"))
+        write_json_atomic(data / "stability.json", record)
+        trajectories["receding_horizon"] = _trajectory_record(
+            receding.t,
+            receding.x,
+            receding.u,
+            f"receding horizon T = {scenario.horizon:g} s, terminal region",
+        )
+        write_json_atomic(data / "trajectories.json", trajectories)
+        finish("stability", started)
+
     if "animations" in scenario.parts:
         started = time.perf_counter()
         say("animations of the arm")
@@ -225,6 +241,63 @@ def run_main_job(
     write_json_atomic(out / "manifest.json", manifest)
     build_report(out)  # once more, so that the page shows the report's own wall time
     return MainJobResult(out=out, report=report, wall_times_s=dict(wall))
+
+
+def stability_part(
+    scenario: MainScenario, figures: Path, *, progress: Callable[[str], None]
+) -> tuple[dict[str, Any], Any]:
+    """Terminal ingredients, their sampling check, a receding-horizon loop and a region map."""
+    import numpy as np
+
+    from robotmpc.plant import Plant
+    from robotmpc.plots import plot_receding_horizon, plot_region_of_attraction, save_figure
+    from robotmpc.problems import REPORT_START
+    from robotmpc.receding_horizon import (
+        RecedingHorizonMpc,
+        RecedingHorizonSettings,
+        region_of_attraction,
+        run_receding_horizon,
+    )
+    from robotmpc.stability import design_terminal, sample_check
+
+    progress("terminal cost, region and sampling check")
+    ingredients = design_terminal()
+    check = sample_check(ingredients, 20_000, rng=0)
+    record: dict[str, Any] = ingredients.to_dict()
+    record["sample_check"] = check.to_dict()
+    settings = RecedingHorizonSettings(ingredients, horizon=scenario.horizon, h=0.1, delta=0.2)
+    progress(f"receding-horizon closed loop from the report's start, T = {scenario.horizon:g} s")
+    receding = run_receding_horizon(
+        RecedingHorizonMpc(settings), Plant(ArmParameters.benchmark()), duration=6.0
+    )
+    record["receding_horizon"] = {
+        "horizon_s": scenario.horizon,
+        "entered_time_s": receding.entered_time,
+        "stays_inside": receding.stays_inside,
+        "value_decreasing": receding.value_decreasing,
+        "worst_margin": receding.worst_margin,
+        "worst_relative_margin": receding.worst_relative_margin,
+        "failures": receding.failures,
+        "terminal_error": (receding.x_final - np.asarray(REPORT_TARGET)).tolist(),
+    }
+    save_figure(
+        plot_receding_horizon(receding, title=f"Receding-horizon NMPC, T = {scenario.horizon:g} s"),
+        figures / "stability_receding_horizon.png",
+    )
+    progress(f"region of attraction on a {scenario.region_grid}x{scenario.region_grid} grid")
+    q1 = ingredients.x_target[0] + np.linspace(-12.0, 12.0, scenario.region_grid)
+    q2 = ingredients.x_target[1] + np.linspace(-12.0, 12.0, scenario.region_grid)
+    region = region_of_attraction(settings, q1, q2)
+    record["region_of_attraction"] = {
+        "feasible": region.count,
+        "points": region.size,
+        "wall_time_s": region.wall_time_s,
+    }
+    save_figure(
+        plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=REPORT_START),
+        figures / "stability_region_of_attraction.png",
+    )
+    return record, receding
 
 
 def write_animations(out: Path) -> list[Path]:

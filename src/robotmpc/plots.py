@@ -382,3 +382,164 @@ def plot_closed_loop(
     if title:
         fig.suptitle(title)
     return fig
+
+
+# -- stability (issue 4): the region-of-attraction map and the receding-horizon loop ------------
+
+if TYPE_CHECKING:
+    from robotmpc.receding_horizon import RecedingHorizonResult, RegionOfAttraction
+
+__all__ += ["plot_receding_horizon", "plot_region_of_attraction"]
+
+
+def plot_region_of_attraction(
+    region: RegionOfAttraction,
+    *,
+    x_target: Sequence[float] | None = None,
+    start: Sequence[float] | None = None,
+    title: str | None = None,
+) -> Figure:
+    """The region-of-attraction map of the receding-horizon controller over rest states.
+
+    One square per grid point (q1, q2) in rad: feasible (the controller's problem with
+    horizon T reaches Omega_alpha), infeasible (IPOPT declared it), or undecided (the solver
+    stopped without a verdict). The target and, when given, the start state (the report's
+    x0) are marked.
+
+    Parameters
+    ----------
+    region: the map (``robotmpc.receding_horizon.region_of_attraction``).
+    x_target: the target state, shape (4,); its angles are marked with a star.
+    start: a start state to mark (its first two entries, rad), e.g. the report's x0.
+    title: figure title (default: the horizon and the count of feasible points).
+    """
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    from robotmpc.receding_horizon import RegionOfAttraction as _Region
+
+    if not isinstance(region, _Region):
+        raise ConfigError(f"`region` must be a RegionOfAttraction, got {type(region).__name__}")
+    codes = np.where(region.feasible, 0, np.where(region.status == "infeasible", 1, 2))
+    colours = ("#4daf4a", "#e41a1c", "#bdbdbd")
+    names = ("feasible: reaches $\\Omega_\\alpha$", "infeasible (IPOPT)", "undecided (solver stopped)")
+
+    def edges(centres: np.ndarray) -> np.ndarray:
+        if centres.size == 1:
+            return np.array([centres[0] - 0.5, centres[0] + 0.5])
+        mids = 0.5 * (centres[1:] + centres[:-1])
+        return np.concatenate([[2 * centres[0] - mids[0]], mids, [2 * centres[-1] - mids[-1]]])
+
+    fig = _new_figure((7.0, 7.4))
+    ax = fig.subplots()
+    ax.pcolormesh(
+        edges(region.q1),
+        edges(region.q2),
+        codes,
+        cmap=ListedColormap(colours),
+        vmin=-0.5,
+        vmax=2.5,
+        edgecolors="white",
+        linewidth=0.5,
+    )
+    handles: list[Patch | Line2D] = [
+        Patch(facecolor=colour, label=name)
+        for code, (colour, name) in enumerate(zip(colours, names, strict=True))
+        if np.any(codes == code)
+    ]
+    if x_target is not None:
+        target = np.asarray(x_target, dtype=float)
+        ax.plot(target[0], target[1], marker="*", ms=16, color="gold", mec="black", linestyle="none")
+        handles.append(
+            Line2D([], [], marker="*", ms=12, color="gold", mec="black", linestyle="none", label="target")
+        )
+    if start is not None:
+        x0 = np.asarray(start, dtype=float)
+        ax.plot(x0[0], x0[1], marker="X", ms=13, color="black", mec="white", linestyle="none")
+        handles.append(
+            Line2D(
+                [],
+                [],
+                marker="X",
+                ms=11,
+                color="black",
+                mec="white",
+                linestyle="none",
+                label=f"report's start ({x0[0]:g}, {x0[1]:g})",
+            )
+        )
+    ax.set_xlabel("$q_1$ (rad)")
+    ax.set_ylabel("$q_2$ (rad)")
+    ax.set_aspect("equal")
+    fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize="small")
+    ax.set_title(
+        title
+        or (
+            f"rest states (q1, q2, 0, 0) from which the NMPC with T = {region.horizon:g} s "
+            f"reaches $\\Omega_\\alpha$\n{region.count} of {region.size} grid points feasible"
+        ),
+        fontsize="medium",
+    )
+    return fig
+
+
+def plot_receding_horizon(result: RecedingHorizonResult, *, title: str | None = None) -> Figure:
+    """A receding-horizon closed loop: angles, velocities, inputs, and the Lyapunov view.
+
+    Rows: angles (rad) with the target, velocities (rad/s) with their bounds, applied
+    torques (N m) with their bounds, and on a log scale the optimal value V_k, the stage
+    cost accrued per sample l_k and the level (x - x_f)'P(x - x_f) against alpha (the
+    entry into Omega_alpha marked).
+    """
+    from robotmpc.receding_horizon import RecedingHorizonResult as _Result
+
+    if not isinstance(result, _Result):
+        raise ConfigError(f"`result` must be a RecedingHorizonResult, got {type(result).__name__}")
+    settings = result.settings
+    bounds = settings.terminal.design.bounds
+    target = settings.terminal.x_target
+    fig = _new_figure((8.0, 10.0))
+    axes = fig.subplots(4, 1, sharex=True)
+    for j in range(2):
+        colour = _JOINT_COLOURS[j]
+        axes[0].plot(result.t, result.x[:, j], color=colour, label=f"$q_{j + 1}$")
+        axes[0].axhline(target[j], color=colour, linestyle=":", linewidth=1.0)
+        axes[1].plot(result.t, result.x[:, 2 + j], color=colour, label=rf"$\dot q_{j + 1}$")
+        if result.u.shape[0]:
+            axes[2].stairs(
+                result.u[:, j],
+                result.t[: result.u.shape[0] + 1],
+                baseline=None,
+                color=colour,
+                label=f"$u_{j + 1}$",
+            )
+    _draw_bound_pairs(axes[1], bounds.dq_max, r"\dot q")
+    _draw_bound_pairs(axes[2], bounds.u_max, "u")
+    ax = axes[3]
+    positive = np.isfinite(result.values) & (result.values > 0)
+    ax.semilogy(result.t_samples[positive], result.values[positive], "o-", ms=3, label="value $V_k$")
+    ax.semilogy(
+        result.t_samples, np.maximum(result.stage_costs, 1e-300), "s-", ms=3, label="stage cost $l_k$"
+    )
+    ax.semilogy(result.t_samples, result.levels, "^-", ms=3, label="level $e'Pe$")
+    ax.axhline(settings.terminal.alpha, color="0.3", linestyle="--", linewidth=1.0, label=r"$\alpha$")
+    if result.entered_time is not None:
+        for a in axes:
+            a.axvline(result.entered_time, color="0.5", linestyle="-.", linewidth=0.9)
+        ax.plot([], [], color="0.5", linestyle="-.", label=r"enters $\Omega_\alpha$")
+    labels = ("angle (rad)", "velocity (rad/s)", "torque (N m)", "value, cost, level")
+    for a, label in zip(axes, labels, strict=True):
+        a.set_ylabel(label)
+        a.grid(True, alpha=0.4)
+        a.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
+    axes[-1].set_xlabel("time t (s)")
+    axes[-1].set_xlim(0.0, float(result.t[-1]))
+    fig.suptitle(
+        title
+        or (
+            f"receding-horizon NMPC, T = {settings.horizon:g} s, delta = {settings.delta:g} s; "
+            f"worst decrease margin {result.worst_relative_margin:.2e} V_k"
+        ),
+        fontsize="medium",
+    )
+    return fig

@@ -1,4 +1,10 @@
-"""``robotmpc mpc``: one closed loop of shrinking-horizon NMPC (report section 3)."""
+"""``robotmpc mpc``: one closed loop of NMPC.
+
+``--mode shrinking`` (default) is the report's shrinking-horizon loop to the fixed end time
+(section 3); ``--mode receding --horizon T`` the receding-horizon NMPC with Chen and
+Allgower's terminal cost and region (section 3e, ``robotmpc.receding_horizon``), which
+regulates at the target for ``--duration`` s and checks that the optimal value decreases.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +20,7 @@ import numpy as np
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
+    UsageError,
     arm_parameters,
     nonnegative_float,
     nonnegative_floats,
@@ -21,6 +28,7 @@ from robotmpc.cli.common import (
     positive_float,
 )
 from robotmpc.cli.ocp import add_model_options, bounds_from, guide_from, integrator_from
+from robotmpc.cli.stability import add_terminal_options, design_from
 from robotmpc.closed_loop import (
     ClosedLoopResult,
     ClosedLoopScenario,
@@ -30,7 +38,16 @@ from robotmpc.closed_loop import (
     TerminalWeightSchedule,
     run_scenario,
 )
+from robotmpc.plant import Plant
 from robotmpc.problems import ExactTerminal, SoftTerminal, TerminalCondition
+from robotmpc.receding_horizon import (
+    DECREASE_RTOL,
+    RecedingHorizonMpc,
+    RecedingHorizonResult,
+    RecedingHorizonSettings,
+    run_receding_horizon,
+)
+from robotmpc.stability import design_terminal
 
 ORDER = 20
 logger = logging.getLogger("robotmpc")
@@ -84,6 +101,8 @@ def _print_summary(result: ClosedLoopResult) -> None:
 
 
 def _cmd_mpc(args: argparse.Namespace) -> int:
+    if args.mode == "receding":
+        return _cmd_receding(args)
     scenario = scenario_from(args)
     controller = ShrinkingHorizonMpc(scenario.settings)
     controller.prebuild()
@@ -102,6 +121,86 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         logger.info("wrote %s", save_figure(figure, args.plot))
     if not result.plant_ok:
         print(f"robotmpc: plant integration failed: {result.plant_message}", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+# -- --mode receding (issue 4) ------------------------------------------------------------------
+
+_SHRINKING_ONLY = (
+    ("open_loop", False, "--open-loop"),
+    ("terminal", "soft", "--terminal"),
+    ("terminal_weight", "fixed", "--terminal-weight"),
+    ("guide", "none", "--guide"),
+    ("estimator", None, "--estimator"),
+)
+
+
+def _check_receding_options(args: argparse.Namespace) -> None:
+    for name, default, option in _SHRINKING_ONLY:
+        if getattr(args, name) != default:
+            raise UsageError(f"robotmpc mpc: {option} applies to --mode shrinking only")
+    if max(args.noise_std) > 0 or max(args.disturbance_std) > 0:
+        raise UsageError(
+            "robotmpc mpc: --mode receding runs the nominal loop (state feedback, no noise or disturbance)"
+        )
+
+
+def _print_receding_summary(result: RecedingHorizonResult) -> None:
+    s = result.settings
+    times = np.array([step.solve_time_s for step in result.steps])
+    error = ", ".join(f"{v:+.2e}" for v in result.x_final - s.terminal.x_target)
+    entered = "never" if result.entered_time is None else f"at t = {result.entered_time:.2f} s"
+    stays = "stays inside" if result.stays_inside else "does not stay inside"
+    print(f"horizon         T = {s.horizon:g} s, h = {s.h:g} s, delta = {s.delta:g} s ({s.N} intervals)")
+    print(f"terminal set    e'Pe <= alpha = {s.terminal.alpha:.6g}, kappa = {s.terminal.kappa:.6g} 1/s")
+    print(f"steps           {len(result.steps)} ({result.failures} failed)")
+    print(f"Omega_alpha     entered {entered}, {stays}; final level {result.levels[-1]:.4g}")
+    print(f"final error     [{error}]  (x - x_target; rad, rad, rad/s, rad/s)")
+    print(f"value           V_0 = {result.values[0]:.6e}, V_end = {result.values[-1]:.6e}")
+    if result.decrease_margins.size:
+        k = int(np.argmin(result.relative_margins))
+        verdict = "holds" if result.value_decreasing else "FAILS"
+        print(
+            f"decrease        V_k - V_k+1 - l_k >= {result.worst_margin:.4g} (worst relative "
+            f"{result.worst_relative_margin:.3e} of V_k at t = {result.t_samples[k]:.2f} s); "
+            f"tolerance {DECREASE_RTOL:g} V_k: {verdict}"
+        )
+    if times.size:
+        print(f"solve time      median {np.median(times) * 1e3:.1f} ms, max {np.max(times) * 1e3:.1f} ms")
+    if not result.plant_ok:
+        print(f"plant           FAILED: {result.plant_message}")
+
+
+def _cmd_receding(args: argparse.Namespace) -> int:
+    _check_receding_options(args)
+    ingredients = design_terminal(design_from(args, "controller_params"))
+    settings = RecedingHorizonSettings(
+        ingredients, horizon=args.horizon, h=args.h, delta=args.delta, integrator=integrator_from(args)
+    )
+    controller = RecedingHorizonMpc(settings)
+    plant = Plant(arm_parameters(args.plant_params))
+    result = run_receding_horizon(controller, plant, duration=args.duration)
+    if args.json:
+        record = result.to_dict()
+        record["terminal"] = {
+            key: value
+            for key, value in ingredients.to_dict().items()
+            if key in ("K", "P", "Q", "R", "kappa", "alpha_1", "alpha", "x_target", "u_target")
+        }
+        record["build_time_s"] = controller.build_time_s
+        print(json.dumps(record))
+    else:
+        _print_receding_summary(result)
+    if args.plot is not None:
+        from robotmpc.plots import plot_receding_horizon, save_figure
+
+        logger.info("wrote %s", save_figure(plot_receding_horizon(result), args.plot))
+    if not result.plant_ok:
+        print(f"robotmpc: plant integration failed: {result.plant_message}", file=sys.stderr)
+        return EXIT_FAILED
+    if result.failures:
+        print(f"robotmpc: {result.failures} receding-horizon solve(s) failed", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
 
@@ -159,8 +258,26 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
 
 
 def register(commands: Any) -> None:
-    mpc = commands.add_parser("mpc", help="run one closed loop of shrinking-horizon NMPC (report section 3)")
+    mpc = commands.add_parser(
+        "mpc", help="run one closed loop of shrinking- or receding-horizon NMPC (report section 3)"
+    )
     add_closed_loop_options(mpc)
+    mpc.add_argument(
+        "--mode",
+        choices=("shrinking", "receding"),
+        default="shrinking",
+        help="shrinking horizon to tf (default), or receding horizon T with the terminal set (section 3e)",
+    )
+    mpc.add_argument(
+        "--horizon", type=positive_float, default=3.0, help="with --mode receding: horizon T in s (default 3)"
+    )
+    mpc.add_argument(
+        "--duration",
+        type=positive_float,
+        default=6.0,
+        help="with --mode receding: how long to regulate, s (default 6)",
+    )
+    add_terminal_options(mpc)
     mpc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     mpc.add_argument("--plans", action="store_true", help="with --json: include every step's plan")
     mpc.add_argument("--plot", type=Path, metavar="FILE.png", help="states, inputs and the plans (figure 10)")

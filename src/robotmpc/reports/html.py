@@ -49,6 +49,7 @@ ANIMATIONS = (
     ("open_loop_optimum.gif", "The open-loop optimum (tf = 3 s, N = 30)."),
     ("minimum_time.gif", "The minimum-time motion with a small regulariser on joint 2."),
     ("closed_loop.gif", "A closed loop with the mismatched model, delta = 0.1 s."),
+    ("receding_horizon.gif", "Receding-horizon NMPC with the terminal region, regulating at the target."),
 )
 
 EXPLANATIONS = {
@@ -207,30 +208,81 @@ def _cards(open_rows: Sequence[dict[str, Any]], closed_rows: Sequence[dict[str, 
     )
 
 
-def _stability_section(record: dict[str, Any] | None) -> str:
+STABILITY_FIGURES = (
+    (
+        "stability_receding_horizon.png",
+        "Receding-horizon NMPC with the terminal cost and region: the value decreases.",
+    ),
+    (
+        "stability_region_of_attraction.png",
+        "Rest states from which the controller reaches the terminal region.",
+    ),
+)
+
+STABILITY_NOTE = (
+    "The report argues A1 to A6 in words. robotmpc computes Chen and Allgower's ingredients: the "
+    "linearisation at the target, the LQR gain K, P from the Lyapunov equation with kappa, the level "
+    "alpha_1 on which the linear feedback keeps the bounds, and the largest alpha <= alpha_1 on which "
+    "the nonlinear remainder keeps the level decreasing (optimisation from several starts, cross-checked "
+    "by sampling). The report's u-only stage cost does not satisfy A2 away from the target (u = 0 costs "
+    "nothing), so a small state weight Q is added. The receding-horizon controller uses the terminal "
+    "cost and the terminal constraint; its optimal value decreases from sample to sample by the stage "
+    "cost, up to the OCP's discretisation error (RK4 against the RK45 plant)."
+)
+
+
+def _matrix(matrix: Sequence[Sequence[float]]) -> str:
+    rows = "".join(
+        "<tr>" + "".join(f"<td class='num'>{_number(v)}</td>" for v in row) + "</tr>" for row in matrix
+    )
+    return f"<table><tbody>{rows}</tbody></table>"
+
+
+def _stability_section(record: dict[str, Any] | None, figures: Path) -> str:
     if not record:
         return ""
-    scalars = {
-        key: value for key, value in record.items() if isinstance(value, (int, float, str)) and key != "note"
-    }
-    matrices = {
-        key: value for key, value in record.items() if isinstance(value, list) and key in ("K", "P", "A", "B")
-    }
-    lines = ["<h2>Stability: terminal cost and region (section 3e)</h2>"]
-    if "note" in record:
-        lines.append(f"<p class='note'>{html.escape(str(record['note']))}</p>")
-    lines.append("<table><tbody>")
-    lines += [
-        f"<tr><th>{html.escape(key)}</th><td class='num'>{_number(value)}</td></tr>"
-        for key, value in scalars.items()
+    check = record.get("sample_check", {})
+    receding = record.get("receding_horizon", {})
+    region = record.get("region_of_attraction", {})
+    facts = [
+        ("kappa (bound)", f"{_number(record.get('kappa'))} (< {_number(record.get('kappa_max'))})"),
+        (
+            "alpha_1 (bounds of the linear feedback)",
+            f"{_number(record.get('alpha_1'))}, limited by {record.get('alpha_1_limited_by')}",
+        ),
+        (
+            "alpha (terminal region)",
+            f"{_number(record.get('alpha'))}, limited by {record.get('alpha_limited_by')}",
+        ),
+        ("margin kappa - worst ratio in Omega_alpha", _number(record.get("margin"))),
+        ("Lyapunov residual", _number(record.get("lyapunov_residual"))),
+        (
+            "sampling cross-check",
+            ", ".join(f"{k} {_number(v)}" for k, v in check.items() if not isinstance(v, (list, dict))),
+        ),
+        ("receding horizon: entered Omega_alpha at (s)", _number(receding.get("entered_time_s"))),
+        (
+            "receding horizon: worst value-decrease margin (relative)",
+            _number(receding.get("worst_relative_margin")),
+        ),
+        (
+            "region of attraction (feasible / points)",
+            f"{region.get('feasible', '-')} / {region.get('points', '-')}",
+        ),
     ]
-    lines.append("</tbody></table>")
-    for key, matrix in matrices.items():
-        rows = "".join(
-            "<tr>" + "".join(f"<td class='num'>{_number(v)}</td>" for v in row) + "</tr>" for row in matrix
-        )
-        lines.append(f"<p><b>{html.escape(key)}</b></p><table><tbody>{rows}</tbody></table>")
-    return "\n".join(lines)
+    rows = "".join(
+        f"<tr><th>{html.escape(label)}</th><td>{html.escape(str(value))}</td></tr>" for label, value in facts
+    )
+    parts = [
+        "<h2>Stability: terminal cost and region (section 3e)</h2>",
+        f"<p class='note'>{html.escape(STABILITY_NOTE)}</p>",
+        f"<table><tbody>{rows}</tbody></table>",
+    ]
+    for key, label in (("K", "K (u = u_s + K (x - x_f))"), ("P", "P")):
+        if isinstance(record.get(key), list):
+            parts.append(f"<p><b>{html.escape(label)}</b></p>{_matrix(record[key])}")
+    parts.append(_figures(figures, STABILITY_FIGURES))
+    return "\n".join(parts)
 
 
 def build_report(out: str | Path) -> Path:
@@ -265,7 +317,7 @@ def build_report(out: str | Path) -> Path:
             _rows_table(closed_rows),
             _figures(figures, SECTION3_FIGURES),
         ]
-    parts.append(_stability_section(stability))
+    parts.append(_stability_section(stability, figures))
     animations = _figures(out / "animations", ANIMATIONS, mime="image/gif")
     if animations:
         parts += ["<h2>Animations</h2>", f"<div class='animations'>{animations}</div>"]

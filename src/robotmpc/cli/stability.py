@@ -1,0 +1,208 @@
+"""``robotmpc stability``: Chen and Allgower's terminal ingredients, checked (report section 3e)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from robotmpc.cli.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    arm_parameters,
+    diagonal,
+    nonnegative_float,
+    nonnegative_floats,
+    nonnegative_int,
+    positive_float,
+    positive_int,
+)
+from robotmpc.problems import REPORT_START, Bounds
+from robotmpc.stability import (
+    DEFAULT_KAPPA_FRACTION,
+    DEFAULT_Q,
+    SampleCheck,
+    TerminalDesign,
+    TerminalIngredients,
+    design_terminal,
+    sample_check,
+)
+
+ORDER = 30
+logger = logging.getLogger("robotmpc")
+
+_Q_TEXT = ",".join(f"{v:g}" for v in DEFAULT_Q)
+
+
+def add_terminal_options(parser: argparse.ArgumentParser) -> None:
+    """``--Q`` and ``--kappa`` (shared with ``robotmpc mpc --mode receding``)."""
+    parser.add_argument(
+        "--Q",
+        type=nonnegative_floats(4, _Q_TEXT),
+        default=DEFAULT_Q,
+        metavar="Q1,Q2,Q3,Q4",
+        help=f"diagonal of the state weight, positive definite (default {_Q_TEXT})",
+    )
+    parser.add_argument(
+        "--kappa",
+        type=nonnegative_float,
+        default=None,
+        help=f"Lyapunov shift in 1/s, 0 <= kappa < -max Re eig(A+BK) (default {DEFAULT_KAPPA_FRACTION:g} of the bound)",
+    )
+
+
+def design_from(args: argparse.Namespace, params_option: str = "params") -> TerminalDesign:
+    """The terminal design the options describe."""
+    return TerminalDesign(
+        params=arm_parameters(getattr(args, params_option)),
+        Q=args.Q,
+        R=args.R,
+        kappa=args.kappa,
+        bounds=Bounds(u_max=(args.u_max, args.u_max), dq_max=(args.dq_max, args.dq_max)),
+    )
+
+
+def _matrix(name: str, value: np.ndarray, fmt: str = "{:12.5g}") -> None:
+    print(f"{name}")
+    for row in np.atleast_2d(value):
+        print("    " + " ".join(fmt.format(v) for v in row))
+
+
+def _eigen_text(values: np.ndarray) -> str:
+    ordered = sorted(np.asarray(values, dtype=complex), key=lambda v: (v.real, v.imag))
+    return ", ".join(f"{v.real:.5g}{v.imag:+.3g}j" if abs(v.imag) > 0 else f"{v.real:.5g}" for v in ordered)
+
+
+def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
+    lin = ingredients.linearization
+    print(f"target x_f       {np.array2string(lin.x_target, precision=6)}  (rad, rad, rad/s, rad/s)")
+    print(f"steady input u_s {np.array2string(lin.u_target, precision=3)} N m  (g(q_f); zero to rounding)")
+    _matrix("A = df/dx at (x_f, u_s)", lin.A)
+    _matrix("B = df/du at (x_f, u_s)", lin.B)
+    unstable = int(np.sum(lin.eigenvalues.real > 0))
+    print(f"eig(A)           {_eigen_text(lin.eigenvalues)}  1/s ({unstable} in the right half-plane)")
+    print(f"controllability  rank {ingredients.controllability_rank} of 4")
+    _matrix("Q (stage cost (x - x_f)'Q(x - x_f) + u'Ru)", ingredients.Q)
+    print(f"R                diag({ingredients.R[0, 0]:g}, {ingredients.R[1, 1]:g})")
+    _matrix("K (LQR, u = u_s + K (x - x_f))", ingredients.K)
+    print(f"eig(A + BK)      {_eigen_text(ingredients.closed_loop_eigenvalues)}  1/s")
+    print(f"kappa            {ingredients.kappa:.6g} 1/s  (allowed 0 <= kappa < {ingredients.kappa_max:.6g})")
+    _matrix("P ((A_K + kappa I)'P + P(A_K + kappa I) = -(Q + K'RK))", ingredients.P)
+    print(f"eig(P)           {_eigen_text(np.linalg.eigvalsh(ingredients.P))}  (positive definite)")
+    print(f"Lyapunov resid.  {ingredients.lyapunov_residual:.2e}  (relative, Frobenius)")
+    print(
+        f"alpha_1          {ingredients.alpha_1:.6g}  (linear feedback within bounds; limited by {ingredients.alpha_1_limited_by})"
+    )
+    limited = "the nonlinear remainder" if ingredients.limited_by_nonlinearity else "the bounds"
+    print(f"alpha            {ingredients.alpha:.6g}  (Chen-Allgower condition; limited by {limited})")
+    above = "" if ingredients.ratio_above is None else f"; {ingredients.ratio_above:.6g} just above alpha"
+    print(
+        f"worst e'P phi / e'Pe on Omega_alpha  {ingredients.ratio_max:.6g} <= kappa, margin "
+        f"{ingredients.kappa - ingredients.ratio_max:.3g}{above} ({ingredients.bisection_steps} levels)"
+    )
+    half = ", ".join(f"{v:.4g}" for v in ingredients.half_axes())
+    print(f"Omega_alpha      |e_i| <= [{half}]  (rad, rad, rad/s, rad/s)")
+    outside = (
+        ""
+        if check.ratio_max_outside is None
+        else f"; on the level {check.outside_factor:g} alpha: {check.ratio_max_outside:.6g} (> kappa: alpha is tight)"
+    )
+    print(
+        f"sampling check   {check.n_samples} points (seed {check.seed}), {check.violations} violations: "
+        f"max ratio {check.ratio_max:.6g}{outside}"
+    )
+    print(
+        f"                 level rate <= {check.level_rate_max:.4g} 1/s (decreasing), "
+        f"decrease beyond the stage cost >= {check.decrease_margin_min:.3g} F, "
+        f"|u| <= {check.input_max:.3g} u_max, |dq| <= {check.velocity_max:.3g} dq_max"
+    )
+    print(
+        "note             the report's stage cost u'Ru (Q = 0) fails assumption A2: F(x, 0) = 0 for x != x_f; "
+        "a positive definite Q is used"
+    )
+
+
+def _cmd_stability(args: argparse.Namespace) -> int:
+    ingredients = design_terminal(design_from(args))
+    check = sample_check(ingredients, args.samples, rng=args.seed)
+    record: dict[str, Any] = ingredients.to_dict()
+    record["sample_check"] = check.to_dict()
+    if not args.json:
+        _print_report(ingredients, check)
+    if args.plot is not None:
+        from robotmpc.plots import plot_region_of_attraction, save_figure
+        from robotmpc.receding_horizon import RecedingHorizonSettings, region_of_attraction
+
+        settings = RecedingHorizonSettings(ingredients, horizon=args.horizon, h=args.h, delta=args.h)
+        q1 = ingredients.x_target[0] + np.linspace(-args.span, args.span, args.grid)
+        q2 = ingredients.x_target[1] + np.linspace(-args.span, args.span, args.grid)
+        region = region_of_attraction(settings, q1, q2, workers=args.workers)
+        record["region_of_attraction"] = region.to_dict()
+        figure = plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=REPORT_START)
+        save_figure(figure, args.plot)
+        if not args.json:
+            print(
+                f"region of attr. {region.count} of {region.size} rest states feasible with T = {args.horizon:g} s "
+                f"({args.grid}x{args.grid} grid, +-{args.span:g} rad; {region.wall_time_s:.1f} s on "
+                f"{region.workers} workers); map in {args.plot}"
+            )
+    if args.json:
+        print(json.dumps(record))
+    if not check.ok:
+        print(f"robotmpc: the sampling check found {check.violations} violations", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def register(commands: Any) -> None:
+    parser = commands.add_parser(
+        "stability", help="Chen-Allgower terminal cost and region, checked (report section 3e)"
+    )
+    parser.add_argument("--params", default="benchmark", metavar="benchmark|mismatched|FILE.toml")
+    add_terminal_options(parser)
+    parser.add_argument(
+        "--R",
+        type=diagonal,
+        default=(10.0, 10.0),
+        metavar="R1,R2",
+        help="diagonal of the input weight (default 10,10)",
+    )
+    parser.add_argument(
+        "--u-max", type=positive_float, default=1000.0, help="input bound in N m (default 1000)"
+    )
+    parser.add_argument(
+        "--dq-max",
+        type=positive_float,
+        default=1.5 * math.pi,
+        help="velocity bound in rad/s (default 3 pi/2)",
+    )
+    parser.add_argument(
+        "--samples", type=positive_int, default=20000, help="points of the sampling check (default 20000)"
+    )
+    parser.add_argument(
+        "--seed", type=nonnegative_int, default=0, help="seed of the sampling check (default 0)"
+    )
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    parser.add_argument(
+        "--plot", type=Path, metavar="FILE.png", help="compute and draw the region-of-attraction map"
+    )
+    parser.add_argument(
+        "--horizon", type=positive_float, default=3.0, help="the map's NMPC horizon T in s (default 3)"
+    )
+    parser.add_argument(
+        "--h", type=positive_float, default=0.1, help="the map's OCP interval in s (default 0.1)"
+    )
+    parser.add_argument("--grid", type=positive_int, default=15, help="grid points per angle (default 15)")
+    parser.add_argument(
+        "--span", type=positive_float, default=12.0, help="the map covers q_f +- span rad (default 12)"
+    )
+    parser.add_argument(
+        "--workers", type=positive_int, default=None, help="processes for the map (default: all cores)"
+    )
+    parser.set_defaults(handler=_cmd_stability)

@@ -1,0 +1,170 @@
+"""Receding-horizon NMPC with the terminal ingredients: value decrease, convergence, region of attraction."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from robotmpc import ArmParameters, ConfigError
+from robotmpc.cli import main
+from robotmpc.integrators import RK4
+from robotmpc.model import arm_model
+from robotmpc.plant import Plant
+from robotmpc.problems import REPORT_START, REPORT_TARGET
+from robotmpc.receding_horizon import (
+    DECREASE_RTOL,
+    RecedingHorizonMpc,
+    RecedingHorizonSettings,
+    region_of_attraction,
+    run_receding_horizon,
+)
+from robotmpc.results import SolveStatus
+from robotmpc.stability import design_terminal
+
+BENCHMARK = ArmParameters.benchmark()
+
+
+@pytest.fixture(scope="module")
+def ingredients():
+    return design_terminal()
+
+
+@pytest.fixture(scope="module")
+def controller(ingredients):
+    return RecedingHorizonMpc(RecedingHorizonSettings(ingredients, horizon=3.0, h=0.1, delta=0.1))
+
+
+@pytest.fixture(scope="module")
+def nominal_run(controller):
+    return run_receding_horizon(controller, Plant(BENCHMARK), REPORT_START, duration=6.0)
+
+
+class _ModelPlant:
+    """The OCP's own discretisation (RK4, step h) as the plant: the exactly nominal case."""
+
+    def __init__(self, h):
+        self._step = RK4().step_function(arm_model(BENCHMARK).f, h)
+
+    def simulate(self, x0, u, h, *, t0=0.0):
+        states = [np.asarray(x0, dtype=float)]
+        for uk in u:
+            states.append(np.asarray(self._step(states[-1], uk), dtype=float).ravel())
+        return SimpleNamespace(x=np.array(states), success=True, message="")
+
+
+def test_report_start_converges_into_omega_alpha(nominal_run, ingredients):
+    r = nominal_run
+    assert r.failures == 0 and r.plant_ok
+    assert len(r.steps) == 60 and r.x.shape == (61, 4) and r.u.shape == (60, 2)
+    assert r.entered_index is not None and r.stays_inside
+    assert 4.0 < r.entered_time < 6.0  # the first plan reaches Omega_alpha at T = 3 s; the loop later
+    assert r.levels[-1] < 0.5 * ingredients.alpha
+    # Every plan meets the terminal constraint and the bounds.
+    for plan in r.plans:
+        assert ingredients.level(plan.x[-1]) <= ingredients.alpha * (1 + 1e-6)
+        assert np.max(np.abs(plan.u)) <= 1000 + 1e-6 and np.max(np.abs(plan.x[1:, 2:])) <= 1.5 * np.pi + 1e-6
+
+
+def test_value_decreases_by_the_stage_cost_at_every_step(nominal_run):
+    r = nominal_run
+    assert np.all(np.diff(r.values) < 0)  # V falls at every sample
+    assert r.value_decreasing
+    # V_k - V_{k+1} >= l_k to DECREASE_RTOL V_k; the worst deficit is RK4's error against RK45.
+    assert np.all(r.relative_margins >= -DECREASE_RTOL)
+    assert -DECREASE_RTOL < r.worst_relative_margin < 0
+    np.testing.assert_allclose(r.decrease_margins, r.values[:-1] - r.values[1:] - r.stage_costs[:-1])
+
+
+def test_value_decrease_is_exact_when_the_plant_is_the_ocp_model(controller):
+    """With the OCP's own discretisation as the plant the inequality holds without tolerance."""
+    r = run_receding_horizon(controller, _ModelPlant(0.1), REPORT_START, duration=6.0)
+    assert r.failures == 0 and r.stays_inside
+    assert np.all(r.decrease_margins >= -1e-9 * r.values[:-1])
+
+
+def test_stage_cost_is_the_ocps(controller, nominal_run):
+    """l_k as the OCP measures it: the first plan's cost over its first interval."""
+    plan = nominal_run.plans[0]
+    settings = controller.settings
+    first = settings.stage_cost(plan.x[:2], plan.u[:1])
+    e0, e1 = plan.x[0] - REPORT_TARGET, plan.x[1] - REPORT_TARGET
+    q = np.diag([1e3, 1e3, 1e2, 1e2])
+    expected = 0.1 * 10 * plan.u[0] @ plan.u[0] + 0.05 * (e0 @ q @ e0 + e1 @ q @ e1)
+    assert first == pytest.approx(expected, rel=1e-12)
+    whole = settings.stage_cost(plan.x, plan.u)
+    assert whole + plan.terminal_cost == pytest.approx(plan.cost, rel=1e-9)
+
+
+def test_horizon_search_report_start(ingredients):
+    """On the 0.1 s grid, 2.1 s is the shortest horizon from which IPOPT reaches Omega_alpha."""
+    short = RecedingHorizonMpc(RecedingHorizonSettings(ingredients, horizon=2.1))
+    assert short.feasible_plan(short.plan(REPORT_START))
+    shorter = RecedingHorizonMpc(RecedingHorizonSettings(ingredients, horizon=2.0))
+    result = shorter.plan(REPORT_START)
+    assert result.status is SolveStatus.INFEASIBLE and not shorter.feasible_plan(result)
+
+
+def test_region_of_attraction_does_not_depend_on_workers(ingredients, tmp_path):
+    settings = RecedingHorizonSettings(ingredients, horizon=3.0)
+    q1 = [REPORT_START[0], REPORT_TARGET[0], 5.0]
+    q2 = [REPORT_START[1], 0.0, 4.0]
+    serial = region_of_attraction(settings, q1, q2, workers=1)
+    parallel = region_of_attraction(settings, q1, q2, workers=2)
+    assert serial.feasible.shape == (3, 3) and parallel.workers == 2
+    np.testing.assert_array_equal(serial.feasible, parallel.feasible)
+    np.testing.assert_array_equal(serial.status, parallel.status)
+    np.testing.assert_allclose(serial.values, parallel.values, rtol=1e-12, equal_nan=True)
+    assert serial.feasible[0, 0]  # the report's start
+    assert serial.feasible[1, 1] and serial.values[1, 1] < 1e-6  # the target itself costs nothing
+    from robotmpc.plots import plot_region_of_attraction, save_figure
+
+    path = save_figure(
+        plot_region_of_attraction(serial, x_target=REPORT_TARGET, start=REPORT_START), tmp_path / "roa.png"
+    )
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_settings_validate(ingredients):
+    with pytest.raises(ConfigError, match=r"`horizon` = 0.25 s must be a multiple of `h` = 0.1 s"):
+        RecedingHorizonSettings(ingredients, horizon=0.25)
+    with pytest.raises(ConfigError, match=r"`delta` must be at most the horizon"):
+        RecedingHorizonSettings(ingredients, horizon=1.0, delta=2.0)
+    shifted = dataclasses.replace(
+        ingredients,
+        linearization=dataclasses.replace(ingredients.linearization, u_target=np.array([50.0, 0.0])),
+    )
+    with pytest.raises(ConfigError, match=r"regulates only at a target with u_s = 0"):
+        RecedingHorizonSettings(shifted)
+
+
+def test_cli_receding_mode_json(capsys, tmp_path):
+    plot = tmp_path / "rh.png"
+    code = main(
+        ["mpc", "--mode", "receding", "--horizon", "3", "--duration", "1", "--json", "--plot", str(plot)]
+    )
+    record = json.loads(capsys.readouterr().out)
+    assert code == 0
+    assert record["horizon"] == 3.0 and record["steps"] == 5 and record["failures"] == 0
+    assert np.all(np.diff(record["values"]) < 0)
+    assert {"K", "P", "alpha", "kappa"} <= set(record["terminal"])
+    assert plot.exists()
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--noise-std", "0.1"], "runs the nominal loop"),
+        (["--open-loop"], "--open-loop applies to --mode shrinking only"),
+        (["--horizon", "0.25"], "must be a multiple of `h`"),
+        (["--mode", "sideways"], "argument --mode: invalid choice"),
+    ],
+)
+def test_cli_receding_bad_input_exits_2(capsys, argv, message):
+    args = ["mpc", "--mode", "receding", *argv] if argv[0] != "--mode" else ["mpc", *argv]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
