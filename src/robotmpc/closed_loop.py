@@ -17,13 +17,23 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from robotmpc.errors import ConfigError
 from robotmpc.estimators import Estimator, EstimatorState, MeasuredState, Sensor
+from robotmpc.fast_mpc import (
+    BACKEND_TYPES,
+    ControllerBackend,
+    HorizonSolver,
+    PerHorizonIpopt,
+    PinnedEngine,
+    TailSolver,
+    default_backend,
+    pinned_engine,
+)
 from robotmpc.integrators import RK4, Integrator
 from robotmpc.model import N_INPUTS, N_STATES, ArmParameters
 from robotmpc.plant import Plant, RngLike, as_generator
@@ -45,6 +55,7 @@ from robotmpc.transcription import MultipleShooting
 __all__ = [
     "ClosedLoopResult",
     "ClosedLoopScenario",
+    "Controller",
     "EstimatorKind",
     "MpcStep",
     "ShrinkingHorizonMpc",
@@ -90,6 +101,9 @@ class ShrinkingHorizonSettings:
     schedule: fixed or shrinking terminal weight (soft terminal only).
     fallback_weight: with an exact terminal, the soft weight of a second solve when the
         exact one fails (None: no fallback; the step then counts as failed).
+    ipopt: IPOPT's options for the per-horizon backend and for cold starts.
+    backend: how the tail problems are solved (``robotmpc.fast_mpc``); None picks
+        ``default_backend(settings)``: the compiled SQP on one pinned NLP where it applies.
     """
 
     params: ArmParameters = field(default_factory=ArmParameters.benchmark)
@@ -105,6 +119,7 @@ class ShrinkingHorizonSettings:
     guide: GuidingConstraints | None = None
     integrator: Integrator = field(default_factory=RK4)
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
+    backend: ControllerBackend | None = None
 
     def __post_init__(self) -> None:
         for name in ("tf", "h", "delta"):
@@ -133,9 +148,17 @@ class ShrinkingHorizonSettings:
             math.isfinite(self.fallback_weight) and self.fallback_weight >= 0
         ):
             raise ConfigError(f"`fallback_weight` must be a finite number >= 0, got {self.fallback_weight}")
+        if self.backend is not None and not isinstance(self.backend, BACKEND_TYPES):
+            raise ConfigError(
+                "`backend` must be one of " + ", ".join(t.__name__ for t in BACKEND_TYPES) + " or None"
+            )
         object.__setattr__(self, "x_target", _vector(self.x_target, N_STATES, "x_target"))
         # Validate the rest through the problem record once.
         self.problem(self.intervals_total, t0=0.0)
+
+    def resolved_backend(self) -> ControllerBackend:
+        """``backend``, or the default one for these settings."""
+        return self.backend if self.backend is not None else default_backend(self)
 
     @property
     def intervals_total(self) -> int:
@@ -205,15 +228,43 @@ class MpcStep:
         return not self.status.success
 
 
+class Controller(Protocol):
+    """What ``simulate_closed_loop`` needs of a controller."""
+
+    settings: ShrinkingHorizonSettings
+
+    def plan(
+        self, step: int, x_hat: NDArray[np.float64], previous: OcpResult | None
+    ) -> tuple[OcpResult, bool, float | None]: ...
+
+
 class ShrinkingHorizonMpc:
-    """The controller: one OCP solver per horizon length, built on first use and kept."""
+    """The controller: a solver per horizon length, built on first use and kept.
+
+    With a pinned backend (the default) all horizon lengths share one pinned NLP and its
+    solver (``robotmpc.fast_mpc``); ``solver(intervals)`` then returns a light view of it.
+    ``build_time_s`` is the time spent building solvers, compile time included.
+    """
 
     def __init__(self, settings: ShrinkingHorizonSettings) -> None:
         self.settings = settings
-        self._solvers: dict[tuple[int, bool], OcpSolver] = {}
+        self.backend: ControllerBackend = settings.resolved_backend()
+        self._solvers: dict[tuple[int, bool], HorizonSolver] = {}
+        self._engines: dict[bool, PinnedEngine] = {}
         self.build_time_s = 0.0
 
-    def solver(self, intervals: int, *, fallback: bool = False) -> OcpSolver:
+    def _engine(self, fallback: bool) -> PinnedEngine:
+        engine = self._engines.get(fallback)
+        if engine is None:
+            s = self.settings
+            backend = self.backend
+            assert not isinstance(backend, PerHorizonIpopt)
+            terminal = SoftTerminal(s.fallback_weight or 0.0) if fallback else None
+            engine = self._engines[fallback] = pinned_engine(s, backend, terminal)
+            self.build_time_s += engine.build_time_s
+        return engine
+
+    def solver(self, intervals: int, *, fallback: bool = False) -> HorizonSolver:
         """The solver of the tail problem with ``intervals`` intervals (soft if ``fallback``)."""
         key = (intervals, fallback)
         if key not in self._solvers:
@@ -221,8 +272,12 @@ class ShrinkingHorizonMpc:
             t0 = s.tf - intervals * s.h
             terminal = SoftTerminal(s.fallback_weight or 0.0) if fallback else None
             problem = s.problem(intervals, t0=max(0.0, t0), terminal=terminal)
-            solver = OcpSolver(problem, MultipleShooting(s.integrator), s.ipopt)
-            self.build_time_s += solver.build_time_s
+            solver: HorizonSolver
+            if isinstance(self.backend, PerHorizonIpopt):
+                solver = OcpSolver(problem, MultipleShooting(s.integrator), s.ipopt)
+                self.build_time_s += solver.build_time_s
+            else:
+                solver = TailSolver(self._engine(fallback), problem)
             self._solvers[key] = solver
         return self._solvers[key]
 
@@ -237,6 +292,13 @@ class ShrinkingHorizonMpc:
             if not (can_fall_back and intervals * N_INPUTS < N_STATES):
                 self.solver(intervals)
 
+    def _guess(
+        self, previous: OcpResult | None, x_hat: NDArray[np.float64], intervals: int
+    ) -> InitialGuess | OcpResult | None:
+        if previous is not None and not isinstance(self.backend, PerHorizonIpopt):
+            return previous  # the pinned NLP keeps absolute stage indices: no shift needed
+        return _shifted_guess(previous, self.settings.intervals_per_step, x_hat, intervals)
+
     def plan(
         self, step: int, x_hat: NDArray[np.float64], previous: OcpResult | None
     ) -> tuple[OcpResult, bool, float | None]:
@@ -244,7 +306,7 @@ class ShrinkingHorizonMpc:
         s = self.settings
         intervals = s.intervals_total - step * s.intervals_per_step
         tk = step * s.delta
-        guess = _shifted_guess(previous, s.intervals_per_step, x_hat, intervals)
+        guess = self._guess(previous, x_hat, intervals)
         weight = s.terminal_weight_at(tk)
         can_fall_back = isinstance(s.terminal, ExactTerminal) and s.fallback_weight is not None
         # With fewer inputs than terminal conditions the exact terminal state is out of reach.
@@ -387,7 +449,7 @@ class ClosedLoopResult:
 
 
 def simulate_closed_loop(
-    controller: ShrinkingHorizonMpc,
+    controller: Controller,
     plant: Plant,
     x0: ArrayLike = REPORT_START,
     *,
@@ -400,7 +462,9 @@ def simulate_closed_loop(
 
     Parameters
     ----------
-    controller: the NMPC controller (its solvers are reused across calls).
+    controller: the NMPC controller (its solvers are reused across calls): a
+        ``ShrinkingHorizonMpc``, ``robotmpc.rti.RealTimeIterationMpc`` or anything with
+        ``settings`` and ``plan(step, x_hat, previous)``.
     plant: the true arm.
     x0: the true initial state, rad and rad/s.
     estimator: turns measurements into estimates (default: the measurement itself).
@@ -594,7 +658,7 @@ class ClosedLoopScenario:
 
 def run_scenario(
     scenario: ClosedLoopScenario,
-    controller: ShrinkingHorizonMpc | None = None,
+    controller: Controller | None = None,
     *,
     on_step: Callable[[MpcStep], None] | None = None,
 ) -> ClosedLoopResult:

@@ -43,6 +43,7 @@ from robotmpc.model import N_INPUTS, N_STATES, ArmParameters, arm_model
 
 __all__ = [
     "METHOD_NAMES",
+    "CompiledRK4",
     "InputHold",
     "Plant",
     "PlantTrajectory",
@@ -223,6 +224,41 @@ class PlantTrajectory:
 # -- the plant ------------------------------------------------------------------------------------
 
 
+_RK4_BLOCK = 10  # substeps per compiled call
+
+
+@dataclass(frozen=True)
+class CompiledRK4:
+    """Fixed-step classical Runge-Kutta in compiled C, a fast alternative to solve_ivp.
+
+    Every hold interval is cut into substeps of at most ``max_step`` s (a multiple of 10
+    per output sample); ten substeps are one call of a code-generated CasADi function
+    (cached on disk, ``robotmpc.codegen``). With the default 1 ms the states agree with
+    RK45 at rtol = atol = 1e-10 to about 1e-9 on the report's motions (tested to 1e-8).
+    Zero-order hold only.
+    """
+
+    max_step: float = 1e-3
+    compile: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "max_step", _positive_float(self.max_step, "max_step"))
+
+
+def _rk4_block(f: ca.Function) -> ca.Function:
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", N_INPUTS)
+    dt = ca.SX.sym("dt")
+    xk = x
+    for _ in range(_RK4_BLOCK):
+        k1 = f(xk, u)
+        k2 = f(xk + dt / 2 * k1, u)
+        k3 = f(xk + dt / 2 * k2, u)
+        k4 = f(xk + dt * k3, u)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("robotmpc_plant_rk4_block", [x, u, dt], [xk], ["x", "u", "dt"], ["x_next"])
+
+
 class _Evaluator:
     """f(x, u) and df/dx(x, u) through CasADi FunctionBuffers bound to fixed numpy arrays.
 
@@ -257,11 +293,15 @@ class _Evaluator:
         return self._dfdx.reshape(N_STATES, N_STATES).T.copy()  # CasADi is column-major
 
 
-def _method_name(method: str | type[OdeSolver]) -> str:
+def _method_name(method: str | type[OdeSolver] | CompiledRK4) -> str:
+    if isinstance(method, CompiledRK4):
+        return "compiled RK4"
     return method if isinstance(method, str) else method.__name__
 
 
-def _takes_jacobian(method: str | type[OdeSolver]) -> bool:
+def _takes_jacobian(method: str | type[OdeSolver] | CompiledRK4) -> bool:
+    if isinstance(method, CompiledRK4):
+        return False
     if isinstance(method, str):
         return method in ("Radau", "BDF", "LSODA")
     if issubclass(method, _IMPLICIT_SOLVERS):
@@ -280,8 +320,9 @@ class Plant:
     rtol, atol:
         solve_ivp's relative and absolute tolerances (absolute in rad and rad/s).
     method:
-        A solve_ivp method name (one of ``METHOD_NAMES``) or an ``OdeSolver`` subclass.
-        Implicit methods get the CasADi Jacobian.
+        A solve_ivp method name (one of ``METHOD_NAMES``), an ``OdeSolver`` subclass, or
+        ``CompiledRK4()`` (compiled fixed-step integration, much faster; ``rtol`` and
+        ``atol`` do not apply to it). Implicit methods get the CasADi Jacobian.
     disturbance:
         Torque noise on the input, or None for none.
     hold:
@@ -292,11 +333,12 @@ class Plant:
     _: KW_ONLY
     rtol: float = 1e-10
     atol: float = 1e-10
-    method: str | type[OdeSolver] = "RK45"
+    method: str | type[OdeSolver] | CompiledRK4 = "RK45"
     disturbance: TorqueDisturbance | None = None
     hold: InputHold = InputHold.ZERO_ORDER
     _rhs: ca.Function = field(init=False, repr=False, compare=False)
     _jac: ca.Function = field(init=False, repr=False, compare=False)
+    _block: ca.Function | None = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, ArmParameters):
@@ -313,6 +355,9 @@ class Plant:
                     f"`method` must be one of {', '.join(METHOD_NAMES)} or an OdeSolver subclass, "
                     f"got `{self.method}`{hint}"
                 )
+        elif isinstance(self.method, CompiledRK4):
+            if self.hold is not InputHold.ZERO_ORDER:
+                raise ConfigError("`CompiledRK4` supports the zero-order hold only")
         elif not (isinstance(self.method, type) and issubclass(self.method, OdeSolver)):
             raise ConfigError(
                 f"`method` must be a solve_ivp method name or an OdeSolver subclass, got {self.method!r}"
@@ -331,6 +376,11 @@ class Plant:
         jac = ca.Function("plant_jac", [x, u], [ca.densify(ca.jacobian(xdot, x))], ["x", "u"], ["dfdx"])
         object.__setattr__(self, "_rhs", rhs)
         object.__setattr__(self, "_jac", jac)
+        if isinstance(self.method, CompiledRK4):
+            from robotmpc.codegen import compile_function
+
+            block = compile_function(_rk4_block(f), enabled=self.method.compile).function
+            object.__setattr__(self, "_block", block)
 
     # -- numeric model ------------------------------------------------------------------------
 
@@ -389,6 +439,20 @@ class Plant:
         if self.disturbance is not None:
             u_applied = u_applied + self.disturbance.sample(n, generator)
         t_dense = start + step * (np.arange(n * spi + 1) / spi)
+        if isinstance(self.method, CompiledRK4):
+            x_dense, nfev = self._integrate_compiled(self.method, x_start, u_applied, step, spi)
+            return PlantTrajectory(
+                t=t_dense[::spi].copy(),
+                x=x_dense[::spi].copy(),
+                t_dense=t_dense,
+                x_dense=x_dense,
+                u_applied=u_applied,
+                hold=self.hold,
+                nfev=nfev,
+                njev=0,
+                success=bool(np.all(np.isfinite(x_dense))),
+                message=f"integrated {n} interval(s) with compiled RK4 ({nfev} evaluations)",
+            )
         evaluator = _Evaluator(self._rhs, self._jac)
         if self.hold is InputHold.ZERO_ORDER:
             outcome = self._integrate_zero_order(evaluator, x_start, u_applied, t_dense, spi)
@@ -415,6 +479,36 @@ class Plant:
             success=success,
             message=message,
         )
+
+    def _integrate_compiled(
+        self, method: CompiledRK4, x0: NDArray[np.float64], u: NDArray[np.float64], h: float, spi: int
+    ) -> tuple[NDArray[np.float64], int]:
+        assert self._block is not None
+        sample = h / spi
+        blocks = max(1, math.ceil(sample / (_RK4_BLOCK * method.max_step) - 1e-12))
+        dt = np.array([sample / (blocks * _RK4_BLOCK)])
+        x_in = np.array(x0, dtype=float)
+        u_in = np.zeros(N_INPUTS)
+        x_out = np.zeros(N_STATES)
+        buffer: Any
+        buffer, evaluate = self._block.buffer()
+        buffer.set_arg(0, x_in.data)
+        buffer.set_arg(1, u_in.data)
+        buffer.set_arg(2, dt.data)
+        buffer.set_res(0, x_out.data)
+        n = u.shape[0]
+        x_dense = np.empty((n * spi + 1, N_STATES))
+        x_dense[0] = x0
+        row = 1
+        for k in range(n):
+            u_in[:] = u[k]
+            for _ in range(spi):
+                for _ in range(blocks):
+                    evaluate()
+                    x_in[:] = x_out
+                x_dense[row] = x_in
+                row += 1
+        return x_dense, 4 * _RK4_BLOCK * blocks * spi * n
 
     def _solve(
         self,

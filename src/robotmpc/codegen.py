@@ -1,0 +1,117 @@
+"""C code generation of CasADi functions, compiled once and cached on disk.
+
+``compile_function(f)`` generates C for ``f``, compiles it with the system C compiler into a
+shared library under a cache directory outside the repository, and loads it back with
+``casadi.external``. The library's name carries a hash of the generated source, the compiler
+flags and the CasADi version, so an unchanged function is compiled once per machine and
+every later process (a study's workers, the next benchmark) loads it in milliseconds.
+
+The cache directory is ``$ROBOTMPC_CACHE_DIR`` or ``$XDG_CACHE_HOME/robotmpc/codegen``
+(``~/.cache/robotmpc/codegen``). Without a C compiler, or when compiling fails, the
+function is returned as it is (CasADi's virtual machine evaluates it) and a warning is logged:
+slower, never wrong.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+__all__ = ["CompiledFunction", "cache_directory", "compile_function", "compiler_available"]
+
+logger = logging.getLogger(__name__)
+
+_FLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def cache_directory() -> Path:
+    """Where compiled libraries live (created on first use)."""
+    env = os.environ.get("ROBOTMPC_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "robotmpc" / "codegen"
+
+
+def compiler_available() -> bool:
+    """True when a C compiler (``$CC``, ``gcc`` or ``cc``) is on the path."""
+    return _compiler() is not None
+
+
+def _compiler() -> str | None:
+    for name in (os.environ.get("CC"), "gcc", "cc"):
+        if name and shutil.which(name):
+            return name
+    return None
+
+
+@dataclass(frozen=True)
+class CompiledFunction:
+    """A function and how it was obtained.
+
+    Attributes
+    ----------
+    function: the compiled function (or the original one when compilation was not possible).
+    compiled: True when ``function`` runs compiled C.
+    compile_time_s: seconds spent generating and compiling now (0 when loaded from the cache).
+    path: the shared library, or None.
+    """
+
+    function: ca.Function
+    compiled: bool
+    compile_time_s: float
+    path: Path | None
+
+
+def compile_function(function: ca.Function, *, enabled: bool = True) -> CompiledFunction:
+    """``function`` compiled to C and loaded back (cached on disk by a hash of its source).
+
+    ``enabled=False`` returns the function uncompiled (for comparisons and tests).
+    """
+    if not enabled:
+        return CompiledFunction(function, False, 0.0, None)
+    compiler = _compiler()
+    if compiler is None:
+        logger.warning("no C compiler found: %s runs in CasADi's virtual machine", function.name())
+        return CompiledFunction(function, False, 0.0, None)
+    started = time.perf_counter()
+    name = function.name()
+    generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
+    generator.add(function)
+    source = generator.dump()
+    key = hashlib.sha256(
+        "\n".join([source, " ".join(_FLAGS), compiler, ca.CasadiMeta.version()]).encode("utf-8")
+    ).hexdigest()[:20]
+    directory = cache_directory()
+    library = directory / f"{name}_{key}.so"
+    compile_time = 0.0
+    if not library.exists():
+        try:
+            directory.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=directory) as scratch:
+                c_file = Path(scratch) / f"{name}.c"
+                c_file.write_text(source, encoding="utf-8")
+                built = Path(scratch) / library.name
+                subprocess.run(
+                    [compiler, *_FLAGS, str(c_file), "-o", str(built), "-lm"],
+                    check=True,
+                    capture_output=True,
+                    text=True,
+                )
+                os.replace(built, library)  # atomic: concurrent workers never see half a file
+        except (OSError, subprocess.CalledProcessError) as exc:
+            detail = getattr(exc, "stderr", "") or str(exc)
+            logger.warning("compiling %s failed, using CasADi's virtual machine: %s", name, detail[:200])
+            return CompiledFunction(function, False, 0.0, None)
+        compile_time = time.perf_counter() - started
+        logger.info("compiled %s in %.2f s into %s", name, compile_time, library)
+    return CompiledFunction(ca.external(name, str(library)), True, compile_time, library)

@@ -1,0 +1,54 @@
+"""A very small smoke run of the benchmark harness: its JSON contract, not its speed."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from robotmpc.bench import BenchConfig, run_bench
+from robotmpc.cli import main
+from robotmpc.errors import ConfigError
+
+MODE_KEYS = {
+    "name",
+    "step_median_s",
+    "step_p95_s",
+    "step_max_s",
+    "first_step_s",
+    "loop_wall_s",
+    "terminal_error",
+    "ratio_vs_baseline",
+}
+
+
+def test_bench_report_has_every_mode_and_key():
+    config = BenchConfig(repetitions=1, mc_runs=2, workers=1, tf=0.5, modes=("baseline", "sqp", "rti"))
+    report = run_bench(config)
+    record = json.loads(json.dumps(report.to_dict()))
+    assert [mode["name"] for mode in record["modes"]] == ["baseline", "sqp", "rti"]
+    for mode in record["modes"]:
+        assert set(mode) >= MODE_KEYS
+        assert mode["step_median_s"] > 0 and mode["terminal_error"] >= 0
+    assert record["modes"][0]["ratio_vs_baseline"] == pytest.approx(1.0)
+    assert record["monte_carlo"]["runs"] == 2 and record["monte_carlo"]["runs_per_minute"] > 0
+    rti = record["modes"][2]
+    assert "u_deviation_vs_converged" in rti and "preparation_median_s" in rti
+    assert "median" in report.table()
+
+
+def test_bench_cli_json(capsys):
+    argv = ["bench", "--json", "--repetitions", "1", "--mc-runs", "0", "--modes", "baseline,rti"]
+    # The full horizon (N = 30) in CLI form, without Monte Carlo.
+    assert main(argv) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert [mode["name"] for mode in record["modes"]] == ["baseline", "rti"]
+    assert set(record["modes"][1]) >= MODE_KEYS
+
+
+def test_bench_config_validation(capsys):
+    with pytest.raises(ConfigError, match="unknown bench mode `fast`"):
+        BenchConfig(modes=("baseline", "fast"))
+    with pytest.raises(ConfigError, match="must include `baseline`"):
+        BenchConfig(modes=("sqp",))
+    assert main(["bench", "--repetitions", "0"]) == 2
