@@ -32,14 +32,21 @@ def _row(rows, experiment, quantity):
 
 def test_open_loop_table_meets_the_report(open_loop):
     rows = open_loop.rows
-    exact = _row(rows, "exact terminal, N=30", "cost")
+    exact = _row(rows, "exact terminal, N=30, linear guess", "cost")
     assert exact.robotmpc <= exact.report
-    assert _row(rows, "exact terminal, N=30", "max |terminal error|").robotmpc < 1e-6
-    lower = [row for row in rows if row.experiment.startswith("lower local optimum")]
-    higher = [row for row in rows if row.experiment.startswith("higher local optimum")]
-    assert len(lower) == len(higher) == 2
-    for low, high in zip(lower, higher, strict=True):
-        assert low.robotmpc < 0.95 * high.robotmpc  # two optima, told apart
+    assert _row(rows, "exact terminal, N=30, linear guess", "max |terminal error|").robotmpc < 1e-6
+    best = _row(rows, "exact terminal, N=30, best of 16 starts", "cost")
+    assert best.robotmpc <= exact.robotmpc
+    assert _row(rows, "exact terminal, N=30, best of 16 starts", "max |terminal error|").robotmpc < 1e-6
+    # Both optima found and told apart: as the report says, joint2-later is the lower one.
+    for suffix in ("", " windowed"):
+        later = _row(rows, f"guide joint2-later{suffix}, best of 16 starts", "cost")
+        earlier = _row(rows, f"guide joint2-earlier{suffix}, best of 16 starts", "cost")
+        assert later.robotmpc < earlier.robotmpc - 1e4
+        assert later.robotmpc <= later.report and earlier.robotmpc <= earlier.report
+        assert "dq1 >= dq2 early" in later.note and "dq1 <= dq2 early" in earlier.note
+    assert open_loop.solutions["guide joint2-later"].joint_order() == "joint2-later"
+    assert open_loop.solutions["guide joint2-earlier"].joint_order() == "joint2-earlier"
     stage = [_row(rows, f"soft terminal, w={w:.0e}", "stage cost").robotmpc for w in (1e6, 1e7, 1e8)]
     assert stage[0] < stage[1] < stage[2]
     minimum = _row(rows, "minimum time, R=diag(0, 0), N=30", "tf")
@@ -49,7 +56,7 @@ def test_open_loop_table_meets_the_report(open_loop):
     )
     assert open_loop.min_time_limit_s is not None and open_loop.min_time_limit_s < minimum.robotmpc
     text = format_table(rows)
-    assert "exact terminal, N=30" in text and "6.5404e+06" in text
+    assert "exact terminal, N=30, linear guess" in text and "6.5404e+06" in text
 
 
 def test_richardson_extrapolation_recovers_a_known_limit():

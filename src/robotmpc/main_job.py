@@ -181,7 +181,9 @@ def run_main_job(
         )
         write_json_atomic(data / "open_loop_rows.json", {"rows": [row.to_dict() for row in open_loop.rows]})
         write_open_loop_figures(open_loop, figures)
-        best = open_loop.solutions.get("exact terminal")
+        best = open_loop.solutions.get("exact terminal, best of starts") or open_loop.solutions.get(
+            "exact terminal"
+        )
         if best is not None:
             trajectories["open_loop_optimum"] = _trajectory_record(
                 best.t, best.x, best.u, "open-loop optimum, tf = 3 s"

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from robotmpc.cli.common import (
     EXIT_FAILED,
@@ -17,6 +19,7 @@ from robotmpc.cli.common import (
     arm_parameters,
     diagonal,
     nonnegative_float,
+    nonnegative_int,
     positive_float,
     positive_int,
     solver_output_to_stderr,
@@ -36,8 +39,47 @@ from robotmpc.results import OcpResult
 from robotmpc.solver import IpoptOptions, OcpSolver
 from robotmpc.transcription import MultipleShooting
 
+if TYPE_CHECKING:
+    from robotmpc.studies.execution import Executor
+    from robotmpc.studies.multistart import MultistartResult
+
 ORDER = 10
 logger = logging.getLogger("robotmpc")
+
+
+def add_executor_options(parser: argparse.ArgumentParser) -> None:
+    """Where many solves or runs go: a local process pool, or Dask (shared by ``ocp`` and ``study``)."""
+    parser.add_argument(
+        "--workers",
+        type=positive_int,
+        metavar="N",
+        help="worker processes (default: all cores; 1 runs in this process; with --dask-local default 2)",
+    )
+    dask = parser.add_mutually_exclusive_group()
+    dask.add_argument(
+        "--dask-local", action="store_true", help="start a Dask LocalCluster on 127.0.0.1 and run on it"
+    )
+    dask.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on this Dask scheduler")
+
+
+@contextlib.contextmanager
+def executor_from(args: argparse.Namespace) -> Iterator[Executor]:
+    """The executor the options name, closed on exit."""
+    from robotmpc.studies.execution import DaskExecutor, LocalExecutor
+
+    executor: Executor
+    if args.scheduler:
+        if not args.scheduler.startswith(("tcp://", "tls://", "inproc://", "ws://", "wss://")):
+            raise UsageError(f"--scheduler must be an address like tcp://HOST:PORT, got {args.scheduler!r}")
+        executor = DaskExecutor(args.scheduler)
+    elif args.dask_local:
+        executor = DaskExecutor.local(args.workers or 2)
+    else:
+        executor = LocalExecutor(args.workers)
+    try:
+        yield executor
+    finally:
+        executor.close()
 
 
 def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10,10") -> None:
@@ -165,7 +207,66 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         bounds=bounds_from(args),
         guide=guide_from(args),
     )
-    return _solve_and_report(problem, args, f"fixed end time tf = {args.tf:g} s, N = {args.N}")
+    title = f"fixed end time tf = {args.tf:g} s, N = {args.N}"
+    if args.multistart is not None:
+        return _multistart_and_report(problem, args, title)
+    if args.workers is not None or args.dask_local or args.scheduler:
+        raise UsageError("robotmpc ocp: --workers, --dask-local and --scheduler go with --multistart K")
+    return _solve_and_report(problem, args, title)
+
+
+def _print_optima(search: MultistartResult) -> None:
+    converged = len(search.outcomes) - search.failures
+    print(
+        f"multi-start     {len(search.outcomes)} starts, {converged} converged, "
+        f"{len(search.optima)} distinct optima (same joint order, cost within rtol {search.rtol:g})"
+    )
+    print(f"  {'#':>2}  {'cost':<14}{'joint order':<16}{'found':>6}  {'peak |dq1|, |dq2|':<19}found from")
+    for rank, optimum in enumerate(search.optima, start=1):
+        peak1, peak2 = optimum.peak_times
+        kinds = ", ".join(f"{kind} {count}" for kind, count in optimum.kinds)
+        print(
+            f"  {rank:>2}  {optimum.cost:<14.6e}{optimum.joint_order:<16}{optimum.count:>6}  "
+            f"{f'{peak1:.2f} s, {peak2:.2f} s':<19}{kinds}"
+        )
+    failed = search.to_dict()["failed_statuses"]
+    if failed:
+        print("  not converged: " + ", ".join(f"{status} {count}" for status, count in failed.items()))
+    print("best optimum:")
+
+
+def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, title: str) -> int:
+    from robotmpc.studies.multistart import multistart
+
+    options = IpoptOptions(max_iter=1000)
+    with executor_from(args) as executor:
+        search = multistart(
+            problem,
+            args.multistart,
+            seed=args.seed,
+            executor=executor,
+            transcription=MultipleShooting(integrator_from(args)),
+            options=options,
+        )
+    best = search.best
+    if args.json:
+        record: dict[str, Any] = best.to_dict() if best is not None else {"status": "failed"}
+        record["multistart"] = search.to_dict()
+        print(json.dumps(record))
+    else:
+        _print_optima(search)
+        if best is not None:
+            _print_result(best, False)
+    if best is None:
+        print(f"robotmpc: none of the {args.multistart} starts converged", file=sys.stderr)
+        return EXIT_FAILED
+    if args.plot is not None:
+        from robotmpc.plots import plot_trajectories, save_figure
+
+        results = [optimum.result for optimum in search.optima]
+        figure = plot_trajectories(results, bounds=problem.bounds, title=title, x_target=problem.x_target)
+        logger.info("wrote %s", save_figure(figure, args.plot))
+    return EXIT_OK
 
 
 def _cmd_mintime(args: argparse.Namespace) -> int:
@@ -186,6 +287,14 @@ def _cmd_mintime(args: argparse.Namespace) -> int:
 def register(commands: Any) -> None:
     ocp = commands.add_parser("ocp", help="solve the fixed-end-time problem (report section 2a/b)")
     _add_problem_options(ocp, fixed_time=True)
+    ocp.add_argument(
+        "--multistart",
+        type=positive_int,
+        metavar="K",
+        help="solve from K diverse initial guesses, list the distinct local optima, return the best",
+    )
+    ocp.add_argument("--seed", type=nonnegative_int, default=0, help="seed of the --multistart guesses")
+    add_executor_options(ocp)
     ocp.set_defaults(handler=_cmd_ocp)
 
     mintime = commands.add_parser("mintime", help="solve the minimum-time problem (report section 2c-e)")

@@ -54,12 +54,13 @@ ANIMATIONS = (
 
 EXPLANATIONS = {
     "open_loop": [
-        "The report's costs are local optima from one initial guess. From a linear interpolation "
-        "of the states IPOPT reaches a lower optimum, 6.146e6, in fewer iterations; RK4, Legendre "
-        "and Radau collocation agree on it, and the unguided solve lands on the same point.",
-        "With the guiding constraints exactly as the report writes them, joint2-later gives the "
-        "higher optimum (within 0.3 % of the report's 6.8751e6) and joint2-earlier the lower one: "
-        "the report attributes its lower optimum to joint2-later. Optima are compared by rank of cost.",
+        "The report's costs are local optima from one initial guess. A multi-start search finds two "
+        "local optima of the exact-terminal problem: 6.1185e6 (joint 1 leads, joint 2 peaks later) "
+        "and 6.1460e6 (joint 2 peaks earlier; the linear-interpolation guess lands here). As the "
+        "report says, the joint2-later optimum is the lower one; both are below its 6.5404e6 and 6.8751e6.",
+        "From the linear guess alone, the joint2-later guided problem stops at a third local optimum, "
+        "6.8925e6, within 0.3 % of the report's 6.8751e6: guiding constraints pick a family of "
+        "solutions, not one point, and a search over guesses is still needed inside it.",
         "The minimum time is 2.268 s against the report's 2.303 s: again a better local optimum "
         "(random restarts find nothing lower). The R = diag(0, 1e-6) time is 1.05 % above our own "
         "R = 0 time but below the report's R = 0 time, so the two percentages do not compare; "
@@ -187,7 +188,14 @@ def _find(rows: Sequence[dict[str, Any]], experiment: str, quantity: str) -> flo
 
 def _cards(open_rows: Sequence[dict[str, Any]], closed_rows: Sequence[dict[str, Any]]) -> str:
     cards = []
-    cost = _find(open_rows, "exact terminal, N=30", "cost")
+    cost = next(
+        (
+            row["robotmpc"]
+            for row in open_rows
+            if row["experiment"].startswith("exact terminal, N=30, best of")
+        ),
+        None,
+    )
     if cost is not None:
         cards.append(("energy-optimal cost, tf = 3 s", f"{cost:.4e}", "report 6.5404e6"))
     tf = _find(open_rows, "minimum time, R=diag(0, 0), N=30", "tf")

@@ -26,6 +26,7 @@ from robotmpc.problems import (
 from robotmpc.reproduction.table import ComparisonRow
 from robotmpc.results import OcpResult
 from robotmpc.solver import OcpSolver
+from robotmpc.studies.multistart import multistart
 from robotmpc.transcription import MultipleShooting
 
 __all__ = ["OpenLoopReproduction", "extrapolate_limit", "reproduce_open_loop"]
@@ -90,9 +91,14 @@ def reproduce_open_loop(
     *,
     n_sweep: Sequence[int] = DEFAULT_N_SWEEP,
     min_time_n: Sequence[int] = DEFAULT_MIN_TIME_N,
+    starts: int = 16,
     progress: Callable[[str], None] | None = None,
 ) -> OpenLoopReproduction:
-    """Solve the report's section-2 experiments and compare with its numbers."""
+    """Solve the report's section-2 experiments and compare with its numbers.
+
+    ``starts`` initial guesses are tried for the exact-terminal problem and each guided one
+    (a multi-start search: the report's numbers came from one guess).
+    """
     params = params or ArmParameters.benchmark()
     say = progress or (lambda message: logger.info("%s", message))
     rows: list[ComparisonRow] = []
@@ -108,49 +114,90 @@ def reproduce_open_loop(
         solutions[name] = result
         return result
 
-    # -- exact terminal state, N = 30, and the two guided optima (figure 2) ---------------
+    # -- exact terminal state, N = 30: the default guess, then a multi-start search ----------
     base = FixedTimeProblem(params=params)
     exact = solve("exact terminal", base)
     error = float(np.max(np.abs(exact.terminal_error)))
     rows += [
         ComparisonRow(
-            "exact terminal, N=30",
+            "exact terminal, N=30, linear guess",
             "cost",
             exact.cost,
             REPORT_EXACT_COST,
             "N^2 m^2 s",
             f"{exact.status.value}; optimum type {exact.joint_order()}",
         ),
-        ComparisonRow("exact terminal, N=30", "iterations", exact.iterations, REPORT_EXACT_ITERATIONS),
-        ComparisonRow("exact terminal, N=30", "max |terminal error|", error, None, "rad, rad/s"),
+        ComparisonRow(
+            "exact terminal, N=30, linear guess", "iterations", exact.iterations, REPORT_EXACT_ITERATIONS
+        ),
+        ComparisonRow(
+            "exact terminal, N=30, linear guess", "max |terminal error|", error, None, "rad, rad/s"
+        ),
     ]
-    # The report's two local optima, by cost: 6.5404e6 (which it attributes to the
-    # joint2-later constraints) and 6.8751e6. Each guided optimum is compared with the
-    # report's optimum of the same rank, whichever guide produced it.
+    say(f"exact terminal: multi-start search from {starts} guesses")
+    search = multistart(base, starts, seed=0)
+    best = search.best
+    if best is not None:
+        solutions["exact terminal, best of starts"] = best
+        optima = ", ".join(f"{o.cost:.5e} ({o.joint_order}, {o.count}x)" for o in search.optima)
+        rows += [
+            ComparisonRow(
+                f"exact terminal, N=30, best of {starts} starts",
+                "cost",
+                best.cost,
+                REPORT_EXACT_COST,
+                "N^2 m^2 s",
+                f"optimum type {best.joint_order()}; local optima found: {optima}",
+            ),
+            ComparisonRow(
+                f"exact terminal, N=30, best of {starts} starts",
+                "max |terminal error|",
+                float(np.max(np.abs(best.terminal_error))),
+                None,
+                "rad, rad/s",
+            ),
+        ]
+    # The guiding constraints pick one optimum each (figure 2). The report attributes its lower
+    # optimum, 6.5404e6, to joint2-later and 6.8751e6 to joint2-earlier. Each guided problem is
+    # searched from the same starts; its best optimum is compared with the report's.
     for windowed in (False, True):
-        guided = []
-        for order in (JointOrder.JOINT2_LATER, JointOrder.JOINT2_EARLIER):
-            label = f"guide {order.value}" + (" windowed" if windowed else "")
-            guided.append(
-                (
-                    label,
-                    solve(label, FixedTimeProblem(params=params, guide=GuidingConstraints(order, windowed))),
-                )
-            )
-        guided.sort(key=lambda item: item[1].cost)
-        for (label, result), (rank, report_cost) in zip(
-            guided, (("lower", REPORT_EXACT_COST), ("higher", REPORT_OTHER_OPTIMUM_COST)), strict=True
+        for order, report_cost in (
+            (JointOrder.JOINT2_LATER, REPORT_EXACT_COST),
+            (JointOrder.JOINT2_EARLIER, REPORT_OTHER_OPTIMUM_COST),
         ):
+            label = f"guide {order.value}" + (" windowed" if windowed else "")
+            say(f"{label}: multi-start search from {starts} guesses")
+            guided = multistart(
+                FixedTimeProblem(params=params, guide=GuidingConstraints(order, windowed)), starts, seed=0
+            )
+            result = guided.best
+            if result is None:
+                continue
+            solutions[label] = result
             rows.append(
                 ComparisonRow(
-                    f"{rank} local optimum ({label})",
+                    f"{label}, best of {starts} starts",
                     "cost",
                     result.cost,
                     report_cost,
                     "N^2 m^2 s",
-                    _optimum_note(result),
+                    _optimum_note(result) + f"; {len(guided.optima)} local optima of the guided problem",
                 )
             )
+    trapped = solve(
+        "guide joint2-later, linear guess", FixedTimeProblem(params=params, guide=GuidingConstraints())
+    )
+    rows.append(
+        ComparisonRow(
+            "guide joint2-later, linear guess only",
+            "cost",
+            trapped.cost,
+            None,
+            "N^2 m^2 s",
+            f"a local optimum of the guided problem; {100 * (trapped.cost / REPORT_OTHER_OPTIMUM_COST - 1):+.2f}% "
+            "from the report's 6.8751e6",
+        )
+    )
 
     # -- soft terminal state (figure 3) ---------------------------------------------------
     for weight, (report_cost, report_iterations) in REPORT_SOFT.items():

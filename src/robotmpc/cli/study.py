@@ -1,0 +1,101 @@
+"""``robotmpc study`` and ``robotmpc study-report``: many closed-loop runs and their statistics."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+from typing import Any
+
+from robotmpc.cli.common import EXIT_OK, positive_int
+from robotmpc.cli.ocp import add_executor_options, executor_from
+
+ORDER = 30
+logger = logging.getLogger("robotmpc")
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+    from tqdm.contrib.logging import logging_redirect_tqdm
+
+    from robotmpc.studies.config import load_study
+    from robotmpc.studies.execution import StudyProgress, run_study
+
+    study = load_study(args.file)
+    total = study.n_runs if args.limit is None else min(args.limit, study.n_runs)
+    bars: list[tqdm[Any]] = []  # made on the first report, once the number of runs to do is known
+
+    def progress(update: StudyProgress) -> None:
+        if not bars:
+            bars.append(
+                tqdm(total=update.total, desc=study.name, unit="run", file=sys.stderr, disable=args.quiet)
+            )
+        bar = bars[0]
+        bar.update(update.done - bar.n)
+        bar.set_postfix(failed=update.failed, refresh=False)
+
+    with executor_from(args) as executor, logging_redirect_tqdm():
+        try:
+            run = run_study(
+                study, args.out, executor=executor, resume=args.resume, limit=args.limit, on_progress=progress
+            )
+        finally:
+            for bar in bars:
+                bar.close()
+    if args.json:
+        print(json.dumps(run.to_dict()))
+    else:
+        print(
+            f"study {study.name}: {run.completed} runs done ({run.failed} not ok), {run.skipped} already "
+            f"stored, {run.skipped + run.completed} of {total} {'(limit) ' if args.limit else ''}in {run.directory}"
+        )
+        print(
+            f"wall time {run.wall_time_s:.1f} s, {run.runs_per_minute:.1f} runs/min on {run.executor}; "
+            f"`robotmpc study-report {run.directory}` for the statistics"
+        )
+    return EXIT_OK
+
+
+def _cmd_study_report(args: argparse.Namespace) -> int:
+    from robotmpc.studies.plots import write_study_figures
+    from robotmpc.studies.statistics import summarize
+    from robotmpc.studies.storage import StudyStore
+
+    store = StudyStore(args.directory)
+    manifest = store.read_manifest()
+    table = store.read_summary()
+    statistics = summarize(table, manifest)
+    if args.json:
+        print(json.dumps(statistics.to_dict()))
+    else:
+        print(statistics.format_table())
+    if not args.no_figures:
+        figures = write_study_figures(table, manifest, args.figures or store.directory / "figures")
+        if figures:
+            print(f"wrote {len(figures)} figures in {figures[0].parent}", file=sys.stderr)
+    return EXIT_OK
+
+
+def register(commands: Any) -> None:
+    study = commands.add_parser(
+        "study", help="run a study (Monte Carlo, sweeps) from a TOML file into a directory"
+    )
+    study.add_argument("file", type=Path, metavar="FILE.toml", help="the study definition")
+    study.add_argument("--out", type=Path, required=True, metavar="DIR", help="the study directory")
+    study.add_argument("--limit", type=positive_int, metavar="K", help="run only the first K runs")
+    study.add_argument("--resume", action="store_true", help="continue DIR: run only the missing runs")
+    add_executor_options(study)
+    study.add_argument("--quiet", action="store_true", help="no progress bar")
+    study.add_argument("--json", action="store_true", help="print the session's summary as one JSON object")
+    study.set_defaults(handler=_cmd_study)
+
+    report = commands.add_parser("study-report", help="statistics, box plots and histograms of a study")
+    report.add_argument("directory", type=Path, metavar="DIR", help="a study directory")
+    report.add_argument("--json", action="store_true", help="print the table as one JSON object")
+    report.add_argument(
+        "--figures", type=Path, metavar="DIR", help="where to write the figures (default DIR/figures)"
+    )
+    report.add_argument("--no-figures", action="store_true", help="only the table")
+    report.set_defaults(handler=_cmd_study_report)
