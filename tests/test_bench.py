@@ -35,6 +35,15 @@ def test_bench_report_has_every_mode_and_key():
     rti = record["modes"][2]
     assert "u_deviation_vs_converged" in rti and "preparation_median_s" in rti
     assert "median" in report.table()
+    # Which plant each mode used, and the preparation apart from the build.
+    assert record["modes"][0]["plant"].startswith("solve_ivp RK45")
+    assert all(mode["plant"].startswith("compiled RK4") for mode in record["modes"][1:])
+    assert record["modes"][0]["prepare_time_s"] == 0 and record["modes"][1]["prepare_time_s"] > 0
+    monte_carlo = record["monte_carlo"]
+    assert monte_carlo["first_step_median_s"] > 0 and monte_carlo["failures"] == 0
+    assert monte_carlo["plant"].startswith("compiled RK4")
+    assert monte_carlo["run_scenario"]["plant"].startswith("solve_ivp RK45")
+    assert monte_carlo["run_scenario"]["runs_per_minute"] > 0
 
 
 def test_bench_cli_json(capsys):

@@ -23,8 +23,9 @@ from robotmpc.fast_mpc import (
 )
 from robotmpc.integrators import Collocation
 from robotmpc.plant import CompiledRK4, InputHold, Plant
+from robotmpc.problems import Bounds
 from robotmpc.rti import RealTimeIterationMpc
-from robotmpc.sqp import QpSolver, SqpOptions
+from robotmpc.sqp import QpSolver, SqpEngine, SqpOptions
 
 BENCHMARK = ArmParameters.benchmark()
 MISMATCHED = ArmParameters.mismatched()
@@ -69,8 +70,9 @@ def test_default_backend_is_the_compiled_sqp_where_it_applies():
         PinnedSqp(),
         PinnedSqp(sqp=SqpOptions(qp_solver=QpSolver.HPIPM)),
         PinnedSqp(sqp=SqpOptions(compile=False)),
+        PinnedSqp(sqp=SqpOptions(active_set=False)),
     ],
-    ids=["ipopt-pinned", "fatrop-pinned", "sqp-qrqp", "sqp-hpipm", "sqp-uncompiled"],
+    ids=["ipopt-pinned", "fatrop-pinned", "sqp-qrqp", "sqp-hpipm", "sqp-uncompiled", "sqp-qp-solver-only"],
 )
 def test_fast_converged_backends_repeat_the_reference_loop(reference, backend):
     settings = dataclasses.replace(SETTINGS, backend=backend)
@@ -156,6 +158,142 @@ def test_rti_and_sqp_reject_what_they_do_not_support():
         SqpOptions(max_iter=0)
 
 
+def _qp_kkt_residuals(engine, w, first, dw, lam, lam_w):
+    """The KKT conditions of the last linearisation's QP at (dw, lambda, lam_w): the largest
+    relative stationarity residual, equality residual, bound violation and sign error."""
+    from robotmpc.rti import _csc
+
+    H_values, grad, A_values, gap = (np.array(a) for a in engine._data.outputs[:4])
+    H = _csc(engine._h_sparsity, H_values)
+    A = _csc(engine._a_sparsity, A_values)
+    x0 = engine._data.inputs[3]
+    lbw, ubw = engine.qp_bounds(first)
+    scale = max(1.0, np.max(np.abs(grad)), np.max(np.abs(lam_w)))
+    stationarity = np.max(np.abs(H @ dw + grad + A.T @ lam + lam_w)) / scale
+    equality = max(np.max(np.abs(A @ dw + gap)), np.max(np.abs(dw[:4] - (x0 - w[:4]))))
+    end = (w + dw)[4:]
+    violation = max(np.max(lbw[4:] - end), np.max(end - ubw[4:]), 0.0)
+    mu = lam_w[4:]
+    inside = (end > lbw[4:] + 1e-8) & (end < ubw[4:] - 1e-8)
+    sign = (
+        max(
+            np.max(np.where(inside, np.abs(mu), 0.0)),
+            np.max(np.where(end <= lbw[4:] + 1e-8, np.maximum(mu, 0.0), 0.0)),
+            np.max(np.where(end >= ubw[4:] - 1e-8, np.maximum(-mu, 0.0), 0.0)),
+        )
+        / scale
+    )
+    return stationarity, equality, violation, sign
+
+
+def test_active_set_steps_solve_their_qps(monkeypatch):
+    """Every QP the active-set method solves on the Riccati factorisation meets the QP's KKT
+    conditions (the QP is strictly convex on the dynamics: that is its solution), checked
+    with the sparse H and A. Tighter velocity bounds make several bounds active at once (the
+    general working-set loop, not only the two-bound call); the loop is the reference's."""
+    settings = dataclasses.replace(SETTINGS, bounds=Bounds(dq_max=(3.5, 3.5)))
+    sizes = []
+    original = SqpEngine.active_set_step
+
+    def checked(self, w, first, guess=None):
+        step = original(self, w, first, guess)
+        if step is not None and step[3]:
+            dw, lam, lam_w = (np.array(a) for a in step[:3])
+            stationarity, equality, violation, sign = _qp_kkt_residuals(self, w, first, dw, lam, lam_w)
+            assert stationarity < 1e-9 and equality < 1e-9 and violation < 2e-9 and sign < 1e-9
+            if not sizes:  # the check is not vacuous: a perturbed step fails it
+                assert _qp_kkt_residuals(self, w, first, dw + 1e-4, lam, lam_w)[0] > 1e-6
+            sizes.append(len(step[3]))
+        return step
+
+    monkeypatch.setattr(SqpEngine, "active_set_step", checked)
+    result = _run(dataclasses.replace(settings, backend=PinnedSqp()))
+    assert sizes and min(sizes) <= 2 < max(sizes)
+    reference = _run(dataclasses.replace(settings, backend=PerHorizonIpopt()))
+    _assert_same_loop(result, reference)
+
+
+def test_sqp_options_validation():
+    with pytest.raises(ConfigError, match=r"SQP `max_active` must be an integer in 1\.\.64"):
+        SqpOptions(max_active=65)
+    with pytest.raises(ConfigError, match="SQP `active_set` must be a bool"):
+        SqpOptions(active_set=1)  # type: ignore[arg-type]
+
+
+# -- preparation: the first step warm-started from a solution computed before the loop ---------
+
+
+@pytest.mark.parametrize(
+    "backend", [None, PinnedIpopt(), PerHorizonIpopt()], ids=["sqp", "ipopt-pinned", "ipopt-per-horizon"]
+)
+def test_a_prepared_controller_repeats_the_reference_loop(reference, backend):
+    controller = ShrinkingHorizonMpc(dataclasses.replace(SETTINGS, backend=backend))
+    controller.prebuild()
+    build_time = controller.build_time_s
+    assert controller.prepare() == controller.preparation_time_s > 0
+    assert controller.build_time_s == build_time  # preparation is reported apart
+    _assert_same_loop(_run(SETTINGS, controller), reference)
+
+
+def test_a_prepared_first_step_solves_from_its_own_noisy_start(benchmark_loop):
+    """The prepared solution is for the nominal start; a run from another start (a noisy
+    estimate) solves its own problem, by SQP from the prepared solution: the same loop as
+    the unprepared original controller's from that start (benchmark loop, N = 30)."""
+    settings, _ = benchmark_loop
+    start = np.asarray(settings.problem(30, t0=0.0).x0) + np.array([0.02, -0.03, 0.05, -0.04])
+    unprepared = simulate_closed_loop(
+        ShrinkingHorizonMpc(dataclasses.replace(settings, backend=PerHorizonIpopt())), Plant(BENCHMARK), start
+    )
+    controller = ShrinkingHorizonMpc(settings)
+    controller.prepare()
+    result = simulate_closed_loop(controller, Plant(BENCHMARK), start)
+    _assert_same_loop(result, unprepared)
+    first = result.plans[0]
+    assert first.stats.get("sqp_converged") and first.iterations >= 2
+    np.testing.assert_allclose(first.x[0], start, atol=1e-12)
+    nominal = _run(settings, controller)  # and from the nominal start itself
+    assert nominal.plans[0].stats.get("sqp_converged")
+
+
+def test_run_scenario_prepares_once_per_start(monkeypatch):
+    from robotmpc.closed_loop import ClosedLoopScenario, EstimatorKind, run_scenario
+
+    scenario = ClosedLoopScenario(
+        settings=SETTINGS, estimator=EstimatorKind.NOISY, noise_std=(0.005,) * 4, seed=3
+    )
+    unprepared = run_scenario(scenario, ShrinkingHorizonMpc(SETTINGS))
+    controller = ShrinkingHorizonMpc(SETTINGS)
+    calls = []
+    original = ShrinkingHorizonMpc.prepare
+    monkeypatch.setattr(
+        ShrinkingHorizonMpc, "prepare", lambda self, x0=None: calls.append(x0) or original(self, x0)
+    )
+    first = run_scenario(scenario, controller, prepare=True)
+    again = run_scenario(scenario, controller, prepare=True)
+    assert len(calls) == 1 and controller.prepared_start == scenario.x0
+    _assert_same_loop(first, unprepared)
+    np.testing.assert_array_equal(again.u, first.u)  # the same seed, the same run
+
+    class Unpreparable:
+        settings = SETTINGS
+
+        def plan(self, step, x_hat, previous):
+            raise AssertionError("not reached")
+
+    with pytest.raises(ConfigError, match="`prepare`: a Unpreparable cannot be prepared"):
+        run_scenario(scenario, Unpreparable(), prepare=True)  # type: ignore[arg-type]
+
+
+def test_rti_prepared_first_step_converges_by_sqp(benchmark_loop):
+    settings, reference = benchmark_loop
+    controller = RealTimeIterationMpc(settings)
+    assert controller.prepare() > 0
+    result = _run(settings, controller)
+    assert result.failures == 0 and result.plans[0].stats.get("sqp_converged")
+    scale = np.max(np.abs(reference.u))
+    np.testing.assert_allclose(result.u, reference.u, rtol=0, atol=1e-2 * scale)
+
+
 # -- the compiled plant -----------------------------------------------------------------------
 
 
@@ -171,6 +309,17 @@ def test_compiled_plant_matches_the_reference_rk45(reference):
     np.testing.assert_allclose(b.x_dense, a.x_dense, rtol=0, atol=1e-8)
     np.testing.assert_allclose(b.t_dense, a.t_dense, atol=1e-12)
     assert "compiled RK4" in b.message
+
+
+def test_compiled_plant_with_several_blocks_per_sample(reference):
+    """Samples that need several blocks of substeps (h / samples and max_step not aligned)."""
+    slow = Plant(BENCHMARK)
+    fast = Plant(BENCHMARK, method=CompiledRK4())
+    u = reference.u[:6]
+    a = slow.simulate(reference.x[0], u, 0.1, samples_per_interval=3)
+    b = fast.simulate(reference.x[0], u, 0.1, samples_per_interval=3)
+    np.testing.assert_allclose(b.x_dense, a.x_dense, rtol=0, atol=1e-8)
+    assert b.nfev == 4 * 10 * 4 * 3 * 6  # 4 blocks of 10 RK4 substeps per sample
 
 
 def test_compiled_plant_in_the_loop_and_its_limits(reference):

@@ -17,12 +17,18 @@ report's soft terminal) with every mode, interleaved repetition by repetition:
 - ``rti`` -- the real-time iteration; its time is the feedback phase only, and its inputs
   are compared with the converged controller's from the same estimates.
 
-The robotmpc modes use the compiled plant (``CompiledRK4``). Per mode: per-step solve time
-median, 95th percentile and max over the warm steps (step 0 excluded) of all repetitions,
-the cold first step (median over repetitions), the closed loop's wall time (plant included),
-the terminal error and ``ratio_vs_baseline`` = baseline median step / the mode's (a speedup,
-> 1 is faster). Monte Carlo throughput: noisy closed loops of the default controller per
-minute on all cores (one process per core, each building its controller once).
+The robotmpc modes but ``ipopt-per-horizon`` use the compiled plant (``CompiledRK4``, which
+agrees with RK45 at 1e-10 to about 1e-9); every mode's record names its plant. The robotmpc
+modes but ``ipopt-per-horizon`` and ``fatrop-pinned`` are *prepared* before the loops: the first step's problem is
+solved once from the nominal start (``ShrinkingHorizonMpc.prepare``, time reported as
+``prepare_time_s``, apart from ``build_time_s``), and each run's first step then solves the
+problem from its own estimate, warm-started from that solution. Per mode: per-step solve time
+median, 95th percentile and max over the warm steps (step 0 excluded) of all repetitions, the
+first step (median over repetitions), the closed loop's wall time (plant included), the
+terminal error and ``ratio_vs_baseline`` = baseline median step / the mode's (a speedup, > 1
+is faster). Monte Carlo throughput: noisy closed loops of the default controller per minute on
+all cores (one process per core, each building and preparing its controller once), with the
+first step's time from the noisy estimates.
 """
 
 from __future__ import annotations
@@ -44,8 +50,11 @@ from scipy.integrate import solve_ivp
 
 from robotmpc.closed_loop import (
     ClosedLoopResult,
+    ClosedLoopScenario,
+    EstimatorKind,
     ShrinkingHorizonMpc,
     ShrinkingHorizonSettings,
+    run_scenario,
     simulate_closed_loop,
 )
 from robotmpc.errors import ConfigError
@@ -119,6 +128,8 @@ class ModeResult:
     terminal_error: float
     ratio_vs_baseline: float
     build_time_s: float
+    plant: str = ""
+    prepare_time_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_dict(self) -> dict[str, Any]:
@@ -133,6 +144,8 @@ class ModeResult:
             "terminal_error": self.terminal_error,
             "ratio_vs_baseline": self.ratio_vs_baseline,
             "build_time_s": self.build_time_s,
+            "prepare_time_s": self.prepare_time_s,
+            "plant": self.plant,
             **self.extra,
         }
 
@@ -158,11 +171,11 @@ class BenchReport:
         """A readable table (times in ms)."""
         header = (
             f"{'mode':<18} {'median':>9} {'p95':>9} {'max':>9} {'first':>9} {'loop':>9} "
-            f"{'term.err':>9} {'speedup':>8} {'build':>8}"
+            f"{'term.err':>9} {'speedup':>8} {'build':>8} {'prepare':>8}  plant"
         )
         lines = [
             "closed loop: N = 30, h = delta = 0.1 s, soft terminal 1e7, mismatched model; "
-            "times per MPC step in ms (warm steps), loop and build in s",
+            "times per MPC step in ms (warm steps; first: step 0), loop, build and prepare in s",
             header,
             "-" * len(header),
         ]
@@ -170,7 +183,7 @@ class BenchReport:
             lines.append(
                 f"{m.name:<18} {m.step_median_s * 1e3:9.3f} {m.step_p95_s * 1e3:9.3f} {m.step_max_s * 1e3:9.3f} "
                 f"{m.first_step_s * 1e3:9.2f} {m.loop_wall_s:9.3f} {m.terminal_error:9.2e} "
-                f"{m.ratio_vs_baseline:8.1f} {m.build_time_s:8.2f}"
+                f"{m.ratio_vs_baseline:8.1f} {m.build_time_s:8.2f} {m.prepare_time_s:8.3f}  {m.plant}"
             )
         rti = next((m for m in self.modes if m.name == "rti"), None)
         if rti is not None and "u_deviation_vs_converged" in rti.extra:
@@ -183,8 +196,16 @@ class BenchReport:
         mc = self.monte_carlo
         if mc.get("runs"):
             lines.append(
-                f"monte carlo: {mc['runs']} noisy closed loops on {mc['workers']} process(es): "
-                f"{mc['runs_per_minute']:.0f} runs/min ({mc['wall_s']:.2f} s; worker setup {mc['setup_s']:.2f} s)"
+                f"monte carlo: {mc['runs']} noisy closed loops (default controller, prepared; "
+                f"{mc['plant']} plant) on {mc['workers']} process(es): "
+                f"{mc['runs_per_minute']:.0f} runs/min ({mc['wall_s']:.2f} s; worker setup {mc['setup_s']:.2f} s); "
+                f"first step from the noisy estimate: median {mc['first_step_median_s'] * 1e3:.2f} ms, "
+                f"max {mc['first_step_max_s'] * 1e3:.2f} ms; failures {mc['failures']}"
+            )
+            sc = mc["run_scenario"]
+            lines.append(
+                f"monte carlo as a study runs it (run_scenario, prepare=True; {sc['plant']} plant): "
+                f"{sc['runs_per_minute']:.0f} runs/min ({sc['wall_s']:.2f} s); failures {sc['failures']}"
             )
         lines.append(f"total bench time {self.total_time_s:.1f} s")
         return "\n".join(lines)
@@ -293,12 +314,18 @@ class OptiBaseline:
 # -- modes -------------------------------------------------------------------------------------------
 
 
+RK45_PLANT = "solve_ivp RK45, rtol = atol = 1e-10"
+COMPILED_PLANT = "compiled RK4, 1 ms substeps"
+
+
 @dataclass
 class _Mode:
     name: str
     description: str
     run: Callable[[], tuple[list[float], NDArray[np.float64], float, dict[str, Any]]]
     build_time_s: float
+    plant: str
+    prepare_time_s: float = 0.0
 
 
 def _robotmpc_mode(
@@ -311,12 +338,14 @@ def _robotmpc_mode(
         extra: dict[str, Any] = {"failures": result.failures, "_result": result}
         return list(result.solve_times), result.x_final, wall, extra
 
-    return _Mode(name, description, run, controller.build_time_s)
+    plant_name = COMPILED_PLANT if isinstance(plant.method, CompiledRK4) else RK45_PLANT
+    return _Mode(name, description, run, controller.build_time_s, plant_name)
 
 
 def _build_modes(config: BenchConfig) -> tuple[list[_Mode], dict[str, Any]]:
     settings = report_settings(config.tf)
     fast_plant = Plant(ArmParameters.benchmark(), method=CompiledRK4())
+    fast_plant.simulate(REPORT_START, np.zeros((1, 2)), settings.h)  # compiled (or loaded) now
     modes: list[_Mode] = []
     helpers: dict[str, Any] = {}
     for name in config.modes:
@@ -330,13 +359,11 @@ def _build_modes(config: BenchConfig) -> tuple[list[_Mode], dict[str, Any]]:
                 times, x, wall = b.run(REPORT_START)
                 return times, x, wall, {}
 
-            modes.append(
-                _Mode(name, "Opti + IPOPT script, solve_ivp RK45 plant", run_baseline, baseline.build_time_s)
-            )
+            modes.append(_Mode(name, "Opti + IPOPT script", run_baseline, baseline.build_time_s, RK45_PLANT))
             continue
         if name == "rti":
             controller: Any = RealTimeIterationMpc(settings)
-            description = "real-time iteration (feedback phase timed)"
+            description = "real-time iteration (feedback phase timed), prepared"
         else:
             backends: dict[str, ControllerBackend | None] = {
                 "ipopt-per-horizon": PerHorizonIpopt(),
@@ -347,17 +374,24 @@ def _build_modes(config: BenchConfig) -> tuple[list[_Mode], dict[str, Any]]:
             backend = backends[name]
             controller = ShrinkingHorizonMpc(replace(settings, backend=backend))
             description = {
-                "ipopt-per-horizon": "robotmpc's original controller, RK45 plant",
-                "ipopt-pinned": "IPOPT on the pinned NLP, warm duals",
-                "fatrop-pinned": "fatrop on the pinned NLP",
-                "sqp": "default: compiled SQP to convergence",
+                "ipopt-per-horizon": "robotmpc's original controller (cold first step)",
+                "ipopt-pinned": "IPOPT on the pinned NLP, warm duals, prepared",
+                "fatrop-pinned": "fatrop on the pinned NLP (cold first step by IPOPT)",
+                "sqp": "default: compiled SQP to convergence, prepared",
             }[name]
             if name == "sqp":
                 helpers["converged"] = controller
         controller.prebuild()
+        build_time = time.perf_counter() - started
+        # The first step's problem solved once from the nominal start, before any loop (its
+        # time reported apart); the original controller stays unprepared for reference, and
+        # fatrop's first step is IPOPT's cold solve anyway.
+        unprepared = ("ipopt-per-horizon", "fatrop-pinned")
+        prepare_time = 0.0 if name in unprepared else controller.prepare()
         plant = Plant(ArmParameters.benchmark()) if name == "ipopt-per-horizon" else fast_plant
         mode = _robotmpc_mode(name, description, controller, plant, settings)
-        mode.build_time_s = time.perf_counter() - started
+        mode.build_time_s = build_time
+        mode.prepare_time_s = prepare_time
         modes.append(mode)
     return modes, helpers
 
@@ -381,15 +415,19 @@ _WORKER: dict[str, Any] = {}
 def _worker_setup(tf: float, noise: float) -> None:
     settings = report_settings(tf)
     controller = ShrinkingHorizonMpc(settings)
-    controller.prebuild()
+    controller.prepare()  # built and prepared once per process
     _WORKER.update(
         controller=controller,
         plant=Plant(ArmParameters.benchmark(), method=CompiledRK4()),
         sensor=Sensor(noise),
+        scenario=ClosedLoopScenario(
+            settings=settings, estimator=EstimatorKind.NOISY, noise_std=(noise,) * 4, seed=0
+        ),
     )
 
 
-def _worker_run(seed: int) -> float:
+def _worker_run(seed: int) -> tuple[float, float, int]:
+    """One noisy closed loop: (max |terminal error|, first step's solve time, failures)."""
     result = simulate_closed_loop(
         _WORKER["controller"],
         _WORKER["plant"],
@@ -398,10 +436,37 @@ def _worker_run(seed: int) -> float:
         sensor=_WORKER["sensor"],
         rng=seed,
     )
-    return float(np.max(np.abs(result.terminal_error)))
+    return float(np.max(np.abs(result.terminal_error))), float(result.solve_times[0]), result.failures
+
+
+def _worker_scenario(seed: int) -> tuple[float, float, int]:
+    """The same run as a study runs it: ``run_scenario`` with the scenario's own plant."""
+    scenario = replace(_WORKER["scenario"], seed=seed)
+    result = run_scenario(scenario, _WORKER["controller"], prepare=True)
+    return float(np.max(np.abs(result.terminal_error))), float(result.solve_times[0]), result.failures
+
+
+def _pool_runs(pool: Any, run: Callable[[int], Any], runs: int, workers: int) -> dict[str, Any]:
+    chunksize = max(1, min(16, runs // (4 * workers)))
+    started = time.perf_counter()
+    outcomes = pool.map(run, range(1000, 1000 + runs), chunksize=chunksize)
+    wall = time.perf_counter() - started
+    errors, firsts, failures = zip(*outcomes, strict=True)
+    return {
+        "chunksize": chunksize,
+        "wall_s": wall,
+        "runs_per_minute": 60.0 * runs / wall,
+        "terminal_error_median": float(np.median(errors)),
+        "first_step_median_s": float(np.median(firsts)),
+        "first_step_max_s": float(np.max(firsts)),
+        "failures": int(sum(failures)),
+    }
 
 
 def _monte_carlo(config: BenchConfig) -> dict[str, Any]:
+    """Noisy closed loops on a process pool (one prepared controller per process): first
+    with the compiled plant, then ``run_scenario`` with the scenario's RK45 plant, as
+    ``robotmpc study`` runs them (``run_scenario``, apart, under ``"run_scenario"``)."""
     workers = config.workers or os.cpu_count() or 1
     if config.mc_runs == 0:
         return {"runs": 0, "workers": workers}
@@ -409,18 +474,18 @@ def _monte_carlo(config: BenchConfig) -> dict[str, Any]:
     context = multiprocessing.get_context("spawn")
     with context.Pool(workers, initializer=_worker_setup, initargs=(config.tf, config.mc_noise_std)) as pool:
         pool.map(_worker_run, range(workers), chunksize=1)  # every worker built and warm
+        pool.map(_worker_scenario, range(workers), chunksize=1)
         setup = time.perf_counter() - started
-        started = time.perf_counter()
-        errors = pool.map(_worker_run, range(1000, 1000 + config.mc_runs), chunksize=4)
-        wall = time.perf_counter() - started
+        compiled = _pool_runs(pool, _worker_run, config.mc_runs, workers)
+        scenario = _pool_runs(pool, _worker_scenario, config.mc_runs, workers)
     return {
         "runs": config.mc_runs,
         "workers": workers,
-        "wall_s": wall,
         "setup_s": setup,
-        "runs_per_minute": 60.0 * config.mc_runs / wall,
         "noise_std": config.mc_noise_std,
-        "terminal_error_median": float(np.median(errors)),
+        "plant": COMPILED_PLANT,
+        **compiled,
+        "run_scenario": {"plant": RK45_PLANT, **scenario},
     }
 
 
@@ -467,6 +532,9 @@ def run_bench(
             extra["sqp_qp_solver_steps"] = int(
                 sum(bool(p.stats.get("sqp_qp_solver_calls")) for p in last.plans)
             )
+            extra["sqp_conic_qp_steps"] = int(
+                sum(bool(p.stats.get("sqp_conic_qp_calls")) for p in last.plans)
+            )
             extra["ipopt_fallback_steps"] = int(
                 sum(bool(p.stats.get("sqp_fallback_to_ipopt")) for p in last.plans)
             )
@@ -492,6 +560,8 @@ def run_bench(
                 terminal_error=error,
                 ratio_vs_baseline=baseline_median / median if median > 0 else math.inf,
                 build_time_s=mode.build_time_s,
+                plant=mode.plant,
+                prepare_time_s=mode.prepare_time_s,
                 extra=extra,
             )
         )

@@ -15,8 +15,9 @@ from __future__ import annotations
 import enum
 import logging
 import math
+import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -243,7 +244,9 @@ class ShrinkingHorizonMpc:
 
     With a pinned backend (the default) all horizon lengths share one pinned NLP and its
     solver (``robotmpc.fast_mpc``); ``solver(intervals)`` then returns a light view of it.
-    ``build_time_s`` is the time spent building solvers, compile time included.
+    ``build_time_s`` is the time spent building solvers, compile time included. ``prepare``
+    solves the first step's problem once before any loop, so that every run's first step is
+    warm-started (``preparation_time_s``, reported apart).
     """
 
     def __init__(self, settings: ShrinkingHorizonSettings) -> None:
@@ -251,7 +254,10 @@ class ShrinkingHorizonMpc:
         self.backend: ControllerBackend = settings.resolved_backend()
         self._solvers: dict[tuple[int, bool], HorizonSolver] = {}
         self._engines: dict[bool, PinnedEngine] = {}
+        self._prepared: OcpResult | None = None  # per-horizon backend: the first step's guess
+        self.prepared_start: tuple[float, ...] | None = None
         self.build_time_s = 0.0
+        self.preparation_time_s = 0.0
 
     def _engine(self, fallback: bool) -> PinnedEngine:
         engine = self._engines.get(fallback)
@@ -292,6 +298,35 @@ class ShrinkingHorizonMpc:
             if not (can_fall_back and intervals * N_INPUTS < N_STATES):
                 self.solver(intervals)
 
+    def prepare(self, x0: ArrayLike | None = None) -> float:
+        """Solve the first step's problem once, before any loop, from a nominal start.
+
+        The solution is kept with the controller as the warm start of every run's first
+        step: that step still solves the problem from its own estimate, by SQP (or the warm
+        solver) from the prepared solution, and cold as without preparation when that does
+        not converge. Builds the solvers first (``prebuild``). Returns the seconds spent
+        preparing, also in ``preparation_time_s`` (not in ``build_time_s``).
+
+        Parameters
+        ----------
+        x0: the nominal start state (4,), rad and rad/s; default the settings' problem start
+            (the report's).
+        """
+        s = self.settings
+        self.prebuild()
+        problem = s.problem(s.intervals_total, t0=0.0)
+        start = np.asarray(_vector(problem.x0 if x0 is None else x0, N_STATES, "x0"))
+        started = time.perf_counter()
+        weight = s.terminal_weight_at(0.0)
+        if isinstance(self.backend, PerHorizonIpopt):
+            result = self.solver(s.intervals_total).solve(start, terminal_weight=weight)
+            self._prepared = result if result.success else None
+        else:
+            self._engine(False).prepare(start, np.asarray(s.x_target), 0.0 if weight is None else weight)
+        self.prepared_start = tuple(float(v) for v in start)
+        self.preparation_time_s = time.perf_counter() - started
+        return self.preparation_time_s
+
     def _guess(
         self, previous: OcpResult | None, x_hat: NDArray[np.float64], intervals: int
     ) -> InitialGuess | OcpResult | None:
@@ -316,7 +351,13 @@ class ShrinkingHorizonMpc:
                 True,
                 s.fallback_weight,
             )
+        if step == 0 and previous is None and self._prepared is not None:
+            guess = self._prepared  # (pinned backends keep theirs in the engine)
         result = self.solver(intervals).solve(x_hat, terminal_weight=weight, initial_guess=guess)
+        if not result.success and guess is not None and guess is self._prepared:
+            logger.info("step 0 from the prepared solution failed (%s): cold", result.solver_status)
+            retry = self.solver(intervals).solve(x_hat, terminal_weight=weight)
+            result = replace(retry, solve_time_s=retry.solve_time_s + result.solve_time_s)
         if not result.success and can_fall_back:
             logger.info("step %d: exact terminal failed (%s), soft fallback", step, result.solver_status)
             result = self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess)
@@ -661,12 +702,25 @@ def run_scenario(
     controller: Controller | None = None,
     *,
     on_step: Callable[[MpcStep], None] | None = None,
+    prepare: bool = False,
 ) -> ClosedLoopResult:
-    """Run one scenario; pass a controller built from the same settings to reuse its solvers."""
+    """Run one scenario; pass a controller built from the same settings to reuse its solvers.
+
+    ``prepare``: prepare the controller for the scenario's (noise-free) start first, unless
+    it already is (``ShrinkingHorizonMpc.prepare``): the first step is then warm-started
+    from the solution at that start, which depends on the scenario only, so repeated runs
+    (other seeds) reuse it and give the same results in any order.
+    """
     if controller is None:
         controller = ShrinkingHorizonMpc(scenario.settings)
     elif controller.settings != scenario.settings:
         raise ConfigError("`controller` was built from other settings than the scenario's")
+    if prepare:
+        prepare_for = getattr(controller, "prepare", None)
+        if prepare_for is None:
+            raise ConfigError(f"`prepare`: a {type(controller).__name__} cannot be prepared")
+        if getattr(controller, "prepared_start", None) != tuple(scenario.x0):
+            prepare_for(scenario.x0)
     return simulate_closed_loop(
         controller,
         scenario.plant(),

@@ -7,9 +7,14 @@ A backend is a typed record that says how ``ShrinkingHorizonMpc`` solves its tai
 - ``PinnedIpopt`` -- IPOPT on the pinned fixed-size NLP (``robotmpc.pinned``): one solver
   for every step and run, warm-started with the previous step's primal and dual solution.
 - ``PinnedFatrop`` -- fatrop (structure-exploiting interior point) on the pinned NLP.
-- ``PinnedSqp`` -- full-step exact-Hessian SQP (``robotmpc.sqp``, compiled QP data, qrqp)
-  from the previous step's solution, to convergence; IPOPT on the pinned NLP for the cold
-  first step and whenever SQP does not converge within its iteration limit.
+- ``PinnedSqp`` -- full-step exact-Hessian SQP (``robotmpc.sqp``: compiled QP data, Riccati
+  steps, an active-set method on the Riccati factorisation for active bounds, qrqp when that
+  cannot) from the previous step's solution, to convergence; IPOPT on the pinned NLP for the
+  cold first step and whenever SQP does not converge within its iteration limit.
+
+``PinnedEngine.prepare`` solves the first step's problem once from a nominal start before
+any loop; a run's first step then solves from its own estimate by SQP (or the warm solver)
+from that solution instead of cold (and cold, as without it, if that does not converge).
 
 ``default_backend(settings)`` is ``PinnedSqp`` where it applies (soft terminal, no guiding
 constraints, explicit integrator) and ``PinnedIpopt`` elsewhere (``PerHorizonIpopt`` for
@@ -21,7 +26,7 @@ from __future__ import annotations
 
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -170,7 +175,37 @@ class PinnedEngine:
         if isinstance(backend, PinnedSqp):
             self._sqp = SqpEngine(self.nlp, backend.sqp)
             self.compile_time_s = self._sqp.compile_time_s
+        self._prepared: tuple[OcpResult, NDArray[np.float64], float] | None = None
         self.build_time_s = time.perf_counter() - started
+
+    def prepare(self, x0: NDArray[np.float64], x_target: NDArray[np.float64], weight: float) -> OcpResult:
+        """Solve the full problem (first = 0) from a nominal start, cold, and keep the solution
+        as the warm start of every later first step without one (``solve(start=None)`` at
+        ``first = 0`` with the same target and weight): that step then solves the problem
+        from its own start state by SQP (or the warm solver) from the prepared solution, and
+        cold, as unprepared, if that does not converge (with fatrop the first step stays
+        IPOPT's cold solve: fatrop from the prepared solution is slower). Returns the prepared
+        solution."""
+        self._prepared = None
+        target = np.array(x_target, dtype=float)
+        weight = finite_weight(weight)
+        result = self.solve(np.asarray(x0, dtype=float), target, weight, 0, None)
+        if result.success:
+            self._prepared = (result, target, weight)
+        return result
+
+    @property
+    def prepared(self) -> OcpResult | None:
+        """The prepared solution, if any."""
+        return None if self._prepared is None else self._prepared[0]
+
+    def _prepared_for(self, first: int, x_target: NDArray[np.float64], weight: float) -> OcpResult | None:
+        if self._prepared is None or first != 0 or isinstance(self.backend, PinnedFatrop):
+            return None  # (fatrop from the prepared solution is slower than IPOPT cold)
+        result, target, prepared_weight = self._prepared
+        if prepared_weight != weight or not np.array_equal(target, x_target):
+            return None
+        return result
 
     @property
     def sqp(self) -> SqpEngine | None:
@@ -189,6 +224,15 @@ class PinnedEngine:
         first = check_first(nlp, first)
         weight = finite_weight(weight)
         p = nlp.parameters(x0, x_target, weight, first)
+        prepared = self._prepared_for(first, x_target, weight) if start is None else None
+        if prepared is not None:
+            attempt = self._solve_warm(x0, x_target, weight, first, prepared, p, cold_fallback=True)
+            if attempt.success:
+                return attempt
+            logger.info("the first step from the prepared solution failed (%s): cold", attempt.solver_status)
+            w0 = nlp.default_guess(x0, x_target, first)
+            cold = self._result(self._cold.solve(p, first, w0), first, x_target, weight)
+            return replace(cold, solve_time_s=cold.solve_time_s + attempt.solve_time_s)
         warm = start.warm_start if isinstance(start, OcpResult) else None
         if warm is not None and warm.w.shape != (nlp.layout.size,):
             warm = None  # a result of another solver: use its trajectory only
@@ -200,7 +244,36 @@ class PinnedEngine:
             else:
                 w0 = nlp.default_guess(x0, x_target, first)
             raw = self._cold.solve(p, first, w0)
-            return tail_result(nlp, raw, first, x_target, weight)
+            return self._result(raw, first, x_target, weight)
+        assert isinstance(start, OcpResult)
+        return self._solve_warm(x0, x_target, weight, first, start, p, cold_fallback=False)
+
+    def _result(
+        self,
+        raw: RawSolution,
+        first: int,
+        x_target: NDArray[np.float64],
+        weight: float,
+        message: str | None = None,
+    ) -> OcpResult:
+        return tail_result(self.nlp, raw, first, x_target, weight, message=message)
+
+    def _solve_warm(
+        self,
+        x0: NDArray[np.float64],
+        x_target: NDArray[np.float64],
+        weight: float,
+        first: int,
+        start: OcpResult,
+        p: NDArray[np.float64],
+        *,
+        cold_fallback: bool,
+    ) -> OcpResult:
+        """From a previous (or prepared) solution of this engine; when SQP does not converge,
+        the warm solver from the same point, or (``cold_fallback``) a failed result."""
+        nlp = self.nlp
+        warm = start.warm_start
+        assert warm is not None
         w0 = np.array(warm.w, dtype=float)
         for k in range(first + 1):  # the elapsed nodes and the start hold the measured state
             w0[nlp.layout.x_index(k)] = x0
@@ -208,10 +281,12 @@ class PinnedEngine:
             w0[nlp.layout.u_index(k)] = 0.0
         if warm.lam_g.shape != nlp.lbg.shape:  # from the engine of the other terminal condition
             raw = self._cold.solve(p, first, w0)
-            return tail_result(nlp, raw, first, x_target, weight)
+            return self._result(raw, first, x_target, weight)
         if self._sqp is not None:
             sqp = self._sqp
-            outcome = sqp.solve(x0, x_target, weight, first, w0, sqp.multipliers_from_nlp(warm.lam_g))
+            outcome = sqp.solve(
+                x0, x_target, weight, first, w0, sqp.multipliers_from_nlp(warm.lam_g), warm.lam_w
+            )
             if outcome.converged:
                 lam_w, lam_g = sqp.nlp_multipliers(outcome.lam_gap, outcome.lam_w)
                 raw = RawSolution(
@@ -219,12 +294,14 @@ class PinnedEngine:
                     lam_w=lam_w,
                     lam_g=lam_g,
                     status=SolveStatus.SOLVED,
-                    solver_status=f"SQP converged ({sqp.options.qp_solver.value})",
+                    solver_status=_sqp_status(outcome, sqp.options.qp_solver.value),
                     iterations=outcome.iterations,
                     solve_time_s=outcome.solve_time_s,
                     stats=_sqp_stats(outcome, fallback=False),
                 )
-                return tail_result(nlp, raw, first, x_target, weight, message="solved to tolerance (SQP)")
+                return self._result(raw, first, x_target, weight, message="solved to tolerance (SQP)")
+            if cold_fallback:
+                return _unconverged(outcome, start)
             logger.info(
                 "SQP did not converge in %d iterations (step %.2e, gap %.2e): IPOPT",
                 outcome.iterations,
@@ -240,15 +317,37 @@ class PinnedEngine:
                     "stats": {**raw.stats, **_sqp_stats(outcome, fallback=True)},
                 }
             )
-            return tail_result(nlp, raw, first, x_target, weight)
+            return self._result(raw, first, x_target, weight)
         raw = self._warm.solve(p, first, w0, warm.lam_w, warm.lam_g)
-        return tail_result(nlp, raw, first, x_target, weight)
+        return self._result(raw, first, x_target, weight)
+
+
+def _unconverged(outcome: Any, start: OcpResult) -> OcpResult:
+    """A failed result for an SQP solve that did not converge (the caller solves again)."""
+    return replace(
+        start,
+        status=SolveStatus.FAILED,
+        message="SQP did not converge",
+        solver_status="SQP not converged",
+        solve_time_s=outcome.solve_time_s,
+        stats=_sqp_stats(outcome, fallback=False),
+    )
+
+
+def _sqp_status(outcome: Any, qp_solver: str) -> str:
+    """How the QPs of a converged SQP solve were solved, for ``solver_status``."""
+    if outcome.qp_solver_calls:
+        return f"SQP converged ({qp_solver} in {outcome.qp_solver_calls} of {outcome.iterations} QPs)"
+    if outcome.qp_calls:
+        return "SQP converged (active-set Riccati)"
+    return "SQP converged (Riccati)"
 
 
 def _sqp_stats(outcome: Any, *, fallback: bool) -> dict[str, Any]:
     return {
         "sqp_iterations": outcome.iterations,
         "sqp_qp_solver_calls": outcome.qp_calls,
+        "sqp_conic_qp_calls": outcome.qp_solver_calls,
         "sqp_converged": outcome.converged,
         "sqp_fallback_to_ipopt": fallback,
         "sqp_step_norm": outcome.step_norm,

@@ -102,16 +102,18 @@ def _finite_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) ->
         array = np.array(value, dtype=float)
     except (TypeError, ValueError):
         raise ConfigError(f"`{name}` must be an array of numbers, got {value!r}") from None
-    expected = (
-        "(" + ", ".join("n" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
-    )
+
+    def expected() -> str:
+        inner = ", ".join("n" if s is None else str(s) for s in shape)
+        return "(" + inner + ("," if len(shape) == 1 else "") + ")"
+
     if array.ndim != len(shape) or any(
         s is not None and a != s for a, s in zip(array.shape, shape, strict=True)
     ):
-        raise ConfigError(f"`{name}` must have shape {expected}, got {array.shape}")
+        raise ConfigError(f"`{name}` must have shape {expected()}, got {array.shape}")
     if any(s is None and a < 1 for a, s in zip(array.shape, shape, strict=True)):
-        raise ConfigError(f"`{name}` must have shape {expected} with n >= 1, got {array.shape}")
-    if not np.all(np.isfinite(array)):
+        raise ConfigError(f"`{name}` must have shape {expected()} with n >= 1, got {array.shape}")
+    if not np.isfinite(array).all():
         raise ConfigError(f"all components of `{name}` must be finite")
     return array
 
@@ -339,6 +341,7 @@ class Plant:
     _rhs: ca.Function = field(init=False, repr=False, compare=False)
     _jac: ca.Function = field(init=False, repr=False, compare=False)
     _block: ca.Function | None = field(init=False, repr=False, compare=False, default=None)
+    _runs: dict[int, ca.Function] = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         if not isinstance(self.params, ArmParameters):
@@ -377,10 +380,7 @@ class Plant:
         object.__setattr__(self, "_rhs", rhs)
         object.__setattr__(self, "_jac", jac)
         if isinstance(self.method, CompiledRK4):
-            from robotmpc.codegen import compile_function
-
-            block = compile_function(_rk4_block(f), enabled=self.method.compile).function
-            object.__setattr__(self, "_block", block)
+            object.__setattr__(self, "_block", _rk4_block(f))  # compiled per run length, on first use
 
     # -- numeric model ------------------------------------------------------------------------
 
@@ -480,34 +480,46 @@ class Plant:
             message=message,
         )
 
+    def _run_function(self, count: int) -> ca.Function:
+        """``count`` blocks of substeps in one compiled call, every block's end state out."""
+        run = self._runs.get(count)
+        if run is None:
+            from robotmpc.codegen import compile_function
+
+            assert self._block is not None and isinstance(self.method, CompiledRK4)
+            # (From the symbolic block: a compiled one would be an external call in the code.)
+            chained = self._block.mapaccum(f"robotmpc_plant_rk4_run{count}", count, 1)
+            run = compile_function(chained, enabled=self.method.compile).function
+            self._runs[count] = run
+        return run
+
     def _integrate_compiled(
         self, method: CompiledRK4, x0: NDArray[np.float64], u: NDArray[np.float64], h: float, spi: int
     ) -> tuple[NDArray[np.float64], int]:
-        assert self._block is not None
         sample = h / spi
         blocks = max(1, math.ceil(sample / (_RK4_BLOCK * method.max_step) - 1e-12))
-        dt = np.array([sample / (blocks * _RK4_BLOCK)])
+        count = blocks * spi  # blocks per hold interval: one call each
+        run = self._run_function(count)
         x_in = np.array(x0, dtype=float)
-        u_in = np.zeros(N_INPUTS)
-        x_out = np.zeros(N_STATES)
+        u_in = np.zeros(N_INPUTS * count)
+        dt = np.full(count, sample / (blocks * _RK4_BLOCK))
+        x_out = np.zeros(N_STATES * count)
         buffer: Any
-        buffer, evaluate = self._block.buffer()
+        buffer, evaluate = run.buffer()
         buffer.set_arg(0, x_in.data)
         buffer.set_arg(1, u_in.data)
         buffer.set_arg(2, dt.data)
         buffer.set_res(0, x_out.data)
+        u_columns = u_in.reshape(count, N_INPUTS)
+        ends = x_out.reshape(count, N_STATES)  # CasADi is column-major: one row per block
         n = u.shape[0]
         x_dense = np.empty((n * spi + 1, N_STATES))
         x_dense[0] = x0
-        row = 1
         for k in range(n):
-            u_in[:] = u[k]
-            for _ in range(spi):
-                for _ in range(blocks):
-                    evaluate()
-                    x_in[:] = x_out
-                x_dense[row] = x_in
-                row += 1
+            u_columns[:] = u[k]
+            evaluate()
+            x_dense[1 + k * spi : 1 + (k + 1) * spi] = ends[blocks - 1 :: blocks]
+            x_in[:] = ends[-1]
         return x_dense, 4 * _RK4_BLOCK * blocks * spi * n
 
     def _solve(

@@ -29,14 +29,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from robotmpc.closed_loop import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
 from robotmpc.fast_mpc import PinnedEngine, PinnedIpopt, PinnedSqp, pinned_engine
 from robotmpc.model import N_STATES
 from robotmpc.pinned import RawSolution, tail_result
-from robotmpc.problems import SoftTerminal
+from robotmpc.problems import SoftTerminal, _vector
 from robotmpc.results import OcpResult, SolveStatus
 from robotmpc.sqp import SqpEngine, SqpOptions
 
@@ -88,6 +88,8 @@ class RealTimeIterationMpc:
         self.settings = settings
         self.options = options or RtiOptions()
         self.build_time_s = 0.0
+        self.preparation_time_s = 0.0
+        self.prepared_start: tuple[float, ...] | None = None
         self._engine: PinnedEngine | None = None
         self._prepared: _Prepared | None = None
 
@@ -96,6 +98,24 @@ class RealTimeIterationMpc:
     def prebuild(self) -> None:
         """Build (and compile) the solvers before the loop."""
         self.engine  # noqa: B018
+
+    def prepare(self, x0: ArrayLike | None = None) -> float:
+        """Solve the first step's problem once before any loop, from a nominal start x0 (4,)
+        (default: the settings' problem start), as ``ShrinkingHorizonMpc.prepare`` does: a
+        run's first step then converges by SQP from it. Returns the seconds spent (also in
+        ``preparation_time_s``)."""
+        s = self.settings
+        engine = self.engine
+        start = np.asarray(
+            _vector(s.problem(s.intervals_total, t0=0.0).x0 if x0 is None else x0, N_STATES, "x0")
+        )
+        started = time.perf_counter()
+        weight = s.terminal_weight_at(0.0)
+        assert weight is not None
+        engine.prepare(start, np.asarray(s.x_target), weight)
+        self.prepared_start = tuple(float(v) for v in start)
+        self.preparation_time_s = time.perf_counter() - started
+        return self.preparation_time_s
 
     @property
     def engine(self) -> PinnedEngine:
