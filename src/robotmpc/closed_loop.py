@@ -38,6 +38,7 @@ from robotmpc.fast_mpc import (
 from robotmpc.integrators import RK4, Integrator
 from robotmpc.model import N_INPUTS, N_STATES, ArmParameters
 from robotmpc.plant import Plant, RngLike, as_generator
+from robotmpc.problems import GRID_TOL as _GRID_TOL
 from robotmpc.problems import (
     REPORT_START,
     REPORT_TARGET,
@@ -48,6 +49,7 @@ from robotmpc.problems import (
     SoftTerminal,
     TerminalCondition,
     _vector,
+    whole_multiple,
 )
 from robotmpc.results import OcpResult, SolveStatus
 from robotmpc.solver import InitialGuess, IpoptOptions, OcpSolver
@@ -68,8 +70,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_GRID_TOL = 1e-9
-
 
 class TerminalWeightSchedule(enum.Enum):
     """How the soft terminal weight changes with the sampling time t_k."""
@@ -78,13 +78,6 @@ class TerminalWeightSchedule(enum.Enum):
     """w(t_k) = w."""
     SHRINKING = "shrinking"
     """w(t_k) = (tf - t_k) / tf * w (the report's section 3d)."""
-
-
-def _multiple(value: float, unit: float) -> int | None:
-    """value / unit if it is a whole number (to a relative 1e-9), else None."""
-    ratio = value / unit
-    nearest = round(ratio)
-    return int(nearest) if nearest >= 1 and abs(ratio - nearest) <= _GRID_TOL * max(1.0, ratio) else None
 
 
 @dataclass(frozen=True)
@@ -135,11 +128,11 @@ class ShrinkingHorizonSettings:
             object.__setattr__(self, name, float(value))
         if self.h > self.tf:
             raise ConfigError(f"`h` must be at most tf = {self.tf:g} s, got {self.h:g}")
-        if _multiple(self.tf, self.h) is None:
+        if whole_multiple(self.tf, self.h) is None:
             raise ConfigError(f"`tf` = {self.tf:g} s must be a multiple of `h` = {self.h:g} s")
         if self.delta > self.tf * (1 + _GRID_TOL):
             raise ConfigError(f"`delta` must be at most tf = {self.tf:g} s, got {self.delta:g}")
-        if _multiple(self.delta, self.h) is None:
+        if whole_multiple(self.delta, self.h) is None:
             raise ConfigError(f"`delta` = {self.delta:g} s must be a multiple of `h` = {self.h:g} s")
         if not isinstance(self.terminal, (ExactTerminal, SoftTerminal)):
             raise ConfigError("`terminal` must be ExactTerminal() or SoftTerminal(weight)")
@@ -164,14 +157,14 @@ class ShrinkingHorizonSettings:
     @property
     def intervals_total(self) -> int:
         """tf / h."""
-        count = _multiple(self.tf, self.h)
+        count = whole_multiple(self.tf, self.h)
         assert count is not None
         return count
 
     @property
     def intervals_per_step(self) -> int:
         """delta / h: how many planned inputs the plant receives per step."""
-        count = _multiple(self.delta, self.h)
+        count = whole_multiple(self.delta, self.h)
         assert count is not None
         return count
 

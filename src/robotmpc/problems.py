@@ -18,6 +18,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.model import ArmParameters
 
 __all__ = [
+    "GRID_TOL",
     "REPORT_START",
     "REPORT_TARGET",
     "Bounds",
@@ -29,10 +30,22 @@ __all__ = [
     "MinimumTimeProblem",
     "SoftTerminal",
     "TerminalCondition",
+    "whole_multiple",
 ]
 
 REPORT_START = (-5.0, -4.0, 0.0, 0.0)
 REPORT_TARGET = (math.pi / 2, 0.0, 0.0, 0.0)
+
+
+GRID_TOL = 1e-9
+"""Relative tolerance within which a time is a whole multiple of a grid step."""
+
+
+def whole_multiple(value: float, unit: float) -> int | None:
+    """value / unit if it is a whole number >= 1 (to a relative GRID_TOL), else None."""
+    ratio = value / unit
+    nearest = round(ratio)
+    return int(nearest) if nearest >= 1 and abs(ratio - nearest) <= GRID_TOL * max(1.0, ratio) else None
 
 
 def _vector(value: Any, length: int, name: str) -> tuple[float, ...]:

@@ -51,7 +51,8 @@ from robotmpc.errors import ConfigError
 from robotmpc.integrators import RK4, Integrator
 from robotmpc.model import N_INPUTS, N_STATES, arm_model
 from robotmpc.plant import Plant
-from robotmpc.problems import REPORT_START, ExactTerminal, FixedTimeProblem, _vector
+from robotmpc.problems import GRID_TOL as _GRID_TOL
+from robotmpc.problems import REPORT_START, ExactTerminal, FixedTimeProblem, _vector, whole_multiple
 from robotmpc.results import OcpResult, SolveStatus
 from robotmpc.solver import InitialGuess, IpoptOptions, OcpSolver
 from robotmpc.stability import TerminalIngredients
@@ -78,15 +79,9 @@ Measured from the report's start (T = 3 s, h = 0.1 s, RK4, plant RK45 at 1e-10):
 margin is -2.4e-4 V_k with one RK4 step per interval, -2.3e-6 V_k with two, and >= 0 when
 the plant is the OCP's own discretisation; the deficit is RK4's error against the plant.
 """
-_GRID_TOL = 1e-9
+
 _LEVEL_RTOL = 1e-6  # x(T) counts as inside Omega_alpha up to IPOPT's constraint tolerance
 _U_TARGET_ATOL = 1e-9  # N m
-
-
-def _multiple(value: float, unit: float) -> int | None:
-    ratio = value / unit
-    nearest = round(ratio)
-    return int(nearest) if nearest >= 1 and abs(ratio - nearest) <= _GRID_TOL * max(1.0, ratio) else None
 
 
 def _seconds(value: Any, name: str) -> float:
@@ -128,9 +123,9 @@ class RecedingHorizonSettings:
             )
         for name in ("horizon", "h", "delta"):
             object.__setattr__(self, name, _seconds(getattr(self, name), name))
-        if _multiple(self.horizon, self.h) is None:
+        if whole_multiple(self.horizon, self.h) is None:
             raise ConfigError(f"`horizon` = {self.horizon:g} s must be a multiple of `h` = {self.h:g} s")
-        if _multiple(self.delta, self.h) is None:
+        if whole_multiple(self.delta, self.h) is None:
             raise ConfigError(f"`delta` = {self.delta:g} s must be a multiple of `h` = {self.h:g} s")
         if self.delta > self.horizon * (1 + _GRID_TOL):
             raise ConfigError(f"`delta` must be at most the horizon {self.horizon:g} s, got {self.delta:g}")
@@ -146,14 +141,14 @@ class RecedingHorizonSettings:
     @property
     def N(self) -> int:
         """Intervals in the horizon, T / h."""
-        count = _multiple(self.horizon, self.h)
+        count = whole_multiple(self.horizon, self.h)
         assert count is not None
         return count
 
     @property
     def intervals_per_step(self) -> int:
         """delta / h."""
-        count = _multiple(self.delta, self.h)
+        count = whole_multiple(self.delta, self.h)
         assert count is not None
         return count
 
