@@ -49,6 +49,7 @@ from robotmpc.problems import (
     SoftTerminal,
     TerminalCondition,
     _vector,
+    grid_count,
     whole_multiple,
 )
 from robotmpc.results import OcpResult, SolveStatus
@@ -157,16 +158,12 @@ class ShrinkingHorizonSettings:
     @property
     def intervals_total(self) -> int:
         """tf / h."""
-        count = whole_multiple(self.tf, self.h)
-        assert count is not None
-        return count
+        return grid_count(self.tf, self.h)
 
     @property
     def intervals_per_step(self) -> int:
         """delta / h: how many planned inputs the plant receives per step."""
-        count = whole_multiple(self.delta, self.h)
-        assert count is not None
-        return count
+        return grid_count(self.delta, self.h)
 
     @property
     def steps(self) -> int:

@@ -30,6 +30,7 @@ __all__ = [
     "MinimumTimeProblem",
     "SoftTerminal",
     "TerminalCondition",
+    "grid_count",
     "whole_multiple",
 ]
 
@@ -46,6 +47,14 @@ def whole_multiple(value: float, unit: float) -> int | None:
     ratio = value / unit
     nearest = round(ratio)
     return int(nearest) if nearest >= 1 and abs(ratio - nearest) <= GRID_TOL * max(1.0, ratio) else None
+
+
+def grid_count(value: float, unit: float) -> int:
+    """value / unit for a time already validated as a whole multiple of the grid step."""
+    count = whole_multiple(value, unit)
+    if count is None:
+        raise ValueError(f"{value} is not a whole multiple of {unit}")
+    return count
 
 
 def _vector(value: Any, length: int, name: str) -> tuple[float, ...]:

@@ -52,7 +52,14 @@ from robotmpc.integrators import RK4, Integrator
 from robotmpc.model import N_INPUTS, N_STATES, arm_model
 from robotmpc.plant import Plant
 from robotmpc.problems import GRID_TOL as _GRID_TOL
-from robotmpc.problems import REPORT_START, ExactTerminal, FixedTimeProblem, _vector, whole_multiple
+from robotmpc.problems import (
+    REPORT_START,
+    ExactTerminal,
+    FixedTimeProblem,
+    _vector,
+    grid_count,
+    whole_multiple,
+)
 from robotmpc.results import OcpResult, SolveStatus
 from robotmpc.solver import InitialGuess, IpoptOptions, OcpSolver
 from robotmpc.stability import TerminalIngredients
@@ -141,16 +148,12 @@ class RecedingHorizonSettings:
     @property
     def N(self) -> int:
         """Intervals in the horizon, T / h."""
-        count = whole_multiple(self.horizon, self.h)
-        assert count is not None
-        return count
+        return grid_count(self.horizon, self.h)
 
     @property
     def intervals_per_step(self) -> int:
         """delta / h."""
-        count = whole_multiple(self.delta, self.h)
-        assert count is not None
-        return count
+        return grid_count(self.delta, self.h)
 
     def problem(self, x0: ArrayLike = REPORT_START) -> FixedTimeProblem:
         """The OCP solved at every sample (over [0, T]; only x0 changes between samples)."""
