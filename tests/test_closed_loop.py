@@ -192,3 +192,29 @@ def test_mpc_cli_bad_input(capsys, argv, message):
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_compiled_plant_scenario_agrees_with_the_reference_plant():
+    from robotmpc.closed_loop import PlantIntegrator
+
+    settings = ShrinkingHorizonSettings(delta=0.5)
+    controller = ShrinkingHorizonMpc(settings)
+    reference = run_scenario(ClosedLoopScenario(settings=settings), controller)
+    compiled = run_scenario(
+        ClosedLoopScenario(settings=settings, plant_integrator=PlantIntegrator.COMPILED_RK4), controller
+    )
+    np.testing.assert_allclose(compiled.x, reference.x, atol=1e-7)
+    with pytest.raises(ConfigError, match="`plant_integrator` must be one of rk45, compiled-rk4"):
+        ClosedLoopScenario(plant_integrator="euler")
+
+
+def test_study_base_accepts_the_plant_integrator():
+    from robotmpc.closed_loop import PlantIntegrator
+    from robotmpc.studies import parse_study
+
+    study = parse_study(
+        '[study]\nname = "p"\nseeds = 1\n[base]\ndelta = 1.0\nplant_integrator = "compiled-rk4"\n'
+    )
+    assert study.configurations[0].scenario.plant_integrator is PlantIntegrator.COMPILED_RK4
+    with pytest.raises(ConfigError, match="plant_integrator"):
+        parse_study('[study]\nname = "p"\nseeds = 1\n[base]\nplant_integrator = "euler"\n')

@@ -62,6 +62,7 @@ __all__ = [
     "Controller",
     "EstimatorKind",
     "MpcStep",
+    "PlantIntegrator",
     "ShrinkingHorizonMpc",
     "ShrinkingHorizonSettings",
     "TerminalWeightSchedule",
@@ -608,6 +609,15 @@ def simulate_closed_loop(
     )
 
 
+class PlantIntegrator(enum.Enum):
+    """How a scenario's plant is integrated."""
+
+    RK45 = "rk45"
+    """SciPy's solve_ivp RK45 at rtol = atol = 1e-10 (the reference)."""
+    COMPILED_RK4 = "compiled-rk4"
+    """Compiled fixed-step RK4 with 1 ms steps (agrees with the reference to ~1e-9, much faster)."""
+
+
 class EstimatorKind(enum.Enum):
     """Which estimator a scenario uses."""
 
@@ -636,9 +646,15 @@ class ClosedLoopScenario:
     ekf_process_std: float = 0.05
     disturbance_std: tuple[float, ...] = (0.0, 0.0)
     seed: int | None = 0
+    plant_integrator: PlantIntegrator = PlantIntegrator.RK45
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "x0", _vector(self.x0, N_STATES, "x0"))
+        if not isinstance(self.plant_integrator, PlantIntegrator):
+            raise ConfigError(
+                f"`plant_integrator` must be one of {', '.join(k.value for k in PlantIntegrator)}, "
+                f"got {self.plant_integrator!r}"
+            )
         noise = _vector(
             np.broadcast_to(np.asarray(self.noise_std, dtype=float), (N_STATES,)), N_STATES, "noise_std"
         )
@@ -667,9 +683,11 @@ class ClosedLoopScenario:
             raise ConfigError(f"`seed` must be an integer >= 0 or None, got {self.seed!r}")
 
     def plant(self) -> Plant:
-        from robotmpc.plant import TorqueDisturbance
+        from robotmpc.plant import CompiledRK4, TorqueDisturbance
 
         disturbance = TorqueDisturbance(self.disturbance_std) if max(self.disturbance_std) > 0 else None
+        if self.plant_integrator is PlantIntegrator.COMPILED_RK4:
+            return Plant(self.plant_params, disturbance=disturbance, method=CompiledRK4())
         return Plant(self.plant_params, disturbance=disturbance)
 
     def sensor(self) -> Sensor:

@@ -33,6 +33,7 @@ from robotmpc.closed_loop import (
     ClosedLoopResult,
     ClosedLoopScenario,
     EstimatorKind,
+    PlantIntegrator,
     ShrinkingHorizonMpc,
     ShrinkingHorizonSettings,
     TerminalWeightSchedule,
@@ -83,6 +84,7 @@ def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
         ekf_process_std=args.ekf_process_std,
         disturbance_std=args.disturbance_std,
         seed=args.seed,
+        plant_integrator=PlantIntegrator(args.plant_integrator),
     )
 
 
@@ -255,6 +257,12 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
         help="torque disturbance standard deviation on the plant, N m (default 0)",
     )
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="noise seed (default 0)")
+    parser.add_argument(
+        "--plant-integrator",
+        choices=[k.value for k in PlantIntegrator],
+        default="rk45",
+        help="the plant's integrator: SciPy RK45 at 1e-10 (default) or compiled RK4 with 1 ms steps",
+    )
 
 
 def register(commands: Any) -> None:

@@ -49,6 +49,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from robotmpc.closed_loop import (
     ClosedLoopScenario,
     EstimatorKind,
+    PlantIntegrator,
     ShrinkingHorizonSettings,
     TerminalWeightSchedule,
 )
@@ -161,6 +162,7 @@ class BaseScenario(BaseModel):
     noise_std: NoiseStd = (0.0, 0.0, 0.0, 0.0)
     ekf_process_std: Std = 0.05
     disturbance_std: DisturbanceStd = (0.0, 0.0)
+    plant_integrator: Literal["rk45", "compiled-rk4"] = "rk45"
 
 
 AXIS_NAMES: tuple[str, ...] = tuple(BaseScenario.model_fields)
@@ -362,6 +364,7 @@ def scenario_from_base(base: BaseScenario, *, base_dir: Path = Path(".")) -> Clo
         ekf_process_std=base.ekf_process_std,
         disturbance_std=base.disturbance_std,
         seed=None,
+        plant_integrator=PlantIntegrator(base.plant_integrator),
     )
 
 
