@@ -74,7 +74,7 @@ def test_the_noise_seed_matters_and_the_summary_matches_a_direct_run(tmp_path):
     table = StudyStore(tmp_path / "s").read_summary()
     row = table.slice(5, 1).to_pylist()[0]  # replicate 1, configuration 1
     assert (row["replicate"], row["config_id"]) == (1, 1)
-    direct = run_scenario(replace(study.configurations[1].scenario, seed=row["seed"]), prepare=True)
+    direct = run_scenario(replace(study.configurations[1].scenario, seed=row["seed"]))
     assert [row[f"err_{s}"] for s in ("q1", "q2", "dq1", "dq2")] == direct.terminal_error.tolist()
     assert [row["tv_u1"], row["tv_u2"]] == direct.input_variation(1.0).tolist()
     assert row["energy"] == direct.energy

@@ -157,7 +157,7 @@ def reproduce_closed_loop(
         controller = controllers.get(scenario.settings)
         if controller is None:
             controller = controllers[scenario.settings] = ShrinkingHorizonMpc(scenario.settings)
-        return run_scenario(scenario, controller, prepare=True)
+        return run_scenario(scenario, controller)
 
     for label, make in (
         ("report's settings (w = 1e7)", report_settings),

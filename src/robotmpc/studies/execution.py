@@ -335,7 +335,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     for run in task.runs:
         started = time.perf_counter()
         try:
-            result = run_scenario(dataclasses.replace(task.scenario, seed=run.seed), controller, prepare=True)
+            result = run_scenario(dataclasses.replace(task.scenario, seed=run.seed), controller)
         except Exception as exc:  # recorded, and the study goes on
             records.append(_error_record(run, _describe(exc), time.perf_counter() - started))
             continue
