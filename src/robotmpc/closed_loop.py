@@ -55,6 +55,7 @@ from robotmpc.problems import (
 from robotmpc.results import OcpResult, SolveStatus
 from robotmpc.solver import InitialGuess, IpoptOptions, OcpSolver
 from robotmpc.transcription import MultipleShooting
+from robotmpc.validation import positive_number
 
 __all__ = [
     "ClosedLoopResult",
@@ -119,15 +120,7 @@ class ShrinkingHorizonSettings:
 
     def __post_init__(self) -> None:
         for name in ("tf", "h", "delta"):
-            value = getattr(self, name)
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-                or value <= 0
-            ):
-                raise ConfigError(f"`{name}` must be a finite number > 0 (s), got {value!r}")
-            object.__setattr__(self, name, float(value))
+            object.__setattr__(self, name, positive_number(getattr(self, name), name, unit="s"))
         if self.h > self.tf:
             raise ConfigError(f"`h` must be at most tf = {self.tf:g} s, got {self.h:g}")
         if whole_multiple(self.tf, self.h) is None:

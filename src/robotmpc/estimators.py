@@ -35,7 +35,10 @@ from numpy.typing import ArrayLike, NDArray
 from robotmpc.errors import ConfigError
 from robotmpc.integrators import RK4, Integrator
 from robotmpc.model import N_INPUTS, N_STATES, ArmParameters, arm_model
-from robotmpc.plant import RngLike, _finite_array, _positive_float, _std_vector, as_generator
+from robotmpc.plant import RngLike, as_generator
+from robotmpc.validation import finite_array as _finite_array
+from robotmpc.validation import positive_number as _positive_float
+from robotmpc.validation import std_vector as _std_vector
 
 __all__ = [
     "Estimator",

@@ -40,6 +40,10 @@ from scipy.integrate import BDF, LSODA, OdeSolver, Radau, solve_ivp
 
 from robotmpc.errors import ConfigError, SolveFailedError
 from robotmpc.model import N_INPUTS, N_STATES, ArmParameters, arm_model
+from robotmpc.validation import finite_array as _finite_array
+from robotmpc.validation import finite_number as _finite_float
+from robotmpc.validation import positive_number as _positive_float
+from robotmpc.validation import std_vector as _std_vector
 
 __all__ = [
     "METHOD_NAMES",
@@ -62,7 +66,7 @@ _IMPLICIT_SOLVERS: tuple[type[OdeSolver], ...] = (Radau, BDF, LSODA)
 _RTOL_FLOOR = 100 * np.finfo(float).eps  # solve_ivp raises smaller rtol to this, with a warning
 
 
-# -- small validators shared with robotmpc.estimators ---------------------------------------
+# -- seeds ------------------------------------------------------------------------------------------
 
 
 def as_generator(rng: RngLike, name: str = "rng") -> np.random.Generator:
@@ -75,63 +79,6 @@ def as_generator(rng: RngLike, name: str = "rng") -> np.random.Generator:
         return np.random.default_rng(rng)
     except (TypeError, ValueError) as exc:
         raise ConfigError(f"`{name}` is not a valid seed: {exc}") from None
-
-
-def _std_vector(value: Any, length: int, name: str, *, positive: bool = False) -> tuple[float, ...]:
-    """A standard deviation given as a scalar (broadcast) or ``length`` values, each finite >= 0."""
-    array = np.asarray(value)
-    if array.dtype == bool or not np.issubdtype(array.dtype, np.number):
-        raise ConfigError(f"`{name}` must be a number or {length} numbers, got {value!r}")
-    array = array.astype(float)
-    if array.ndim == 0:
-        array = np.full(length, float(array))
-    if array.shape != (length,):
-        raise ConfigError(f"`{name}` must be a scalar or have shape ({length},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ConfigError(f"all components of `{name}` must be finite, got {array.tolist()}")
-    if positive and np.any(array <= 0):
-        raise ConfigError(f"`{name}` must be > 0, got {array.tolist()}")
-    if np.any(array < 0):
-        raise ConfigError(f"`{name}` must be >= 0, got {array.tolist()}")
-    return tuple(float(v) for v in array)
-
-
-def _finite_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) -> NDArray[np.float64]:
-    """``value`` as a float array of ``shape`` (``None`` = any length >= 1), all finite."""
-    try:
-        array = np.array(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"`{name}` must be an array of numbers, got {value!r}") from None
-
-    def expected() -> str:
-        inner = ", ".join("n" if s is None else str(s) for s in shape)
-        return "(" + inner + ("," if len(shape) == 1 else "") + ")"
-
-    if array.ndim != len(shape) or any(
-        s is not None and a != s for a, s in zip(array.shape, shape, strict=True)
-    ):
-        raise ConfigError(f"`{name}` must have shape {expected()}, got {array.shape}")
-    if any(s is None and a < 1 for a, s in zip(array.shape, shape, strict=True)):
-        raise ConfigError(f"`{name}` must have shape {expected()} with n >= 1, got {array.shape}")
-    if not np.isfinite(array).all():
-        raise ConfigError(f"all components of `{name}` must be finite")
-    return array
-
-
-def _positive_float(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"`{name}` must be a number > 0, got {value!r}")
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"`{name}` must be a finite number > 0, got {value}")
-    return float(value)
-
-
-def _finite_float(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ConfigError(f"`{name}` must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"`{name}` must be finite, got {value}")
-    return float(value)
 
 
 # -- options ------------------------------------------------------------------------------------

@@ -16,6 +16,8 @@ import numpy as np
 
 from robotmpc.errors import ConfigError
 from robotmpc.model import ArmParameters
+from robotmpc.validation import finite_vector as _vector
+from robotmpc.validation import positive_number as _positive
 
 __all__ = [
     "GRID_TOL",
@@ -55,23 +57,6 @@ def grid_count(value: float, unit: float) -> int:
     if count is None:
         raise ValueError(f"{value} is not a whole multiple of {unit}")
     return count
-
-
-def _vector(value: Any, length: int, name: str) -> tuple[float, ...]:
-    array = np.asarray(value, dtype=float)
-    if array.shape != (length,):
-        raise ConfigError(f"`{name}` must have shape ({length},), got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise ConfigError(f"all components of `{name}` must be finite, got {array.tolist()}")
-    return tuple(float(v) for v in array)
-
-
-def _positive(value: Any, name: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
-        raise ConfigError(f"`{name}` must be a number > 0, got {value!r}")
-    if not (math.isfinite(value) and value > 0):
-        raise ConfigError(f"`{name}` must be a finite number > 0, got {value}")
-    return float(value)
 
 
 def _interval_count(value: Any, name: str = "N") -> int:

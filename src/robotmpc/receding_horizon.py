@@ -64,6 +64,7 @@ from robotmpc.results import OcpResult, SolveStatus
 from robotmpc.solver import InitialGuess, IpoptOptions, OcpSolver
 from robotmpc.stability import TerminalIngredients
 from robotmpc.transcription import MultipleShooting
+from robotmpc.validation import positive_number
 
 __all__ = [
     "DECREASE_RTOL",
@@ -89,17 +90,6 @@ the plant is the OCP's own discretisation; the deficit is RK4's error against th
 
 _LEVEL_RTOL = 1e-6  # x(T) counts as inside Omega_alpha up to IPOPT's constraint tolerance
 _U_TARGET_ATOL = 1e-9  # N m
-
-
-def _seconds(value: Any, name: str) -> float:
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or not math.isfinite(value)
-        or value <= 0
-    ):
-        raise ConfigError(f"`{name}` must be a finite number > 0 (s), got {value!r}")
-    return float(value)
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,7 +119,7 @@ class RecedingHorizonSettings:
                 f"`terminal` must be TerminalIngredients (design_terminal(...)), got {type(self.terminal).__name__}"
             )
         for name in ("horizon", "h", "delta"):
-            object.__setattr__(self, name, _seconds(getattr(self, name), name))
+            object.__setattr__(self, name, positive_number(getattr(self, name), name, unit="s"))
         if whole_multiple(self.horizon, self.h) is None:
             raise ConfigError(f"`horizon` = {self.horizon:g} s must be a multiple of `h` = {self.h:g} s")
         if whole_multiple(self.delta, self.h) is None:
@@ -441,7 +431,7 @@ def run_receding_horizon(
     """
     s = controller.settings
     x = np.asarray(_vector(x0, N_STATES, "x0"))
-    total = _seconds(duration, "duration")
+    total = positive_number(duration, "duration", unit="s")
     m = s.intervals_per_step
     samples = max(1, math.ceil(total / s.delta - _GRID_TOL))
     ing = s.terminal
