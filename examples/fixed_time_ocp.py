@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from robotmpc import ArmParameters, FixedTimeProblem, OcpSolver, SoftTerminal
-from robotmpc.plots import plot_trajectories, save_figure
+from robotmpc.reports.figures import plot_trajectories, save_figure
 
 
 def main(out: Path) -> None:

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from robotmpc.bench import BenchConfig, run_bench
 from robotmpc.cli import main
 from robotmpc.errors import ConfigError
+from robotmpc.experiments.bench import BenchConfig, run_bench
 
 MODE_KEYS = {
     "name",

@@ -9,17 +9,12 @@ import pytest
 
 from robotmpc import ArmParameters, ConfigError, ExactTerminal, FixedTimeProblem, OcpSolver, SoftTerminal
 from robotmpc.cli import main
-from robotmpc.closed_loop import (
-    ClosedLoopScenario,
-    EstimatorKind,
-    ShrinkingHorizonMpc,
-    ShrinkingHorizonSettings,
-    TerminalWeightSchedule,
-    run_scenario,
-    simulate_closed_loop,
-)
-from robotmpc.plant import Plant
-from robotmpc.results import OcpResult, SolveStatus
+from robotmpc.control.loop import simulate_closed_loop
+from robotmpc.control.plant import Plant
+from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
+from robotmpc.control.shrinking import ShrinkingHorizonMpc
+from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
+from robotmpc.ocp.results import OcpResult, SolveStatus
 
 BENCHMARK = ArmParameters.benchmark()
 MISMATCHED = ArmParameters.mismatched()
@@ -195,7 +190,7 @@ def test_mpc_cli_bad_input(capsys, argv, message):
 
 
 def test_compiled_plant_scenario_agrees_with_the_reference_plant():
-    from robotmpc.closed_loop import PlantIntegrator
+    from robotmpc.experiments.scenarios import PlantIntegrator
 
     settings = ShrinkingHorizonSettings(delta=0.5)
     controller = ShrinkingHorizonMpc(settings)
@@ -209,8 +204,8 @@ def test_compiled_plant_scenario_agrees_with_the_reference_plant():
 
 
 def test_study_base_accepts_the_plant_integrator():
-    from robotmpc.closed_loop import PlantIntegrator
-    from robotmpc.studies import parse_study
+    from robotmpc.experiments.scenarios import PlantIntegrator
+    from robotmpc.experiments.studies import parse_study
 
     study = parse_study(
         '[study]\nname = "p"\nseeds = 1\n[base]\ndelta = 1.0\nplant_integrator = "compiled-rk4"\n'

@@ -1,4 +1,4 @@
-"""Tests of robotmpc.estimators: the sensor, the measured-state estimator and the EKF."""
+"""Tests of robotmpc.control.estimators: the sensor, the measured-state estimator and the EKF."""
 
 from __future__ import annotations
 
@@ -9,15 +9,15 @@ import pytest
 from numpy.typing import NDArray
 
 from robotmpc import ArmParameters, Collocation, Heun
-from robotmpc.errors import ConfigError
-from robotmpc.estimators import (
+from robotmpc.control.estimators import (
     Estimator,
     EstimatorState,
     ExtendedKalmanFilter,
     MeasuredState,
     Sensor,
 )
-from robotmpc.plant import Plant, PlantTrajectory
+from robotmpc.control.plant import Plant, PlantTrajectory
+from robotmpc.errors import ConfigError
 
 BENCHMARK = ArmParameters.benchmark()
 H = 0.1

@@ -12,20 +12,21 @@ import numpy as np
 import pytest
 
 from robotmpc import ArmParameters, ConfigError, ExactTerminal, SoftTerminal
-from robotmpc.closed_loop import ShrinkingHorizonMpc, ShrinkingHorizonSettings, simulate_closed_loop
-from robotmpc.fast_mpc import (
+from robotmpc.control.backends import (
     PerHorizonIpopt,
     PinnedFatrop,
     PinnedIpopt,
     PinnedSqp,
     TailSolver,
-    default_backend,
 )
-from robotmpc.integrators import Collocation
-from robotmpc.plant import CompiledRK4, InputHold, Plant
-from robotmpc.problems import Bounds
-from robotmpc.rti import RealTimeIterationMpc
-from robotmpc.sqp import QpSolver, SqpEngine, SqpOptions
+from robotmpc.control.loop import simulate_closed_loop
+from robotmpc.control.plant import CompiledRK4, InputHold, Plant
+from robotmpc.control.rti import RealTimeIterationMpc
+from robotmpc.control.settings import ShrinkingHorizonSettings
+from robotmpc.control.shrinking import ShrinkingHorizonMpc
+from robotmpc.models.integrators import Collocation
+from robotmpc.ocp.problems import Bounds
+from robotmpc.ocp.sqp import QpSolver, SqpEngine, SqpOptions
 
 BENCHMARK = ArmParameters.benchmark()
 MISMATCHED = ArmParameters.mismatched()
@@ -53,11 +54,11 @@ def _assert_same_loop(result, reference, u_rtol=U_RTOL, error_atol=1e-6):
 
 
 def test_default_backend_is_the_compiled_sqp_where_it_applies():
-    assert isinstance(default_backend(SETTINGS), PinnedSqp)
+    assert isinstance(SETTINGS.resolved_backend(), PinnedSqp)
     exact = dataclasses.replace(SETTINGS, terminal=ExactTerminal(), fallback_weight=1e10)
-    assert isinstance(default_backend(exact), PinnedIpopt)
+    assert isinstance(exact.resolved_backend(), PinnedIpopt)
     assert isinstance(
-        default_backend(dataclasses.replace(SETTINGS, integrator=Collocation())), PerHorizonIpopt
+        dataclasses.replace(SETTINGS, integrator=Collocation()).resolved_backend(), PerHorizonIpopt
     )
     assert isinstance(ShrinkingHorizonMpc(SETTINGS).solver(15), TailSolver)
 
@@ -161,7 +162,7 @@ def test_rti_and_sqp_reject_what_they_do_not_support():
 def _qp_kkt_residuals(engine, w, first, dw, lam, lam_w):
     """The KKT conditions of the last linearisation's QP at (dw, lambda, lam_w): the largest
     relative stationarity residual, equality residual, bound violation and sign error."""
-    from robotmpc.rti import _csc
+    from robotmpc.control.rti import _csc
 
     H_values, grad, A_values, gap = (np.array(a) for a in engine._data.outputs[:4])
     H = _csc(engine._h_sparsity, H_values)
@@ -256,7 +257,7 @@ def test_a_prepared_first_step_solves_from_its_own_noisy_start(benchmark_loop):
 
 
 def test_run_scenario_prepares_once_per_start(monkeypatch):
-    from robotmpc.closed_loop import ClosedLoopScenario, EstimatorKind, run_scenario
+    from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
 
     scenario = ClosedLoopScenario(
         settings=SETTINGS, estimator=EstimatorKind.NOISY, noise_std=(0.005,) * 4, seed=3

@@ -11,8 +11,8 @@ import scipy.linalg
 from scipy.integrate import solve_ivp
 
 from robotmpc import RK4, ArmParameters, Collocation, ConfigError, ExplicitEuler, Heun, arm_model
-from robotmpc.integrators import Integrator, integrator_from_name
-from robotmpc.model import forward_dynamics
+from robotmpc.models.integrators import Integrator, integrator_from_name
+from robotmpc.models.two_link import forward_dynamics
 
 INTEGRATORS = [
     ExplicitEuler(),

@@ -10,10 +10,10 @@ import pytest
 
 from robotmpc.cli import main
 from robotmpc.errors import ConfigError
-from robotmpc.problems import FixedTimeProblem, MinimumTimeProblem
-from robotmpc.solver import OcpSolver
-from robotmpc.studies.execution import LocalExecutor
-from robotmpc.studies.multistart import GuessKind, diverse_guesses, group_optima, multistart
+from robotmpc.experiments.studies.execution import LocalExecutor
+from robotmpc.experiments.studies.multistart import GuessKind, diverse_guesses, group_optima, multistart
+from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem
+from robotmpc.ocp.solver import OcpSolver
 
 SMALL = FixedTimeProblem(N=10)
 

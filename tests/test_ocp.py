@@ -26,7 +26,7 @@ from robotmpc import (
     SolveStatus,
     arm_model,
 )
-from robotmpc.problems import REPORT_START, REPORT_TARGET, Bounds
+from robotmpc.ocp.problems import REPORT_START, REPORT_TARGET, Bounds
 
 REPORT_EXACT_COST = 6.5404e6
 REPORT_MIN_TIME = 2.303

@@ -1,4 +1,4 @@
-"""Tests of robotmpc.plant: the simulated arm, its input hold and torque disturbance."""
+"""Tests of robotmpc.control.plant: the simulated arm, its input hold and torque disturbance."""
 
 from __future__ import annotations
 
@@ -10,18 +10,18 @@ from numpy.typing import NDArray
 from scipy.integrate import DOP853, solve_ivp
 
 from robotmpc import ArmParameters, FixedTimeProblem, OcpResult, OcpSolver
+from robotmpc.control.plant import InputHold, Plant, TorqueDisturbance
 from robotmpc.errors import ConfigError, SolveFailedError
-from robotmpc.plant import InputHold, Plant, TorqueDisturbance
 
 BENCHMARK = ArmParameters.benchmark()
 X0 = np.array([-5.0, -4.0, 0.0, 0.0])
 
 
 def numpy_rhs(p: ArmParameters, x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
-    """dx/dt from benchmark.md, coded independently of robotmpc.model.
+    """dx/dt from benchmark.md, coded independently of robotmpc.models.two_link.
 
     It uses the report's form of C, -c1 sin q2 [[0, 2 dq1 + dq2], [-dq1, 0]], which gives
-    the same C dq as the form in robotmpc.model, and solves B ddq = rhs with numpy.
+    the same C dq as the form in robotmpc.models.two_link, and solves B ddq = rhs with numpy.
     """
     q1, q2, dq1, dq2 = x
     c2, s2 = np.cos(q2), np.sin(q2)

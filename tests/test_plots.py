@@ -1,4 +1,4 @@
-"""Tests of robotmpc.plots: the figures carry the solution's data, bounds and labels."""
+"""Tests of robotmpc.reports.figures: the figures carry the solution's data, bounds and labels."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import StepPatch
 
 from robotmpc import Bounds, ConfigError, FixedTimeProblem, OcpResult, OcpSolver
-from robotmpc.plots import plot_series, plot_trajectories, save_figure
-from robotmpc.problems import REPORT_TARGET
+from robotmpc.ocp.problems import REPORT_TARGET
+from robotmpc.reports.figures import plot_series, plot_trajectories, save_figure
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 

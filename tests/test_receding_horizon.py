@@ -11,19 +11,19 @@ import pytest
 
 from robotmpc import ArmParameters, ConfigError
 from robotmpc.cli import main
-from robotmpc.integrators import RK4
-from robotmpc.model import arm_model
-from robotmpc.plant import Plant
-from robotmpc.problems import REPORT_START, REPORT_TARGET
-from robotmpc.receding_horizon import (
+from robotmpc.control.plant import Plant
+from robotmpc.control.receding import (
     DECREASE_RTOL,
     RecedingHorizonMpc,
     RecedingHorizonSettings,
     region_of_attraction,
     run_receding_horizon,
 )
-from robotmpc.results import SolveStatus
-from robotmpc.stability import design_terminal
+from robotmpc.control.terminal import design_terminal
+from robotmpc.models.integrators import RK4
+from robotmpc.models.two_link import arm_model
+from robotmpc.ocp.problems import REPORT_START, REPORT_TARGET
+from robotmpc.ocp.results import SolveStatus
 
 BENCHMARK = ArmParameters.benchmark()
 
@@ -120,7 +120,7 @@ def test_region_of_attraction_does_not_depend_on_workers(ingredients, tmp_path):
     np.testing.assert_allclose(serial.values, parallel.values, rtol=1e-12, equal_nan=True)
     assert serial.feasible[0, 0]  # the report's start
     assert serial.feasible[1, 1] and serial.values[1, 1] < 1e-6  # the target itself costs nothing
-    from robotmpc.plots import plot_region_of_attraction, save_figure
+    from robotmpc.reports.figures import plot_region_of_attraction, save_figure
 
     path = save_figure(
         plot_region_of_attraction(serial, x_target=REPORT_TARGET, start=REPORT_START), tmp_path / "roa.png"

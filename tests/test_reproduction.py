@@ -8,10 +8,10 @@ import math
 import pytest
 
 from robotmpc.cli import main
-from robotmpc.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
-from robotmpc.reproduction.closed_loop import FIGURE12
-from robotmpc.reproduction.figures import write_closed_loop_figures, write_open_loop_figures
-from robotmpc.reproduction.open_loop import extrapolate_limit
+from robotmpc.experiments.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
+from robotmpc.experiments.reproduction.closed_loop import FIGURE12
+from robotmpc.experiments.reproduction.open_loop import extrapolate_limit
+from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
 
 
 @pytest.fixture(scope="module")
@@ -128,7 +128,7 @@ def test_reproduce_cli_rejects_unknown_part(capsys):
 
 def test_reproduce_closed_loop_cli_json(capsys, monkeypatch, closed_loop):
     """The command prints the reproduction's rows (the reproduction itself is tested above)."""
-    import robotmpc.reproduction as reproduction
+    import robotmpc.experiments.reproduction as reproduction
 
     monkeypatch.setattr(reproduction, "reproduce_closed_loop", lambda **kw: closed_loop)
     assert main(["reproduce", "closed-loop", "--seeds", "1", "--json"]) == 0

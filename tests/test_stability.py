@@ -12,9 +12,7 @@ from scipy.integrate import solve_ivp
 
 from robotmpc import ArmParameters, ConfigError
 from robotmpc.cli import main
-from robotmpc.model import arm_model
-from robotmpc.problems import REPORT_TARGET, Bounds
-from robotmpc.stability import (
+from robotmpc.control.terminal import (
     DEFAULT_Q,
     TerminalDesign,
     check_controllable,
@@ -22,6 +20,8 @@ from robotmpc.stability import (
     linearize,
     sample_check,
 )
+from robotmpc.models.two_link import arm_model
+from robotmpc.ocp.problems import REPORT_TARGET, Bounds
 
 BENCHMARK = ArmParameters.benchmark()
 XF = np.asarray(REPORT_TARGET)

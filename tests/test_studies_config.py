@@ -9,11 +9,12 @@ import numpy as np
 import pytest
 
 from robotmpc.cli import main
-from robotmpc.closed_loop import EstimatorKind, TerminalWeightSchedule
+from robotmpc.control.settings import TerminalWeightSchedule
 from robotmpc.errors import ConfigError
-from robotmpc.model import ArmParameters
-from robotmpc.problems import ExactTerminal, SoftTerminal
-from robotmpc.studies.config import load_study, parse_study, replicate_seeds
+from robotmpc.experiments.scenarios import EstimatorKind
+from robotmpc.experiments.studies.config import load_study, parse_study, replicate_seeds
+from robotmpc.models.two_link import ArmParameters
+from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,10 +7,10 @@ import pyarrow as pa
 import pytest
 
 from robotmpc.errors import ConfigError
-from robotmpc.studies import execution
-from robotmpc.studies.config import parse_study
-from robotmpc.studies.execution import DaskExecutor, LocalExecutor, plan_chunks, run_study
-from robotmpc.studies.storage import TIMING_COLUMNS, StudyStore
+from robotmpc.experiments.studies import execution
+from robotmpc.experiments.studies.config import parse_study
+from robotmpc.experiments.studies.execution import DaskExecutor, LocalExecutor, plan_chunks, run_study
+from robotmpc.experiments.studies.storage import TIMING_COLUMNS, StudyStore
 
 # Three intervals of 1 s: a run takes a few tens of milliseconds.
 TINY = """
@@ -67,7 +67,7 @@ def test_the_table_does_not_depend_on_workers_or_executor(tmp_path):
 def test_the_noise_seed_matters_and_the_summary_matches_a_direct_run(tmp_path):
     from dataclasses import replace
 
-    from robotmpc.closed_loop import run_scenario
+    from robotmpc.experiments.scenarios import run_scenario
 
     study = parse_study(TINY)
     run_study(study, tmp_path / "s", executor=LocalExecutor(1), limit=8)
@@ -134,7 +134,7 @@ def test_a_task_that_fails_as_a_whole_records_its_runs(tmp_path):
 
 
 def test_solver_failures_are_classified(tmp_path, monkeypatch):
-    from robotmpc.results import SolveStatus
+    from robotmpc.ocp.results import SolveStatus
 
     real = execution.run_scenario
 

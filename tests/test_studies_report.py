@@ -9,10 +9,10 @@ import pytest
 
 from robotmpc.cli import main
 from robotmpc.errors import ConfigError
-from robotmpc.studies.config import parse_study
-from robotmpc.studies.execution import LocalExecutor, run_study
-from robotmpc.studies.statistics import METRICS, MetricSummary, study_statistics
-from robotmpc.studies.storage import StudyStore
+from robotmpc.experiments.studies.config import parse_study
+from robotmpc.experiments.studies.execution import LocalExecutor, run_study
+from robotmpc.experiments.studies.statistics import METRICS, MetricSummary, study_statistics
+from robotmpc.experiments.studies.storage import StudyStore
 
 TINY = """
 [study]

@@ -13,9 +13,9 @@ import pytest
 
 from robotmpc.cli import main
 from robotmpc.errors import ConfigError
-from robotmpc.studies.config import parse_study
-from robotmpc.studies.execution import LocalExecutor, run_study
-from robotmpc.studies.storage import TIMING_COLUMNS, StudyStore
+from robotmpc.experiments.studies.config import parse_study
+from robotmpc.experiments.studies.execution import LocalExecutor, run_study
+from robotmpc.experiments.studies.storage import TIMING_COLUMNS, StudyStore
 
 # Three intervals of 1 s: a run takes a few tens of milliseconds; 80 runs in chunks of 2.
 STUDY = """

@@ -1,21 +1,16 @@
 """robotmpc: optimal control and nonlinear MPC of robot arms."""
 
-from robotmpc.closed_loop import (
-    ClosedLoopResult,
-    ClosedLoopScenario,
-    EstimatorKind,
-    ShrinkingHorizonMpc,
-    ShrinkingHorizonSettings,
-    TerminalWeightSchedule,
-    run_scenario,
-    simulate_closed_loop,
-)
+from robotmpc.control.estimators import ExtendedKalmanFilter, MeasuredState, Sensor
+from robotmpc.control.loop import ClosedLoopResult, simulate_closed_loop
+from robotmpc.control.plant import InputHold, Plant, TorqueDisturbance
+from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
+from robotmpc.control.shrinking import ShrinkingHorizonMpc
+from robotmpc.control.terminal import TerminalDesign, design_terminal, linearize
 from robotmpc.errors import ConfigError, InfeasibleProblemError, RobotMpcError, SolveFailedError
-from robotmpc.estimators import ExtendedKalmanFilter, MeasuredState, Sensor
-from robotmpc.integrators import RK4, Collocation, ExplicitEuler, Heun, Integrator
-from robotmpc.model import ArmModel, ArmParameters, arm_model, forward_dynamics
-from robotmpc.plant import InputHold, Plant, TorqueDisturbance
-from robotmpc.problems import (
+from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
+from robotmpc.models.integrators import RK4, Collocation, ExplicitEuler, Heun, Integrator
+from robotmpc.models.two_link import ArmModel, ArmParameters, arm_model, forward_dynamics
+from robotmpc.ocp.problems import (
     Bounds,
     EllipsoidalTerminalSet,
     ExactTerminal,
@@ -25,10 +20,9 @@ from robotmpc.problems import (
     MinimumTimeProblem,
     SoftTerminal,
 )
-from robotmpc.results import OcpResult, SolveStatus
-from robotmpc.solver import InitialGuess, IpoptOptions, OcpSolver
-from robotmpc.stability import TerminalDesign, design_terminal, linearize
-from robotmpc.transcription import MultipleShooting
+from robotmpc.ocp.results import OcpResult, SolveStatus
+from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
+from robotmpc.ocp.transcription import MultipleShooting
 
 __version__ = "0.1.0"
 

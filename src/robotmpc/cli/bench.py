@@ -7,8 +7,8 @@ import json
 import sys
 from typing import Any
 
-from robotmpc.bench import MODE_NAMES, BenchConfig, run_bench
 from robotmpc.cli.common import EXIT_OK, nonnegative_int, positive_int
+from robotmpc.experiments.bench import MODE_NAMES, BenchConfig, run_bench
 
 ORDER = 90
 

@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable, Iterator
 from typing import NoReturn
 
-from robotmpc.model import ArmParameters
+from robotmpc.models.two_link import ArmParameters
 
 __all__ = [
     "EXIT_FAILED",

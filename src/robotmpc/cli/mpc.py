@@ -2,7 +2,7 @@
 
 ``--mode shrinking`` (default) is the report's shrinking-horizon loop to the fixed end time
 (section 3); ``--mode receding --horizon T`` the receding-horizon NMPC with Chen and
-Allgower's terminal cost and region (section 3e, ``robotmpc.receding_horizon``), which
+Allgower's terminal cost and region (section 3e, ``robotmpc.control.receding``), which
 regulates at the target for ``--duration`` s and checks that the optimal value decreases.
 """
 
@@ -29,26 +29,20 @@ from robotmpc.cli.common import (
 )
 from robotmpc.cli.ocp import add_model_options, bounds_from, guide_from, integrator_from
 from robotmpc.cli.stability import add_terminal_options, design_from
-from robotmpc.closed_loop import (
-    ClosedLoopResult,
-    ClosedLoopScenario,
-    EstimatorKind,
-    PlantIntegrator,
-    ShrinkingHorizonMpc,
-    ShrinkingHorizonSettings,
-    TerminalWeightSchedule,
-    run_scenario,
-)
-from robotmpc.plant import Plant
-from robotmpc.problems import ExactTerminal, SoftTerminal, TerminalCondition
-from robotmpc.receding_horizon import (
+from robotmpc.control.loop import ClosedLoopResult
+from robotmpc.control.plant import Plant
+from robotmpc.control.receding import (
     DECREASE_RTOL,
     RecedingHorizonMpc,
     RecedingHorizonResult,
     RecedingHorizonSettings,
     run_receding_horizon,
 )
-from robotmpc.stability import design_terminal
+from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
+from robotmpc.control.shrinking import ShrinkingHorizonMpc
+from robotmpc.control.terminal import design_terminal
+from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator, run_scenario
+from robotmpc.ocp.problems import ExactTerminal, SoftTerminal, TerminalCondition
 
 ORDER = 20
 logger = logging.getLogger("robotmpc")
@@ -116,7 +110,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     else:
         _print_summary(result)
     if args.plot is not None:
-        from robotmpc.plots import plot_closed_loop, save_figure
+        from robotmpc.reports.figures import plot_closed_loop, save_figure
 
         mode = "open loop" if args.open_loop else f"closed loop, delta = {scenario.settings.delta:g} s"
         figure = plot_closed_loop(result, x_target=scenario.settings.x_target, title=mode)
@@ -195,7 +189,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
     else:
         _print_receding_summary(result)
     if args.plot is not None:
-        from robotmpc.plots import plot_receding_horizon, save_figure
+        from robotmpc.reports.figures import plot_receding_horizon, save_figure
 
         logger.info("wrote %s", save_figure(plot_receding_horizon(result), args.plot))
     if not result.plant_ok:

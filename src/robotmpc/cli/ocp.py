@@ -24,8 +24,8 @@ from robotmpc.cli.common import (
     positive_int,
     solver_output_to_stderr,
 )
-from robotmpc.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
-from robotmpc.problems import (
+from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
+from robotmpc.ocp.problems import (
     Bounds,
     ExactTerminal,
     FixedTimeProblem,
@@ -35,13 +35,13 @@ from robotmpc.problems import (
     SoftTerminal,
     TerminalCondition,
 )
-from robotmpc.results import OcpResult
-from robotmpc.solver import IpoptOptions, OcpSolver
-from robotmpc.transcription import MultipleShooting
+from robotmpc.ocp.results import OcpResult
+from robotmpc.ocp.solver import IpoptOptions, OcpSolver
+from robotmpc.ocp.transcription import MultipleShooting
 
 if TYPE_CHECKING:
-    from robotmpc.studies.execution import Executor
-    from robotmpc.studies.multistart import MultistartResult
+    from robotmpc.experiments.studies.execution import Executor
+    from robotmpc.experiments.studies.multistart import MultistartResult
 
 ORDER = 10
 logger = logging.getLogger("robotmpc")
@@ -65,7 +65,7 @@ def add_executor_options(parser: argparse.ArgumentParser) -> None:
 @contextlib.contextmanager
 def executor_from(args: argparse.Namespace) -> Iterator[Executor]:
     """The executor the options name, closed on exit."""
-    from robotmpc.studies.execution import DaskExecutor, LocalExecutor
+    from robotmpc.experiments.studies.execution import DaskExecutor, LocalExecutor
 
     executor: Executor
     if args.scheduler:
@@ -187,7 +187,7 @@ def _solve_and_report(
         result = solver.solve()
     _print_result(result, args.json)
     if args.plot is not None:
-        from robotmpc.plots import plot_trajectories, save_figure
+        from robotmpc.reports.figures import plot_trajectories, save_figure
 
         figure = plot_trajectories([result], bounds=problem.bounds, title=title, x_target=problem.x_target)
         logger.info("wrote %s", save_figure(figure, args.plot))
@@ -236,7 +236,7 @@ def _print_optima(search: MultistartResult) -> None:
 
 
 def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, title: str) -> int:
-    from robotmpc.studies.multistart import multistart
+    from robotmpc.experiments.studies.multistart import multistart
 
     options = IpoptOptions(max_iter=1000)
     with executor_from(args) as executor:
@@ -261,7 +261,7 @@ def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, 
         print(f"robotmpc: none of the {args.multistart} starts converged", file=sys.stderr)
         return EXIT_FAILED
     if args.plot is not None:
-        from robotmpc.plots import plot_trajectories, save_figure
+        from robotmpc.reports.figures import plot_trajectories, save_figure
 
         results = [optimum.result for optimum in search.optima]
         figure = plot_trajectories(results, bounds=problem.bounds, title=title, x_target=problem.x_target)

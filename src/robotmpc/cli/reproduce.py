@@ -13,8 +13,8 @@ ORDER = 40
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from robotmpc.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
-    from robotmpc.reproduction.figures import write_closed_loop_figures, write_open_loop_figures
+    from robotmpc.experiments.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
+    from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
 
     progress = progress_printer(args.json)
     if args.part == "open-loop":

@@ -23,8 +23,7 @@ from robotmpc.cli.common import (
     positive_float,
     positive_int,
 )
-from robotmpc.problems import REPORT_START, Bounds
-from robotmpc.stability import (
+from robotmpc.control.terminal import (
     DEFAULT_KAPPA_FRACTION,
     DEFAULT_Q,
     SampleCheck,
@@ -33,6 +32,7 @@ from robotmpc.stability import (
     design_terminal,
     sample_check,
 )
+from robotmpc.ocp.problems import REPORT_START, Bounds
 
 ORDER = 30
 logger = logging.getLogger("robotmpc")
@@ -136,8 +136,8 @@ def _cmd_stability(args: argparse.Namespace) -> int:
     if not args.json:
         _print_report(ingredients, check)
     if args.plot is not None:
-        from robotmpc.plots import plot_region_of_attraction, save_figure
-        from robotmpc.receding_horizon import RecedingHorizonSettings, region_of_attraction
+        from robotmpc.control.receding import RecedingHorizonSettings, region_of_attraction
+        from robotmpc.reports.figures import plot_region_of_attraction, save_figure
 
         settings = RecedingHorizonSettings(ingredients, horizon=args.horizon, h=args.h, delta=args.h)
         q1 = ingredients.x_target[0] + np.linspace(-args.span, args.span, args.grid)

@@ -20,8 +20,8 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from tqdm import tqdm
     from tqdm.contrib.logging import logging_redirect_tqdm
 
-    from robotmpc.studies.config import load_study
-    from robotmpc.studies.execution import StudyProgress, run_study
+    from robotmpc.experiments.studies.config import load_study
+    from robotmpc.experiments.studies.execution import StudyProgress, run_study
 
     study = load_study(args.file)
     total = study.n_runs if args.limit is None else min(args.limit, study.n_runs)
@@ -59,9 +59,9 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
 
 def _cmd_study_report(args: argparse.Namespace) -> int:
-    from robotmpc.studies.plots import write_study_figures
-    from robotmpc.studies.statistics import summarize
-    from robotmpc.studies.storage import StudyStore
+    from robotmpc.experiments.studies.statistics import summarize
+    from robotmpc.experiments.studies.storage import StudyStore
+    from robotmpc.reports.study_figures import write_study_figures
 
     store = StudyStore(args.directory)
     manifest = store.read_manifest()

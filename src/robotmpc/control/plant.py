@@ -1,0 +1,551 @@
+"""The "true" arm of a closed-loop simulation: SciPy integration of the CasADi model.
+
+The plant integrates ``dx/dt = f(x, u)`` of its own ``ArmParameters`` (which may differ
+from the controller's model) with ``scipy.integrate.solve_ivp``, as the report's plant
+used MATLAB's ``ode45`` (section 3b). How the input acts between its samples is an
+``InputHold``:
+
+- ``InputHold.ZERO_ORDER`` -- each input is held constant over its interval, as the
+  optimal-control problem assumes (MATLAB's ``interp1(..., "previous")``). The plant
+  restarts the integrator at every switch, so no step straddles a jump of the input.
+- ``InputHold.LINEAR`` -- the input is interpolated linearly between the values at the
+  interval starts (the last one held over the last interval), and the whole span is one
+  integration. This is the report's wrong variant (``"linear"``, its figure 9b), kept to
+  reproduce that figure; the states then drift away from the optimal-control solution.
+  Its one integration runs across the kinks of u(t), where the step-size control is
+  fooled: at the default tolerances of 1e-10 expect errors of about 1e-7, not 1e-10.
+
+An optional ``TorqueDisturbance`` adds Gaussian torque noise to the input, one draw per
+hold interval. The right-hand side and its Jacobian are CasADi functions evaluated
+through CasADi's ``FunctionBuffer`` (no conversion per call), so the remaining cost per
+call is SciPy's own Python overhead; the Jacobian lets the implicit methods (``"Radau"``,
+``"BDF"``, ``"LSODA"``) run without finite differences.
+"""
+
+from __future__ import annotations
+
+import difflib
+import enum
+import inspect
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import KW_ONLY, dataclass, field
+from typing import Any, TypeAlias
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.integrate import BDF, LSODA, OdeSolver, Radau, solve_ivp
+
+from robotmpc._validation import finite_array as _finite_array
+from robotmpc._validation import finite_number as _finite_float
+from robotmpc._validation import positive_number as _positive_float
+from robotmpc._validation import std_vector as _std_vector
+from robotmpc.errors import ConfigError, SolveFailedError
+from robotmpc.models.two_link import N_INPUTS, N_STATES, ArmParameters, arm_model
+
+__all__ = [
+    "METHOD_NAMES",
+    "CompiledRK4",
+    "InputHold",
+    "Plant",
+    "PlantTrajectory",
+    "RngLike",
+    "TorqueDisturbance",
+    "as_generator",
+]
+
+logger = logging.getLogger(__name__)
+
+RngLike: TypeAlias = np.random.Generator | int | None
+"""A seed as SciPy's SPEC 7 has it: a ``Generator``, an integer seed, or ``None`` (fresh entropy)."""
+
+METHOD_NAMES = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
+_IMPLICIT_SOLVERS: tuple[type[OdeSolver], ...] = (Radau, BDF, LSODA)
+_RTOL_FLOOR = 100 * np.finfo(float).eps  # solve_ivp raises smaller rtol to this, with a warning
+
+
+# -- seeds ------------------------------------------------------------------------------------------
+
+
+def as_generator(rng: RngLike, name: str = "rng") -> np.random.Generator:
+    """``np.random.default_rng(rng)``, with a ``ConfigError`` naming the argument on bad input."""
+    if isinstance(rng, np.random.Generator):
+        return rng
+    if isinstance(rng, bool) or not (rng is None or isinstance(rng, (int, np.integer))):
+        raise ConfigError(f"`{name}` must be a numpy Generator, an integer seed or None, got {rng!r}")
+    try:
+        return np.random.default_rng(rng)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"`{name}` is not a valid seed: {exc}") from None
+
+
+# -- options ------------------------------------------------------------------------------------
+
+
+class InputHold(enum.Enum):
+    """How the plant applies a sequence of inputs between their sample times."""
+
+    ZERO_ORDER = "previous"
+    """Piecewise constant: u[k] acts on [t[k], t[k+1]) (the OCP's assumption, correct)."""
+    LINEAR = "linear"
+    """Linear between u[k] at t[k] and u[k+1] at t[k+1]; the report's wrong variant (Fig. 9b)."""
+
+
+@dataclass(frozen=True)
+class TorqueDisturbance:
+    """Additive Gaussian torque noise on the plant input, constant over each hold interval.
+
+    Parameters
+    ----------
+    std:
+        Standard deviation per joint, N m: a scalar (both joints) or two values, each
+        finite and >= 0.
+    """
+
+    std: float | Sequence[float] = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "std", _std_vector(self.std, N_INPUTS, "std"))
+
+    @property
+    def std_vector(self) -> NDArray[np.float64]:
+        """The standard deviations, shape (2,), N m."""
+        return np.asarray(self.std, dtype=float)
+
+    def sample(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
+        """``n`` torque offsets, shape (n, 2), N m.
+
+        The draw is ``std * z`` with ``z`` standard normal, so a zero std gives exact zeros
+        and runs with different std but the same seed share their random numbers.
+        """
+        return rng.standard_normal((n, N_INPUTS)) * self.std_vector
+
+
+# -- result ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class PlantTrajectory:
+    """A plant simulation over n hold intervals.
+
+    Attributes
+    ----------
+    t: switch grid t0 + k h, shape (n+1,), s.
+    x: states at the switch grid, shape (n+1, 4), rad and rad/s; rows after a failed
+        integration are NaN.
+    t_dense: the grid refined ``samples_per_interval`` times, shape (n s + 1,), s, for plots
+        (shorter after a failure).
+    x_dense: states at ``t_dense``, shape (len(t_dense), 4).
+    u_applied: the inputs at the interval starts as applied, disturbance included,
+        shape (n, 2), N m.
+    hold: how the inputs were held between the switches.
+    nfev: right-hand-side evaluations, all intervals together.
+    njev: Jacobian evaluations (implicit methods only).
+    success: False when an integration failed (solve_ivp status < 0).
+    message: what happened, in words.
+    """
+
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    t_dense: NDArray[np.float64]
+    x_dense: NDArray[np.float64]
+    u_applied: NDArray[np.float64]
+    hold: InputHold
+    nfev: int
+    njev: int
+    success: bool
+    message: str
+
+    @property
+    def x_final(self) -> NDArray[np.float64]:
+        """The state at the end of the last interval, shape (4,)."""
+        return self.x[-1]
+
+    def raise_for_status(self) -> PlantTrajectory:
+        """Return self if the integration succeeded, else raise ``SolveFailedError``."""
+        if self.success:
+            return self
+        raise SolveFailedError(self.message, status="FAILED", solver_status="solve_ivp status -1")
+
+
+# -- the plant ------------------------------------------------------------------------------------
+
+
+_RK4_BLOCK = 10  # substeps per compiled call
+
+
+@dataclass(frozen=True)
+class CompiledRK4:
+    """Fixed-step classical Runge-Kutta in compiled C, a fast alternative to solve_ivp.
+
+    Every hold interval is cut into substeps of at most ``max_step`` s (a multiple of 10
+    per output sample); ten substeps are one call of a code-generated CasADi function
+    (cached on disk, ``robotmpc.ocp.codegen``). With the default 1 ms the states agree with
+    RK45 at rtol = atol = 1e-10 to about 1e-9 on the report's motions (tested to 1e-8).
+    Zero-order hold only.
+    """
+
+    max_step: float = 1e-3
+    compile: bool = True
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "max_step", _positive_float(self.max_step, "max_step"))
+
+
+def _rk4_block(f: ca.Function) -> ca.Function:
+    x = ca.SX.sym("x", N_STATES)
+    u = ca.SX.sym("u", N_INPUTS)
+    dt = ca.SX.sym("dt")
+    xk = x
+    for _ in range(_RK4_BLOCK):
+        k1 = f(xk, u)
+        k2 = f(xk + dt / 2 * k1, u)
+        k3 = f(xk + dt / 2 * k2, u)
+        k4 = f(xk + dt * k3, u)
+        xk = xk + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function("robotmpc_plant_rk4_block", [x, u, dt], [xk], ["x", "u", "dt"], ["x_next"])
+
+
+class _Evaluator:
+    """f(x, u) and df/dx(x, u) through CasADi FunctionBuffers bound to fixed numpy arrays.
+
+    One evaluator serves one simulation (the buffers are its private memory), so a
+    ``Plant`` stays safe to use from several threads.
+    """
+
+    def __init__(self, rhs: ca.Function, jac: ca.Function) -> None:
+        self.x = np.zeros(N_STATES)
+        self.u = np.zeros(N_INPUTS)
+        self._xdot = np.zeros(N_STATES)
+        self._dfdx = np.zeros(N_STATES * N_STATES)
+        # Typed Any: CasADi's stub asks for a byte size that its runtime takes from the buffer
+        # (and checks against the function's input and output sizes).
+        self._f_buffer: Any
+        self._j_buffer: Any
+        self._f_buffer, self._f_eval = rhs.buffer()
+        self._j_buffer, self._j_eval = jac.buffer()
+        for buffer, out in ((self._f_buffer, self._xdot), (self._j_buffer, self._dfdx)):
+            buffer.set_arg(0, self.x.data)
+            buffer.set_arg(1, self.u.data)
+            buffer.set_res(0, out.data)
+
+    def f(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        self.x[:] = x
+        self._f_eval()
+        return self._xdot.copy()
+
+    def dfdx(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        self.x[:] = x
+        self._j_eval()
+        return self._dfdx.reshape(N_STATES, N_STATES).T.copy()  # CasADi is column-major
+
+
+def _method_name(method: str | type[OdeSolver] | CompiledRK4) -> str:
+    if isinstance(method, CompiledRK4):
+        return "compiled RK4"
+    return method if isinstance(method, str) else method.__name__
+
+
+def _takes_jacobian(method: str | type[OdeSolver] | CompiledRK4) -> bool:
+    if isinstance(method, CompiledRK4):
+        return False
+    if isinstance(method, str):
+        return method in ("Radau", "BDF", "LSODA")
+    if issubclass(method, _IMPLICIT_SOLVERS):
+        return True
+    return "jac" in inspect.signature(method.__init__).parameters
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The simulated arm: its parameters, integrator options, disturbance and input hold.
+
+    Parameters
+    ----------
+    params:
+        The true arm (may differ from the controller's model).
+    rtol, atol:
+        solve_ivp's relative and absolute tolerances (absolute in rad and rad/s).
+    method:
+        A solve_ivp method name (one of ``METHOD_NAMES``), an ``OdeSolver`` subclass, or
+        ``CompiledRK4()`` (compiled fixed-step integration, much faster; ``rtol`` and
+        ``atol`` do not apply to it). Implicit methods get the CasADi Jacobian.
+    disturbance:
+        Torque noise on the input, or None for none.
+    hold:
+        How inputs act between their sample times (see ``InputHold``).
+    """
+
+    params: ArmParameters
+    _: KW_ONLY
+    rtol: float = 1e-10
+    atol: float = 1e-10
+    method: str | type[OdeSolver] | CompiledRK4 = "RK45"
+    disturbance: TorqueDisturbance | None = None
+    hold: InputHold = InputHold.ZERO_ORDER
+    _rhs: ca.Function = field(init=False, repr=False, compare=False)
+    _jac: ca.Function = field(init=False, repr=False, compare=False)
+    _block: ca.Function | None = field(init=False, repr=False, compare=False, default=None)
+    _runs: dict[int, ca.Function] = field(init=False, repr=False, compare=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.params, ArmParameters):
+            raise ConfigError(f"`params` must be ArmParameters, got {type(self.params).__name__}")
+        object.__setattr__(self, "rtol", _positive_float(self.rtol, "rtol"))
+        object.__setattr__(self, "atol", _positive_float(self.atol, "atol"))
+        if self.rtol < _RTOL_FLOOR:
+            raise ConfigError(f"`rtol` must be >= {_RTOL_FLOOR:.3g} (solve_ivp's floor), got {self.rtol:g}")
+        if isinstance(self.method, str):
+            if self.method not in METHOD_NAMES:
+                close = difflib.get_close_matches(self.method, METHOD_NAMES, n=1)
+                hint = f"; did you mean `{close[0]}`?" if close else ""
+                raise ConfigError(
+                    f"`method` must be one of {', '.join(METHOD_NAMES)} or an OdeSolver subclass, "
+                    f"got `{self.method}`{hint}"
+                )
+        elif isinstance(self.method, CompiledRK4):
+            if self.hold is not InputHold.ZERO_ORDER:
+                raise ConfigError("`CompiledRK4` supports the zero-order hold only")
+        elif not (isinstance(self.method, type) and issubclass(self.method, OdeSolver)):
+            raise ConfigError(
+                f"`method` must be a solve_ivp method name or an OdeSolver subclass, got {self.method!r}"
+            )
+        if self.disturbance is not None and not isinstance(self.disturbance, TorqueDisturbance):
+            raise ConfigError(
+                f"`disturbance` must be a TorqueDisturbance or None, got {type(self.disturbance).__name__}"
+            )
+        if not isinstance(self.hold, InputHold):
+            raise ConfigError(f"`hold` must be an InputHold, got {self.hold!r}")
+        f = arm_model(self.params).f
+        x = ca.SX.sym("x", N_STATES)
+        u = ca.SX.sym("u", N_INPUTS)
+        xdot = f(x, u)
+        rhs = ca.Function("plant_rhs", [x, u], [ca.densify(xdot)], ["x", "u"], ["xdot"])
+        jac = ca.Function("plant_jac", [x, u], [ca.densify(ca.jacobian(xdot, x))], ["x", "u"], ["dfdx"])
+        object.__setattr__(self, "_rhs", rhs)
+        object.__setattr__(self, "_jac", jac)
+        if isinstance(self.method, CompiledRK4):
+            object.__setattr__(self, "_block", _rk4_block(f))  # compiled per run length, on first use
+
+    # -- numeric model ------------------------------------------------------------------------
+
+    def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """dx/dt at state x (4,) and input u (2,), shape (4,)."""
+        xv = _finite_array(x, (N_STATES,), "x")
+        uv = _finite_array(u, (N_INPUTS,), "u")
+        return np.asarray(self._rhs(xv, uv), dtype=float).ravel()
+
+    def jacobian(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """d(dx/dt)/dx at state x (4,) and input u (2,), shape (4, 4)."""
+        xv = _finite_array(x, (N_STATES,), "x")
+        uv = _finite_array(u, (N_INPUTS,), "u")
+        return np.asarray(self._jac(xv, uv), dtype=float)
+
+    # -- simulation ---------------------------------------------------------------------------
+
+    def simulate(
+        self,
+        x0: ArrayLike,
+        u: ArrayLike,
+        h: float,
+        *,
+        t0: float = 0.0,
+        rng: RngLike = None,
+        samples_per_interval: int = 10,
+    ) -> PlantTrajectory:
+        """Apply the inputs u[k] over [t0 + k h, t0 + (k+1) h) from x0.
+
+        Parameters
+        ----------
+        x0: start state, shape (4,), rad and rad/s.
+        u: inputs at the interval starts, shape (n, 2), N m.
+        h: interval length, s.
+        t0: start time, s.
+        rng: seed of the torque disturbance (unused without one). In a loop of calls pass
+            one ``Generator``: an integer re-seeds, and repeats the same draws, every call.
+        samples_per_interval: points per interval in ``t_dense``/``x_dense``.
+
+        Returns
+        -------
+        PlantTrajectory; a failed integration is reported there (``success`` False), not raised.
+        """
+        x_start = _finite_array(x0, (N_STATES,), "x0")
+        u_in = _finite_array(u, (None, N_INPUTS), "u")
+        step = _positive_float(h, "h")
+        start = _finite_float(t0, "t0")
+        spi = samples_per_interval
+        if isinstance(spi, bool) or not isinstance(spi, (int, np.integer)) or spi < 1:
+            raise ConfigError(f"`samples_per_interval` must be an integer >= 1, got {spi!r}")
+        spi = int(spi)
+        generator = as_generator(rng)
+
+        n = u_in.shape[0]
+        u_applied = u_in.copy()
+        if self.disturbance is not None:
+            u_applied = u_applied + self.disturbance.sample(n, generator)
+        t_dense = start + step * (np.arange(n * spi + 1) / spi)
+        if isinstance(self.method, CompiledRK4):
+            x_dense, nfev = self._integrate_compiled(self.method, x_start, u_applied, step, spi)
+            return PlantTrajectory(
+                t=t_dense[::spi].copy(),
+                x=x_dense[::spi].copy(),
+                t_dense=t_dense,
+                x_dense=x_dense,
+                u_applied=u_applied,
+                hold=self.hold,
+                nfev=nfev,
+                njev=0,
+                success=bool(np.all(np.isfinite(x_dense))),
+                message=f"integrated {n} interval(s) with compiled RK4 ({nfev} evaluations)",
+            )
+        evaluator = _Evaluator(self._rhs, self._jac)
+        if self.hold is InputHold.ZERO_ORDER:
+            outcome = self._integrate_zero_order(evaluator, x_start, u_applied, t_dense, spi)
+        else:
+            outcome = self._integrate_linear(evaluator, x_start, u_applied, t_dense, spi, start, step)
+        x_dense, nfev, njev, message = outcome
+        success = message is None
+        if message is None:
+            message = f"integrated {n} interval(s) with {_method_name(self.method)} ({nfev} evaluations)"
+        else:
+            logger.warning("plant integration failed: %s", message)
+        x_grid = np.full((n + 1, N_STATES), np.nan)
+        reached = x_dense[::spi]
+        x_grid[: reached.shape[0]] = reached
+        return PlantTrajectory(
+            t=t_dense[::spi].copy(),
+            x=x_grid,
+            t_dense=t_dense[: x_dense.shape[0]].copy(),
+            x_dense=x_dense,
+            u_applied=u_applied,
+            hold=self.hold,
+            nfev=nfev,
+            njev=njev,
+            success=success,
+            message=message,
+        )
+
+    def _run_function(self, count: int) -> ca.Function:
+        """``count`` blocks of substeps in one compiled call, every block's end state out."""
+        run = self._runs.get(count)
+        if run is None:
+            from robotmpc.ocp.codegen import compile_function
+
+            assert self._block is not None and isinstance(self.method, CompiledRK4)
+            # (From the symbolic block: a compiled one would be an external call in the code.)
+            chained = self._block.mapaccum(f"robotmpc_plant_rk4_run{count}", count, 1)
+            run = compile_function(chained, enabled=self.method.compile).function
+            self._runs[count] = run
+        return run
+
+    def _integrate_compiled(
+        self, method: CompiledRK4, x0: NDArray[np.float64], u: NDArray[np.float64], h: float, spi: int
+    ) -> tuple[NDArray[np.float64], int]:
+        sample = h / spi
+        blocks = max(1, math.ceil(sample / (_RK4_BLOCK * method.max_step) - 1e-12))
+        count = blocks * spi  # blocks per hold interval: one call each
+        run = self._run_function(count)
+        x_in = np.array(x0, dtype=float)
+        u_in = np.zeros(N_INPUTS * count)
+        dt = np.full(count, sample / (blocks * _RK4_BLOCK))
+        x_out = np.zeros(N_STATES * count)
+        buffer: Any
+        buffer, evaluate = run.buffer()
+        buffer.set_arg(0, x_in.data)
+        buffer.set_arg(1, u_in.data)
+        buffer.set_arg(2, dt.data)
+        buffer.set_res(0, x_out.data)
+        u_columns = u_in.reshape(count, N_INPUTS)
+        ends = x_out.reshape(count, N_STATES)  # CasADi is column-major: one row per block
+        n = u.shape[0]
+        x_dense = np.empty((n * spi + 1, N_STATES))
+        x_dense[0] = x0
+        for k in range(n):
+            u_columns[:] = u[k]
+            evaluate()
+            x_dense[1 + k * spi : 1 + (k + 1) * spi] = ends[blocks - 1 :: blocks]
+            x_in[:] = ends[-1]
+        return x_dense, 4 * _RK4_BLOCK * blocks * spi * n
+
+    def _solve(
+        self,
+        fun: Callable[[float, NDArray[np.float64]], NDArray[np.float64]],
+        jac: Callable[[float, NDArray[np.float64]], NDArray[np.float64]],
+        t_span: tuple[float, float],
+        x0: NDArray[np.float64],
+        t_eval: NDArray[np.float64],
+    ) -> Any:
+        options: dict[str, Any] = {"rtol": self.rtol, "atol": self.atol}
+        if _takes_jacobian(self.method):
+            options["jac"] = jac
+        return solve_ivp(fun, t_span, x0, method=self.method, t_eval=t_eval, **options)
+
+    def _integrate_zero_order(
+        self,
+        evaluator: _Evaluator,
+        x0: NDArray[np.float64],
+        u: NDArray[np.float64],
+        t_dense: NDArray[np.float64],
+        spi: int,
+    ) -> tuple[NDArray[np.float64], int, int, str | None]:
+        def fun(_t: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
+            return evaluator.f(x)
+
+        def jac(_t: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
+            return evaluator.dfdx(x)
+
+        pieces = [x0[None, :]]
+        nfev = njev = 0
+        x = x0
+        for k in range(u.shape[0]):
+            evaluator.u[:] = u[k]
+            t_eval = t_dense[k * spi : (k + 1) * spi + 1]
+            sol = self._solve(fun, jac, (float(t_eval[0]), float(t_eval[-1])), x, t_eval)
+            nfev += int(sol.nfev)
+            njev += int(sol.njev)
+            pieces.append(sol.y.T[1:])  # t_eval[0], the start, is already in
+            if sol.status < 0:
+                message = f"interval {k} (t = {t_eval[0]:g} s) failed: {sol.message}"
+                return np.concatenate(pieces), nfev, njev, message
+            x = sol.y[:, -1]
+        return np.concatenate(pieces), nfev, njev, None
+
+    def _integrate_linear(
+        self,
+        evaluator: _Evaluator,
+        x0: NDArray[np.float64],
+        u: NDArray[np.float64],
+        t_dense: NDArray[np.float64],
+        spi: int,
+        t0: float,
+        h: float,
+    ) -> tuple[NDArray[np.float64], int, int, str | None]:
+        n = u.shape[0]
+        # Slopes per interval; the last interval holds its value (the report's interp1 of the
+        # interval-start values has nothing to interpolate towards there).
+        slopes = np.zeros_like(u)
+        slopes[:-1] = u[1:] - u[:-1]
+
+        def set_input(t: float) -> None:
+            k = min(max(int((t - t0) / h), 0), n - 1)
+            s = min(max((t - t0) / h - k, 0.0), 1.0)
+            evaluator.u[:] = u[k] + s * slopes[k]
+
+        def fun(t: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
+            set_input(t)
+            return evaluator.f(x)
+
+        def jac(t: float, x: NDArray[np.float64]) -> NDArray[np.float64]:
+            set_input(t)
+            return evaluator.dfdx(x)
+
+        sol = self._solve(fun, jac, (float(t_dense[0]), float(t_dense[-1])), x0, t_dense)
+        # The start is x0 itself; solve_ivp returns nothing at all if the first step fails.
+        x_dense = np.concatenate([x0[None, :], sol.y.T[1:]])
+        if sol.status < 0:
+            reached = float(t_dense[x_dense.shape[0] - 1])
+            message = f"failed after t = {reached:g} s: {sol.message}"
+            return x_dense, int(sol.nfev), int(sol.njev), message
+        return x_dense, int(sol.nfev), int(sol.njev), None

@@ -1,0 +1,666 @@
+"""Receding-horizon NMPC with Chen and Allgower's terminal cost and region (report section 3e).
+
+Unlike the shrinking-horizon loop of ``robotmpc.control.shrinking`` (fixed end time 3 s), this
+controller regulates at the target without an end time: at every sampling time t_k it
+solves, from the state x(t_k), the fixed-horizon problem
+
+    min  sum_j h u_j'R u_j + trapezoid of (x - x_f)'Q(x - x_f) over [t_k, t_k + T]
+         + (x(t_k + T) - x_f)' P (x(t_k + T) - x_f)
+    s.t. the arm's dynamics (multiple shooting), |u| <= u_max, |dq| <= dq_max,
+         (x(t_k + T) - x_f)' P (x(t_k + T) - x_f) <= alpha
+
+with P, alpha from ``robotmpc.control.terminal.design_terminal``, applies the first delta / h
+inputs and repeats. One ``OcpSolver`` is built for the problem and called at every sample,
+warm-started from the previous plan shifted by one sample and extended by the linear
+feedback u = u_s + K (x - x_f) (the candidate of the stability proof).
+
+The stability proof's inequality, checked along every run: in the nominal case the optimal
+value falls from one sample to the next by at least the stage cost accrued in between,
+
+    V(x_k) - V(x_{k+1}) >= l_k,
+
+where l_k is the stage cost of the applied inputs measured as the OCP measures it: h u_j'R u_j
+per interval plus the trapezoid rule (h / 2)(e_j'Q e_j + e_{j+1}'Q e_{j+1}) on the plant's
+states at the grid points. ``RecedingHorizonResult.decrease_margins`` holds
+V_k - V_{k+1} - l_k. It is not exactly >= 0: the OCP is a discretisation (RK4 with step h,
+inputs held over h, the terminal inequality of the continuous-time design used on a
+sampled-data tail), the plant integrates with RK45 to 1e-10, and IPOPT stops at its
+tolerance. ``DECREASE_RTOL`` states the tolerance the tests allow, relative to V_k.
+
+``region_of_attraction`` maps, over a grid of rest states (q1, q2, 0, 0), whether the
+controller's problem is feasible there (the set from which the nominal closed loop is
+guaranteed to converge); the grid runs in parallel processes, each point from the same
+cold guess, so the map does not depend on the number of workers.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robotmpc._validation import positive_number
+from robotmpc.control.plant import Plant
+from robotmpc.control.terminal import TerminalIngredients
+from robotmpc.errors import ConfigError
+from robotmpc.models.integrators import RK4, Integrator
+from robotmpc.models.two_link import N_INPUTS, N_STATES, arm_model
+from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
+from robotmpc.ocp.problems import (
+    REPORT_START,
+    ExactTerminal,
+    FixedTimeProblem,
+    _vector,
+    grid_count,
+    whole_multiple,
+)
+from robotmpc.ocp.results import OcpResult, SolveStatus
+from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
+from robotmpc.ocp.transcription import MultipleShooting
+
+__all__ = [
+    "DECREASE_RTOL",
+    "RecedingHorizonMpc",
+    "RecedingHorizonResult",
+    "RecedingHorizonSettings",
+    "RecedingStep",
+    "RegionOfAttraction",
+    "region_of_attraction",
+    "rest_to_rest_guess",
+    "run_receding_horizon",
+]
+
+logger = logging.getLogger(__name__)
+
+DECREASE_RTOL = 1e-3
+"""Tolerance of the value decrease, relative to V_k: V_k - V_{k+1} - l_k >= -DECREASE_RTOL V_k.
+
+Measured from the report's start (T = 3 s, h = 0.1 s, RK4, plant RK45 at 1e-10): the worst
+margin is -2.4e-4 V_k with one RK4 step per interval, -2.3e-6 V_k with two, and >= 0 when
+the plant is the OCP's own discretisation; the deficit is RK4's error against the plant.
+"""
+
+_LEVEL_RTOL = 1e-6  # x(T) counts as inside Omega_alpha up to IPOPT's constraint tolerance
+_U_TARGET_ATOL = 1e-9  # N m
+
+
+@dataclass(frozen=True, eq=False)
+class RecedingHorizonSettings:
+    """The receding-horizon controller.
+
+    Parameters
+    ----------
+    terminal: the terminal ingredients (arm, target, Q, R, bounds, P, alpha).
+    horizon: the prediction horizon T, s; a multiple of h.
+    h: the OCP interval, s.
+    delta: the sampling interval, s; a multiple of h, at most T.
+    integrator: the transcription's integrator.
+    ipopt: IPOPT's options.
+    """
+
+    terminal: TerminalIngredients
+    horizon: float = 3.0
+    h: float = 0.1
+    delta: float = 0.1
+    integrator: Integrator = field(default_factory=RK4)
+    ipopt: IpoptOptions = field(default_factory=IpoptOptions)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.terminal, TerminalIngredients):
+            raise ConfigError(
+                f"`terminal` must be TerminalIngredients (design_terminal(...)), got {type(self.terminal).__name__}"
+            )
+        for name in ("horizon", "h", "delta"):
+            object.__setattr__(self, name, positive_number(getattr(self, name), name, unit="s"))
+        if whole_multiple(self.horizon, self.h) is None:
+            raise ConfigError(f"`horizon` = {self.horizon:g} s must be a multiple of `h` = {self.h:g} s")
+        if whole_multiple(self.delta, self.h) is None:
+            raise ConfigError(f"`delta` = {self.delta:g} s must be a multiple of `h` = {self.h:g} s")
+        if self.delta > self.horizon * (1 + _GRID_TOL):
+            raise ConfigError(f"`delta` must be at most the horizon {self.horizon:g} s, got {self.delta:g}")
+        u_s = self.terminal.u_target
+        if np.max(np.abs(u_s)) > _U_TARGET_ATOL:
+            raise ConfigError(
+                f"the receding-horizon OCP penalises u'Ru, so it regulates only at a target with u_s = 0; "
+                f"this target needs u_s = {u_s.tolist()} N m"
+            )
+        if not isinstance(self.integrator, Integrator):
+            raise ConfigError(f"`integrator` must be an Integrator, got {type(self.integrator).__name__}")
+
+    @property
+    def N(self) -> int:
+        """Intervals in the horizon, T / h."""
+        return grid_count(self.horizon, self.h)
+
+    @property
+    def intervals_per_step(self) -> int:
+        """delta / h."""
+        return grid_count(self.delta, self.h)
+
+    def problem(self, x0: ArrayLike = REPORT_START) -> FixedTimeProblem:
+        """The OCP solved at every sample (over [0, T]; only x0 changes between samples)."""
+        design = self.terminal.design
+        return FixedTimeProblem(
+            params=design.params,
+            x0=tuple(np.asarray(x0, dtype=float)),
+            x_target=design.x_target,
+            tf=self.horizon,
+            N=self.N,
+            R=design.R,
+            terminal=self.terminal.terminal_cost,
+            bounds=design.bounds,
+            Q=design.Q,
+            terminal_set=self.terminal.terminal_set,
+        )
+
+    def stage_cost(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> float:
+        """The OCP's stage cost of inputs u (n, 2) held over h from the states x (n+1, 4)."""
+        design = self.terminal.design
+        e = x - np.asarray(design.x_target)
+        nodes = np.einsum("ki,ij,kj->k", e, design.Q_matrix, e)
+        inputs = np.einsum("ki,ij,kj->", u, design.R_matrix, u)
+        return float(self.h * inputs + self.h * (np.sum(nodes) - 0.5 * (nodes[0] + nodes[-1])))
+
+
+def rest_to_rest_guess(settings: RecedingHorizonSettings, x0: ArrayLike) -> InitialGuess:
+    """A dynamically consistent guess from the rest state x0 to the target over the horizon.
+
+    The angles follow the smoothstep q0 + (q_f - q0)(3 s^2 - 2 s^3), s = t / T, with its
+    velocities; the inputs are the inverse dynamics along it at the interval starts,
+    clipped to the bounds. x0's velocities are kept in the first state only.
+    """
+    design = settings.terminal.design
+    start = np.asarray(_vector(x0, N_STATES, "x0"))
+    target = np.asarray(design.x_target)
+    T, N = settings.horizon, settings.N
+    s = np.linspace(0.0, 1.0, N + 1)[:, None]
+    dq_total = (target - start)[None, :2]
+    q = start[None, :2] + dq_total * (3 * s**2 - 2 * s**3)
+    dq = dq_total * (6 * s - 6 * s**2) / T
+    ddq = dq_total * (6 - 12 * s) / T**2
+    x = np.hstack([q, dq])
+    x[0] = start
+    inverse = arm_model(design.params).inverse
+    u_max = np.asarray(design.bounds.u_max)
+    u = np.array([np.asarray(inverse(x[k], ddq[k]), dtype=float).ravel() for k in range(N)])
+    return InitialGuess(x=x, u=np.clip(u, -u_max, u_max))
+
+
+class RecedingHorizonMpc:
+    """The controller: one OCP solver, built once, and the warm-start rules.
+
+    It holds no run state: ``run_receding_horizon`` owns the loop.
+    """
+
+    def __init__(self, settings: RecedingHorizonSettings) -> None:
+        self.settings = settings
+        self.solver = OcpSolver(settings.problem(), MultipleShooting(settings.integrator), settings.ipopt)
+        self.build_time_s = self.solver.build_time_s
+        self._step = settings.integrator.step_function(
+            arm_model(settings.terminal.design.params).f, settings.h
+        )
+        self._open_loop: OcpSolver | None = None
+
+    def plan(self, x: ArrayLike, guess: InitialGuess | OcpResult | None = None) -> OcpResult:
+        """Solve from the state x (4,); ``guess`` None is the solver's cold guess."""
+        return self.solver.solve(x, initial_guess=guess)
+
+    def feasible_plan(self, result: OcpResult) -> bool:
+        """True for a successful solve whose end state lies in Omega_alpha (to 1e-6 relative)."""
+        ing = self.settings.terminal
+        return result.success and float(ing.level(result.x[-1])) <= ing.alpha * (1 + _LEVEL_RTOL)
+
+    def tail(self, x: NDArray[np.float64], count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """``count`` intervals of the linear feedback from x: states (count+1, 4), inputs (count, 2)."""
+        ing = self.settings.terminal
+        u_max = np.asarray(ing.design.bounds.u_max)
+        states, inputs = [np.asarray(x, dtype=float)], []
+        for _ in range(count):
+            u = np.clip(ing.feedback(states[-1]), -u_max, u_max)
+            inputs.append(u)
+            states.append(np.asarray(self._step(states[-1], u), dtype=float).ravel())
+        return np.array(states), np.array(inputs).reshape(count, N_INPUTS)
+
+    def shifted_guess(self, previous: OcpResult | InitialGuess, x: NDArray[np.float64]) -> InitialGuess:
+        """The previous plan shifted by one sample, extended by the linear feedback, from x."""
+        m = self.settings.intervals_per_step
+        tail_x, tail_u = self.tail(previous.x[-1], m)
+        states = np.vstack([previous.x[m:], tail_x[1:]])
+        states[0] = x
+        return InitialGuess(x=states, u=np.vstack([previous.u[m:], tail_u]))
+
+    def open_loop_guess(self, x: ArrayLike) -> InitialGuess | None:
+        """The exact-terminal (rest-to-rest) solution over the same horizon, as a guess.
+
+        Its solver is built on first use; None when that problem fails too.
+        """
+        if self._open_loop is None:
+            s = self.settings
+            exact = FixedTimeProblem(
+                params=s.terminal.design.params,
+                x_target=s.terminal.design.x_target,
+                tf=s.horizon,
+                N=s.N,
+                R=s.terminal.design.R,
+                terminal=ExactTerminal(),
+                bounds=s.terminal.design.bounds,
+            )
+            self._open_loop = OcpSolver(exact, MultipleShooting(s.integrator), s.ipopt)
+        result = self._open_loop.solve(x)
+        return InitialGuess(x=result.x, u=result.u) if result.success else None
+
+
+@dataclass(frozen=True)
+class RecedingStep:
+    """One sample of the loop.
+
+    ``value`` is the optimal value V_k (NaN when no feasible plan was found); ``retried`` says
+    the solve needed a second guess; ``applied_candidate`` that no solve succeeded and the
+    plant received the previous plan's shifted candidate instead.
+    """
+
+    index: int
+    t: float
+    status: SolveStatus
+    solver_status: str
+    iterations: int
+    solve_time_s: float
+    value: float
+    terminal_level: float
+    retried: bool
+    applied_candidate: bool
+
+    @property
+    def failed(self) -> bool:
+        return not self.status.success
+
+
+@dataclass(frozen=True, eq=False)
+class RecedingHorizonResult:
+    """A receding-horizon closed loop.
+
+    Attributes
+    ----------
+    settings: the controller's settings.
+    t: the OCP grid 0, h, ..., n h, shape (n+1,), s; x the plant's states there, (n+1, 4).
+    u: the applied inputs, (n, 2), N m, u[j] held on [t[j], t[j+1]).
+    t_samples: sampling times, (K,); values the optimal values V_k there, (K,).
+    stage_costs: l_k, the stage cost accrued over each sample as the OCP measures it, (K,).
+    decrease_margins: V_k - V_{k+1} - l_k, (K-1,); >= 0 in exact arithmetic (see the module).
+    levels: (x - x_f)'P(x - x_f) of the plant's state at the samples, (K,).
+    entered_index: the first sample inside Omega_alpha (None if never).
+    steps: per-sample solver records.
+    plant_ok, plant_message: the plant integration's outcome.
+    """
+
+    settings: RecedingHorizonSettings
+    t: NDArray[np.float64]
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    t_samples: NDArray[np.float64]
+    values: NDArray[np.float64]
+    stage_costs: NDArray[np.float64]
+    decrease_margins: NDArray[np.float64]
+    levels: NDArray[np.float64]
+    entered_index: int | None
+    steps: tuple[RecedingStep, ...]
+    plans: tuple[OcpResult, ...] = field(repr=False)
+    plant_ok: bool = True
+    plant_message: str = ""
+
+    @property
+    def entered_time(self) -> float | None:
+        """The first sampling time at which the state is in Omega_alpha, s (None if never)."""
+        return None if self.entered_index is None else float(self.t_samples[self.entered_index])
+
+    @property
+    def stays_inside(self) -> bool:
+        """True when the state, once in Omega_alpha, is in it at every later sample."""
+        if self.entered_index is None:
+            return False
+        return bool(np.all(self.levels[self.entered_index :] <= self.settings.terminal.alpha))
+
+    @property
+    def failures(self) -> int:
+        return sum(step.failed for step in self.steps)
+
+    @property
+    def relative_margins(self) -> NDArray[np.float64]:
+        """decrease_margins / V_k, (K-1,)."""
+        return self.decrease_margins / self.values[:-1]
+
+    @property
+    def worst_margin(self) -> float:
+        """The smallest V_k - V_{k+1} - l_k (NaN for fewer than two samples)."""
+        return float(np.min(self.decrease_margins)) if self.decrease_margins.size else math.nan
+
+    @property
+    def worst_relative_margin(self) -> float:
+        """The smallest (V_k - V_{k+1} - l_k) / V_k."""
+        return float(np.min(self.relative_margins)) if self.decrease_margins.size else math.nan
+
+    @property
+    def value_decreasing(self) -> bool:
+        """True when every margin is >= -DECREASE_RTOL V_k (and every solve succeeded)."""
+        return self.failures == 0 and bool(np.all(self.relative_margins >= -DECREASE_RTOL))
+
+    @property
+    def x_final(self) -> NDArray[np.float64]:
+        return self.x[-1]
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready record."""
+        times = np.array([step.solve_time_s for step in self.steps])
+        return {
+            "horizon": self.settings.horizon,
+            "h": self.settings.h,
+            "delta": self.settings.delta,
+            "alpha": self.settings.terminal.alpha,
+            "steps": len(self.steps),
+            "failures": self.failures,
+            "entered_time": self.entered_time,
+            "stays_inside": self.stays_inside,
+            "worst_margin": self.worst_margin,
+            "worst_relative_margin": self.worst_relative_margin,
+            "decrease_rtol": DECREASE_RTOL,
+            "value_decreasing": self.value_decreasing,
+            "x_final": self.x_final.tolist(),
+            "error_final": (self.x_final - self.settings.terminal.x_target).tolist(),
+            "solve_time_s": {
+                "median": float(np.median(times)) if times.size else None,
+                "max": float(np.max(times)) if times.size else None,
+                "total": float(np.sum(times)),
+            },
+            "plant_ok": self.plant_ok,
+            "t_samples": self.t_samples.tolist(),
+            "values": self.values.tolist(),
+            "stage_costs": self.stage_costs.tolist(),
+            "decrease_margins": self.decrease_margins.tolist(),
+            "levels": self.levels.tolist(),
+            "t": self.t.tolist(),
+            "x": self.x.tolist(),
+            "u": self.u.tolist(),
+            "step_records": [
+                {
+                    "t": s.t,
+                    "status": s.status.value,
+                    "iterations": s.iterations,
+                    "solve_time_s": s.solve_time_s,
+                    "value": s.value,
+                    "terminal_level": s.terminal_level,
+                    "retried": s.retried,
+                    "applied_candidate": s.applied_candidate,
+                }
+                for s in self.steps
+            ],
+        }
+
+
+def run_receding_horizon(
+    controller: RecedingHorizonMpc,
+    plant: Plant,
+    x0: ArrayLike = REPORT_START,
+    *,
+    duration: float = 5.0,
+    initial_guess: InitialGuess | OcpResult | None = None,
+    on_step: Callable[[RecedingStep], None] | None = None,
+) -> RecedingHorizonResult:
+    """Run the receding-horizon loop from x0 (4,) for ``duration`` s (nominal state feedback).
+
+    Parameters
+    ----------
+    controller: the controller (its solver is reused across samples and runs).
+    plant: the simulated arm.
+    x0: the initial state, rad and rad/s.
+    duration: how long to regulate, s (rounded up to whole samples).
+    initial_guess: the first solve's guess; None tries the solver's cold guess, then the
+        exact-terminal (rest-to-rest) solution over the horizon.
+    on_step: called after every sample.
+
+    A solve that fails from the shifted guess is retried cold; if that fails too, the plant
+    receives the previous plan's shifted candidate (the proof's feasible sequence) and the
+    step counts as failed.
+    """
+    s = controller.settings
+    x = np.asarray(_vector(x0, N_STATES, "x0"))
+    total = positive_number(duration, "duration", unit="s")
+    m = s.intervals_per_step
+    samples = max(1, math.ceil(total / s.delta - _GRID_TOL))
+    ing = s.terminal
+
+    xs, us = [x], []
+    values, stage_costs, levels, times = [], [], [], []
+    steps: list[RecedingStep] = []
+    plans: list[OcpResult] = []
+    previous: OcpResult | None = None
+    candidate: InitialGuess | None = None
+    plant_ok, plant_message = True, ""
+
+    for k in range(samples):
+        tk = k * s.delta
+        started = time.perf_counter()
+        guess: InitialGuess | OcpResult | None = candidate if previous is not None else initial_guess
+        plan = controller.plan(x, guess)
+        retried = False
+        if not controller.feasible_plan(plan):
+            retried = True
+            fallback = controller.open_loop_guess(x) if previous is None and initial_guess is None else None
+            logger.info("sample %d: solve failed (%s), retrying", k, plan.solver_status)
+            plan = controller.plan(x, fallback)
+        feasible = controller.feasible_plan(plan)
+        applied_candidate = not feasible and candidate is not None
+        if feasible:
+            segment = plan.u[:m]
+            previous = plan
+        elif candidate is not None:
+            logger.warning("sample %d at t = %.3f s: no feasible plan, applying the shifted candidate", k, tk)
+            segment = candidate.u[:m]
+        else:
+            logger.warning("sample %d at t = %.3f s: no feasible plan from the start state", k, tk)
+            segment = np.clip(
+                plan.u[:m], -np.asarray(ing.design.bounds.u_max), np.asarray(ing.design.bounds.u_max)
+            )
+        plans.append(plan)
+        values.append(plan.cost if feasible else math.nan)
+        levels.append(float(ing.level(x)))
+        times.append(tk)
+        trajectory = plant.simulate(x, segment, s.h, t0=tk)
+        stage_costs.append(s.stage_cost(trajectory.x, segment))
+        record = RecedingStep(
+            index=k,
+            t=tk,
+            status=plan.status if feasible or not plan.success else SolveStatus.INFEASIBLE,
+            solver_status=plan.solver_status,
+            iterations=plan.iterations,
+            solve_time_s=time.perf_counter() - started,
+            value=values[-1],
+            terminal_level=float(ing.level(plan.x[-1])),
+            retried=retried,
+            applied_candidate=applied_candidate,
+        )
+        steps.append(record)
+        us.append(segment)
+        xs.extend(trajectory.x[1:])
+        if on_step is not None:
+            on_step(record)
+        if not trajectory.success:
+            plant_ok, plant_message = False, trajectory.message
+            logger.warning("plant integration failed at t = %.3f s: %s", tk, trajectory.message)
+            break
+        x = trajectory.x[-1]
+        # The next sample's guess: this plan (or, after a failure, the candidate) shifted.
+        if feasible:
+            candidate = controller.shifted_guess(plan, x)
+        elif candidate is not None:
+            candidate = controller.shifted_guess(candidate, x)
+
+    value_array = np.array(values)
+    margins = value_array[:-1] - value_array[1:] - np.array(stage_costs[:-1])
+    level_array = np.array(levels)
+    inside = np.flatnonzero(level_array <= ing.alpha)
+    u_all = np.concatenate(us) if us else np.zeros((0, N_INPUTS))
+    x_all = np.array(xs)
+    return RecedingHorizonResult(
+        settings=s,
+        t=s.h * np.arange(x_all.shape[0], dtype=float),
+        x=x_all,
+        u=u_all,
+        t_samples=np.array(times),
+        values=value_array,
+        stage_costs=np.array(stage_costs),
+        decrease_margins=margins,
+        levels=level_array,
+        entered_index=int(inside[0]) if inside.size else None,
+        steps=tuple(steps),
+        plans=tuple(plans),
+        plant_ok=plant_ok,
+        plant_message=plant_message,
+    )
+
+
+# -- region of attraction ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class RegionOfAttraction:
+    """Feasibility of the controller's problem over a grid of rest states (q1, q2, 0, 0).
+
+    Attributes
+    ----------
+    q1: grid of q1, (n1,), rad; q2: grid of q2, (n2,), rad.
+    feasible: (n2, n1) bool, [i, j] for (q1[j], q2[i]): the OCP with horizon T was solved
+        and its end state lies in Omega_alpha.
+    values: optimal values V_T (NaN where not feasible), (n2, n1).
+    status: the last solve's outcome per point, (n2, n1) of ``SolveStatus`` values
+        (``infeasible``: IPOPT declared it; ``max_iterations``: stopped without a verdict).
+    iterations: IPOPT iterations of the last solve, (n2, n1).
+    horizon: T, s; alpha the terminal level.
+    wall_time_s: wall time of the whole map; workers the processes used.
+    """
+
+    q1: NDArray[np.float64]
+    q2: NDArray[np.float64]
+    feasible: NDArray[np.bool_]
+    values: NDArray[np.float64]
+    status: NDArray[np.str_]
+    iterations: NDArray[np.int64]
+    horizon: float
+    alpha: float
+    wall_time_s: float
+    workers: int
+
+    @property
+    def count(self) -> int:
+        """Feasible grid points."""
+        return int(np.sum(self.feasible))
+
+    @property
+    def size(self) -> int:
+        return int(self.feasible.size)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "q1": self.q1.tolist(),
+            "q2": self.q2.tolist(),
+            "feasible": self.feasible.tolist(),
+            "values": [[None if math.isnan(v) else v for v in row] for row in self.values.tolist()],
+            "status": self.status.tolist(),
+            "count": self.count,
+            "size": self.size,
+            "horizon": self.horizon,
+            "alpha": self.alpha,
+            "wall_time_s": self.wall_time_s,
+            "workers": self.workers,
+        }
+
+
+ROA_IPOPT = IpoptOptions(max_iter=200)
+"""IPOPT's options for the map: points that need more iterations count as not found."""
+
+# One solver per worker process, built by the pool's initialiser (CasADi objects stay local).
+_WORKER: dict[str, Any] = {}
+
+_Outcome = tuple[bool, float, str, int]
+
+
+def _roa_init(settings: RecedingHorizonSettings, ipopt: IpoptOptions) -> None:
+    _WORKER["settings"] = settings
+    _WORKER["solver"] = OcpSolver(settings.problem(), MultipleShooting(settings.integrator), ipopt)
+
+
+def _roa_point(task: tuple[float, float, NDArray[np.float64], float]) -> _Outcome:
+    q1, q2, p_matrix, alpha = task
+    solver: OcpSolver = _WORKER["solver"]
+    guess = rest_to_rest_guess(_WORKER["settings"], (q1, q2, 0.0, 0.0))
+    result = solver.solve((q1, q2, 0.0, 0.0), initial_guess=guess)
+    e = result.x[-1] - np.asarray(solver.problem.x_target)
+    feasible = result.success and float(e @ p_matrix @ e) <= alpha * (1 + _LEVEL_RTOL)
+    return feasible, result.cost if feasible else math.nan, result.status.value, result.iterations
+
+
+def region_of_attraction(
+    settings: RecedingHorizonSettings,
+    q1: Sequence[float] | NDArray[np.float64],
+    q2: Sequence[float] | NDArray[np.float64],
+    *,
+    workers: int | None = None,
+    ipopt: IpoptOptions | None = None,
+) -> RegionOfAttraction:
+    """For every rest state (q1[j], q2[i], 0, 0): is the controller's problem feasible?
+
+    Every point is solved from ``rest_to_rest_guess`` (a smoothstep path to the target with
+    its inverse-dynamics torques), which depends only on the point, so the map does not
+    depend on the order of the points or the number of ``workers`` (default
+    ``os.cpu_count()``; 1 runs in this process). A local solver can miss a feasible point
+    (near the boundary, and where gravity makes the start hard, IPOPT may stop or declare
+    infeasibility): the map is an inner estimate of the feasible set.
+
+    ``ipopt`` defaults to ``ROA_IPOPT`` (at most 200 iterations per point).
+    """
+    q1_grid = np.asarray(q1, dtype=float).ravel()
+    q2_grid = np.asarray(q2, dtype=float).ravel()
+    for name, grid in (("q1", q1_grid), ("q2", q2_grid)):
+        if grid.size < 1 or not np.all(np.isfinite(grid)):
+            raise ConfigError(f"`{name}` must be a non-empty sequence of finite angles (rad)")
+    count = (os.cpu_count() or 1) if workers is None else workers
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise ConfigError(f"`workers` must be an integer >= 1 or None, got {workers!r}")
+    options = ipopt or ROA_IPOPT
+    p_matrix = settings.terminal.P
+    alpha = settings.terminal.alpha
+    n2, n1 = q2_grid.size, q1_grid.size
+    tasks = [(float(q1_grid[j]), float(q2_grid[i]), p_matrix, alpha) for i in range(n2) for j in range(n1)]
+    count = min(count, len(tasks))
+    started = time.perf_counter()
+    if count == 1:
+        _roa_init(settings, options)
+        try:
+            outcomes = [_roa_point(task) for task in tasks]
+        finally:
+            _WORKER.clear()
+    else:
+        with ProcessPoolExecutor(
+            max_workers=count, initializer=_roa_init, initargs=(settings, options)
+        ) as pool:
+            outcomes = list(pool.map(_roa_point, tasks, chunksize=max(1, len(tasks) // (4 * count))))
+    shape = (n2, n1)
+    return RegionOfAttraction(
+        q1=q1_grid,
+        q2=q2_grid,
+        feasible=np.array([o[0] for o in outcomes], dtype=bool).reshape(shape),
+        values=np.array([o[1] for o in outcomes], dtype=float).reshape(shape),
+        status=np.array([o[2] for o in outcomes]).reshape(shape),
+        iterations=np.array([o[3] for o in outcomes], dtype=np.int64).reshape(shape),
+        horizon=settings.horizon,
+        alpha=alpha,
+        wall_time_s=time.perf_counter() - started,
+        workers=count,
+    )

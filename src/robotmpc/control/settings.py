@@ -1,0 +1,156 @@
+"""Settings of the shrinking-horizon controller: horizon, sampling, cost, terminal weight schedule."""
+
+from __future__ import annotations
+
+import enum
+import logging
+import math
+from dataclasses import dataclass, field
+
+from robotmpc._validation import positive_number
+from robotmpc.control.backends import BACKEND_TYPES, ControllerBackend, default_backend
+from robotmpc.errors import ConfigError
+from robotmpc.models.integrators import RK4, Integrator
+from robotmpc.models.two_link import N_STATES, ArmParameters
+from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
+from robotmpc.ocp.problems import (
+    REPORT_START,
+    REPORT_TARGET,
+    Bounds,
+    ExactTerminal,
+    FixedTimeProblem,
+    GuidingConstraints,
+    SoftTerminal,
+    TerminalCondition,
+    _vector,
+    grid_count,
+    whole_multiple,
+)
+from robotmpc.ocp.solver import IpoptOptions
+
+__all__ = [
+    "ShrinkingHorizonSettings",
+    "TerminalWeightSchedule",
+]
+
+logger = logging.getLogger(__name__)
+
+
+class TerminalWeightSchedule(enum.Enum):
+    """How the soft terminal weight changes with the sampling time t_k."""
+
+    FIXED = "fixed"
+    """w(t_k) = w."""
+    SHRINKING = "shrinking"
+    """w(t_k) = (tf - t_k) / tf * w (the report's section 3d)."""
+
+
+@dataclass(frozen=True)
+class ShrinkingHorizonSettings:
+    """The shrinking-horizon controller: its model, horizon, cost and sampling.
+
+    Parameters
+    ----------
+    params: the controller's model of the arm (may differ from the plant's).
+    tf: the fixed end time, s.
+    h: the OCP interval, s; tf must be a multiple of h.
+    delta: the control (and measurement) interval, s; a multiple of h, at most tf.
+    R: diagonal of the input weight.
+    terminal: ``SoftTerminal(w)`` (the report's closed loop uses w = 1e7) or ``ExactTerminal()``.
+    schedule: fixed or shrinking terminal weight (soft terminal only).
+    fallback_weight: with an exact terminal, the soft weight of a second solve when the
+        exact one fails (None: no fallback; the step then counts as failed).
+    ipopt: IPOPT's options for the per-horizon backend and for cold starts.
+    backend: how the tail problems are solved (``robotmpc.control.backends``); None picks
+        ``default_backend``: the compiled SQP on one pinned NLP where it applies.
+    """
+
+    params: ArmParameters = field(default_factory=ArmParameters.benchmark)
+    x_target: tuple[float, ...] = REPORT_TARGET
+    tf: float = 3.0
+    h: float = 0.1
+    delta: float = 0.2
+    R: tuple[float, float] = (10.0, 10.0)
+    terminal: TerminalCondition = field(default_factory=lambda: SoftTerminal(1e7))
+    schedule: TerminalWeightSchedule = TerminalWeightSchedule.FIXED
+    fallback_weight: float | None = None
+    bounds: Bounds = field(default_factory=Bounds)
+    guide: GuidingConstraints | None = None
+    integrator: Integrator = field(default_factory=RK4)
+    ipopt: IpoptOptions = field(default_factory=IpoptOptions)
+    backend: ControllerBackend | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("tf", "h", "delta"):
+            object.__setattr__(self, name, positive_number(getattr(self, name), name, unit="s"))
+        if self.h > self.tf:
+            raise ConfigError(f"`h` must be at most tf = {self.tf:g} s, got {self.h:g}")
+        if whole_multiple(self.tf, self.h) is None:
+            raise ConfigError(f"`tf` = {self.tf:g} s must be a multiple of `h` = {self.h:g} s")
+        if self.delta > self.tf * (1 + _GRID_TOL):
+            raise ConfigError(f"`delta` must be at most tf = {self.tf:g} s, got {self.delta:g}")
+        if whole_multiple(self.delta, self.h) is None:
+            raise ConfigError(f"`delta` = {self.delta:g} s must be a multiple of `h` = {self.h:g} s")
+        if not isinstance(self.terminal, (ExactTerminal, SoftTerminal)):
+            raise ConfigError("`terminal` must be ExactTerminal() or SoftTerminal(weight)")
+        if not isinstance(self.schedule, TerminalWeightSchedule):
+            raise ConfigError(f"`schedule` must be a TerminalWeightSchedule, got {self.schedule!r}")
+        if self.fallback_weight is not None and not (
+            math.isfinite(self.fallback_weight) and self.fallback_weight >= 0
+        ):
+            raise ConfigError(f"`fallback_weight` must be a finite number >= 0, got {self.fallback_weight}")
+        if self.backend is not None and not isinstance(self.backend, BACKEND_TYPES):
+            raise ConfigError(
+                "`backend` must be one of " + ", ".join(t.__name__ for t in BACKEND_TYPES) + " or None"
+            )
+        object.__setattr__(self, "x_target", _vector(self.x_target, N_STATES, "x_target"))
+        # Validate the rest through the problem record once.
+        self.problem(self.intervals_total, t0=0.0)
+
+    def resolved_backend(self) -> ControllerBackend:
+        """``backend``, or the default one for these settings."""
+        return (
+            self.backend
+            if self.backend is not None
+            else default_backend(self.integrator, self.terminal, self.guide is not None, self.ipopt)
+        )
+
+    @property
+    def intervals_total(self) -> int:
+        """tf / h."""
+        return grid_count(self.tf, self.h)
+
+    @property
+    def intervals_per_step(self) -> int:
+        """delta / h: how many planned inputs the plant receives per step."""
+        return grid_count(self.delta, self.h)
+
+    @property
+    def steps(self) -> int:
+        """Number of sampling times: ceil(tf / delta)."""
+        return math.ceil(self.intervals_total / self.intervals_per_step)
+
+    def terminal_weight_at(self, tk: float) -> float | None:
+        """The soft terminal weight at sampling time tk (None for an exact terminal)."""
+        if not isinstance(self.terminal, SoftTerminal):
+            return None
+        if self.schedule is TerminalWeightSchedule.SHRINKING:
+            return (self.tf - tk) / self.tf * self.terminal.weight
+        return self.terminal.weight
+
+    def problem(
+        self, intervals: int, *, t0: float, terminal: TerminalCondition | None = None
+    ) -> FixedTimeProblem:
+        """The tail problem over [t0, tf] with the given number of intervals."""
+        return FixedTimeProblem(
+            params=self.params,
+            x0=REPORT_START,
+            x_target=self.x_target,
+            tf=self.tf,
+            N=intervals,
+            R=self.R,
+            terminal=terminal or self.terminal,
+            bounds=self.bounds,
+            guide=self.guide,
+            t0=t0,
+        )

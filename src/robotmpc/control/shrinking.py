@@ -1,0 +1,199 @@
+"""Closed-loop shrinking-horizon NMPC: estimator, OCP solver and plant (report section 3b).
+
+At every sampling time t_k = k delta the controller solves the fixed-end-time problem from
+the estimate over [t_k, tf]; the OCP interval h stays fixed, so the number of intervals
+falls as the horizon shrinks. The plant receives the plan's own inputs over
+[t_k, t_k + delta) (delta / h of them) under zero-order hold. Open loop is delta = tf.
+
+``simulate_closed_loop`` is a function with explicit state: it owns the loop, the
+controller object only holds its solvers (one per horizon length, built once and reused
+across steps and runs).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robotmpc.control.backends import (
+    ControllerBackend,
+    HorizonSolver,
+    PerHorizonIpopt,
+    PinnedEngine,
+    PinnedFatrop,
+    PinnedIpopt,
+    PinnedSqp,
+    TailSolver,
+)
+from robotmpc.control.settings import ShrinkingHorizonSettings
+from robotmpc.errors import ConfigError
+from robotmpc.models.two_link import N_INPUTS, N_STATES
+from robotmpc.ocp.problems import (
+    ExactTerminal,
+    SoftTerminal,
+    TerminalCondition,
+    _vector,
+)
+from robotmpc.ocp.results import OcpResult
+from robotmpc.ocp.solver import InitialGuess, OcpSolver
+from robotmpc.ocp.transcription import MultipleShooting
+
+__all__ = [
+    "ShrinkingHorizonMpc",
+    "pinned_engine",
+]
+
+logger = logging.getLogger(__name__)
+
+
+class ShrinkingHorizonMpc:
+    """The controller: a solver per horizon length, built on first use and kept.
+
+    With a pinned backend (the default) all horizon lengths share one pinned NLP and its
+    solver (``robotmpc.control.backends``); ``solver(intervals)`` then returns a light view of it.
+    ``build_time_s`` is the time spent building solvers, compile time included. ``prepare``
+    solves the first step's problem once before any loop, so that every run's first step is
+    warm-started (``preparation_time_s``, reported apart).
+    """
+
+    def __init__(self, settings: ShrinkingHorizonSettings) -> None:
+        self.settings = settings
+        self.backend: ControllerBackend = settings.resolved_backend()
+        self._solvers: dict[tuple[int, bool], HorizonSolver] = {}
+        self._engines: dict[bool, PinnedEngine] = {}
+        self._prepared: OcpResult | None = None  # per-horizon backend: the first step's guess
+        self.prepared_start: tuple[float, ...] | None = None
+        self.build_time_s = 0.0
+        self.preparation_time_s = 0.0
+
+    def _engine(self, fallback: bool) -> PinnedEngine:
+        engine = self._engines.get(fallback)
+        if engine is None:
+            s = self.settings
+            backend = self.backend
+            assert not isinstance(backend, PerHorizonIpopt)
+            terminal = SoftTerminal(s.fallback_weight or 0.0) if fallback else None
+            engine = self._engines[fallback] = pinned_engine(s, backend, terminal)
+            self.build_time_s += engine.build_time_s
+        return engine
+
+    def solver(self, intervals: int, *, fallback: bool = False) -> HorizonSolver:
+        """The solver of the tail problem with ``intervals`` intervals (soft if ``fallback``)."""
+        key = (intervals, fallback)
+        if key not in self._solvers:
+            s = self.settings
+            t0 = s.tf - intervals * s.h
+            terminal = SoftTerminal(s.fallback_weight or 0.0) if fallback else None
+            problem = s.problem(intervals, t0=max(0.0, t0), terminal=terminal)
+            solver: HorizonSolver
+            if isinstance(self.backend, PerHorizonIpopt):
+                solver = OcpSolver(problem, MultipleShooting(s.integrator), s.ipopt)
+                self.build_time_s += solver.build_time_s
+            else:
+                solver = TailSolver(self._engine(fallback), problem)
+            self._solvers[key] = solver
+        return self._solvers[key]
+
+    def prebuild(self) -> None:
+        """Build every solver a run needs, so that no step pays a build."""
+        s = self.settings
+        can_fall_back = isinstance(s.terminal, ExactTerminal) and s.fallback_weight is not None
+        for k in range(s.steps):
+            intervals = s.intervals_total - k * s.intervals_per_step
+            if can_fall_back:
+                self.solver(intervals, fallback=True)
+            if not (can_fall_back and intervals * N_INPUTS < N_STATES):
+                self.solver(intervals)
+
+    def prepare(self, x0: ArrayLike | None = None) -> float:
+        """Solve the first step's problem once, before any loop, from a nominal start.
+
+        The solution is kept with the controller as the warm start of every run's first
+        step: that step still solves the problem from its own estimate, by SQP (or the warm
+        solver) from the prepared solution, and cold as without preparation when that does
+        not converge. Builds the solvers first (``prebuild``). Returns the seconds spent
+        preparing, also in ``preparation_time_s`` (not in ``build_time_s``).
+
+        Parameters
+        ----------
+        x0: the nominal start state (4,), rad and rad/s; default the settings' problem start
+            (the report's).
+        """
+        s = self.settings
+        self.prebuild()
+        problem = s.problem(s.intervals_total, t0=0.0)
+        start = np.asarray(_vector(problem.x0 if x0 is None else x0, N_STATES, "x0"))
+        started = time.perf_counter()
+        weight = s.terminal_weight_at(0.0)
+        if isinstance(self.backend, PerHorizonIpopt):
+            result = self.solver(s.intervals_total).solve(start, terminal_weight=weight)
+            self._prepared = result if result.success else None
+        else:
+            self._engine(False).prepare(start, np.asarray(s.x_target), 0.0 if weight is None else weight)
+        self.prepared_start = tuple(float(v) for v in start)
+        self.preparation_time_s = time.perf_counter() - started
+        return self.preparation_time_s
+
+    def _guess(
+        self, previous: OcpResult | None, x_hat: NDArray[np.float64], intervals: int
+    ) -> InitialGuess | OcpResult | None:
+        if previous is not None and not isinstance(self.backend, PerHorizonIpopt):
+            return previous  # the pinned NLP keeps absolute stage indices: no shift needed
+        return _shifted_guess(previous, self.settings.intervals_per_step, x_hat, intervals)
+
+    def plan(
+        self, step: int, x_hat: NDArray[np.float64], previous: OcpResult | None
+    ) -> tuple[OcpResult, bool, float | None]:
+        """Solve at sampling step ``step`` from the estimate; returns (plan, used_fallback, weight)."""
+        s = self.settings
+        intervals = s.intervals_total - step * s.intervals_per_step
+        tk = step * s.delta
+        guess = self._guess(previous, x_hat, intervals)
+        weight = s.terminal_weight_at(tk)
+        can_fall_back = isinstance(s.terminal, ExactTerminal) and s.fallback_weight is not None
+        # With fewer inputs than terminal conditions the exact terminal state is out of reach.
+        if can_fall_back and intervals * N_INPUTS < N_STATES:
+            return (
+                self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess),
+                True,
+                s.fallback_weight,
+            )
+        if step == 0 and previous is None and self._prepared is not None:
+            guess = self._prepared  # (pinned backends keep theirs in the engine)
+        result = self.solver(intervals).solve(x_hat, terminal_weight=weight, initial_guess=guess)
+        if not result.success and guess is not None and guess is self._prepared:
+            logger.info("step 0 from the prepared solution failed (%s): cold", result.solver_status)
+            retry = self.solver(intervals).solve(x_hat, terminal_weight=weight)
+            result = replace(retry, solve_time_s=retry.solve_time_s + result.solve_time_s)
+        if not result.success and can_fall_back:
+            logger.info("step %d: exact terminal failed (%s), soft fallback", step, result.solver_status)
+            result = self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess)
+            return result, True, s.fallback_weight
+        return result, False, weight
+
+
+def _shifted_guess(
+    previous: OcpResult | None, shift: int, x_hat: NDArray[np.float64], intervals: int
+) -> InitialGuess | None:
+    """The previous plan shifted by one control interval, starting at the estimate."""
+    if previous is None or previous.u.shape[0] != intervals + shift:
+        return None
+    x = previous.x[shift:].copy()
+    x[0] = x_hat
+    return InitialGuess(x=x, u=previous.u[shift:].copy())
+
+
+def pinned_engine(
+    settings: ShrinkingHorizonSettings,
+    backend: PinnedIpopt | PinnedFatrop | PinnedSqp,
+    terminal: TerminalCondition | None = None,
+) -> PinnedEngine:
+    """The engine of the settings' full problem (t0 = 0) with the given terminal condition."""
+    if not isinstance(backend, (PinnedIpopt, PinnedFatrop, PinnedSqp)):
+        raise ConfigError(f"`backend` must be a pinned backend, got {type(backend).__name__}")
+    problem = settings.problem(settings.intervals_total, t0=0.0, terminal=terminal)
+    return PinnedEngine(problem, settings.integrator, backend)

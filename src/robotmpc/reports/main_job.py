@@ -1,0 +1,324 @@
+"""The main job: the whole report reproduced in one run, its data written to a results folder.
+
+``run_main_job(scenario, out)`` solves the report's section-2 experiments, the closed-loop
+Table 3, the figure-10 check, a figure-12 study over seeds and, where available, the
+stability ingredients; it writes tables (JSON), figures (PNG), animations (GIF) and a
+manifest, then the HTML report. Every part is written as soon as it is done, so an
+interrupted run keeps what it finished; ``robotmpc report DIR`` rebuilds the page from the
+stored data without solving again.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import platform
+import subprocess
+import tempfile
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from robotmpc.errors import ConfigError
+from robotmpc.models.two_link import ArmParameters
+from robotmpc.ocp.problems import REPORT_TARGET
+
+__all__ = ["MainJobResult", "MainScenario", "load_scenario", "run_main_job", "write_json_atomic"]
+
+logger = logging.getLogger(__name__)
+
+PARTS = ("open_loop", "closed_loop", "stability", "animations")
+
+
+class MainScenario(BaseModel):
+    """What ``robotmpc run`` does; the defaults are the built-in scenario.
+
+    TOML form: top-level keys ``parts``, ``seeds``, ``n_sweep``, ``min_time_n``, ``params``.
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    parts: tuple[str, ...] = Field(default=PARTS, description="which parts to run")
+    seeds: int = Field(default=20, ge=1, le=10_000, description="seeds per noisy closed-loop case")
+    n_sweep: tuple[int, ...] = Field(default=(10, 20, 30, 60, 100, 200), min_length=1)
+    min_time_n: tuple[int, ...] = Field(default=(30, 60, 120, 240), min_length=1)
+    params: str = Field(default="benchmark", description="benchmark, mismatched or FILE.toml (open loop)")
+    horizon: float = Field(default=3.0, gt=0, le=20, description="receding-horizon T in s (stability part)")
+    region_grid: int = Field(default=7, ge=2, le=101, description="region-of-attraction grid points per axis")
+
+    def model_post_init(self, context: Any) -> None:
+        unknown = [part for part in self.parts if part not in PARTS]
+        if unknown:
+            raise ValueError(f"unknown part {unknown[0]!r}; allowed: {', '.join(PARTS)}")
+        for name in ("n_sweep", "min_time_n"):
+            if any(n < 1 or n > 2000 for n in getattr(self, name)):
+                raise ValueError(f"{name} values must lie in 1..2000")
+
+
+def load_scenario(path: str | Path | None) -> MainScenario:
+    """The built-in scenario, or one read from a TOML file (errors name the key)."""
+    if path is None:
+        return MainScenario()
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"scenario file `{path}` does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario file `{path}` is not valid TOML: {exc}") from None
+    try:
+        return MainScenario.model_validate(data)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(part) for part in error["loc"]) or "scenario"
+        raise ConfigError(f"{path}: {where}: {error['msg']}") from None
+
+
+def write_json_atomic(path: Path, data: Any) -> Path:
+    """Write JSON through a temporary file and an atomic rename: readers never see half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile(
+        "w", dir=path.parent, suffix=".tmp", delete=False, encoding="utf-8"
+    ) as handle:
+        json.dump(data, handle, indent=1)
+        temporary = Path(handle.name)
+    os.replace(temporary, path)
+    return path
+
+
+def _versions() -> dict[str, str]:
+    versions = {"python": platform.python_version()}
+    for package in ("robotmpc", "casadi", "numpy", "scipy", "matplotlib", "pydantic"):
+        try:
+            versions[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            versions[package] = "not installed"
+    return versions
+
+
+def _git_revision() -> str | None:
+    try:
+        result = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            check=False,
+            timeout=5,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return result.stdout.strip() or None if result.returncode == 0 else None
+
+
+@dataclass(frozen=True)
+class MainJobResult:
+    """Where the run wrote its report, and how long each part took (s)."""
+
+    out: Path
+    report: Path
+    wall_times_s: dict[str, float]
+
+
+def _trajectory_record(t: Any, x: Any, u: Any, label: str) -> dict[str, Any]:
+    return {
+        "label": label,
+        "t": list(map(float, t)),
+        "x": [list(map(float, row)) for row in x],
+        "u": [list(map(float, row)) for row in u],
+    }
+
+
+def run_main_job(
+    scenario: MainScenario,
+    out: str | Path,
+    *,
+    progress: Callable[[str], None] | None = None,
+) -> MainJobResult:
+    """Run the scenario and write everything into ``out``; returns where the report is."""
+    from robotmpc.experiments.reproduction import reproduce_closed_loop, reproduce_open_loop
+    from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
+
+    say = progress or (lambda message: logger.info("%s", message))
+    out = Path(out)
+    data = out / "data"
+    figures = out / "figures"
+    data.mkdir(parents=True, exist_ok=True)
+    wall: dict[str, float] = {}
+    manifest: dict[str, Any] = {
+        "scenario": scenario.model_dump(mode="json"),
+        "versions": _versions(),
+        "git_revision": _git_revision(),
+        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
+        "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"),
+        "wall_times_s": wall,
+        "parts_done": [],
+    }
+
+    def finish(part: str, started: float) -> None:
+        wall[part] = time.perf_counter() - started
+        manifest["parts_done"].append(part)
+        write_json_atomic(out / "manifest.json", manifest)
+
+    write_json_atomic(out / "manifest.json", manifest)
+    trajectories: dict[str, dict[str, Any]] = {}
+
+    if "open_loop" in scenario.parts:
+        started = time.perf_counter()
+        say("section 2: open-loop optimal control and minimum time")
+        open_loop = reproduce_open_loop(
+            ArmParameters.named(scenario.params),
+            n_sweep=scenario.n_sweep,
+            min_time_n=scenario.min_time_n,
+            progress=lambda message: say(f"  {message}"),
+        )
+        write_json_atomic(data / "open_loop_rows.json", {"rows": [row.to_dict() for row in open_loop.rows]})
+        write_open_loop_figures(open_loop, figures)
+        best = open_loop.solutions.get("exact terminal, best of starts") or open_loop.solutions.get(
+            "exact terminal"
+        )
+        if best is not None:
+            trajectories["open_loop_optimum"] = _trajectory_record(
+                best.t, best.x, best.u, "open-loop optimum, tf = 3 s"
+            )
+        fastest = open_loop.solutions.get("minimum time R=diag(0.0, 1e-06)") or open_loop.solutions.get(
+            "minimum time R=diag(0.0, 0.0)"
+        )
+        if fastest is not None:
+            trajectories["minimum_time"] = _trajectory_record(
+                fastest.t, fastest.x, fastest.u, f"minimum time, tf = {fastest.tf:.3f} s"
+            )
+        write_json_atomic(data / "trajectories.json", trajectories)
+        finish("open_loop", started)
+
+    if "closed_loop" in scenario.parts:
+        started = time.perf_counter()
+        say(f"section 3: closed-loop NMPC, Table 3 and figure 12 over {scenario.seeds} seeds")
+        closed_loop = reproduce_closed_loop(
+            seeds=scenario.seeds, progress=lambda message: say(f"  {message}")
+        )
+        write_json_atomic(
+            data / "closed_loop_rows.json", {"rows": [row.to_dict() for row in closed_loop.rows]}
+        )
+        write_closed_loop_figures(closed_loop, figures)
+        run = closed_loop.table3["robotmpc (exact terminal)"]["closed loop, mismatched, 0.1 s"]
+        trajectories["closed_loop"] = _trajectory_record(
+            run.t_dense, run.x_dense, run.u, "closed loop, mismatched model, delta = 0.1 s"
+        )
+        write_json_atomic(data / "trajectories.json", trajectories)
+        finish("closed_loop", started)
+
+    if "stability" in scenario.parts:
+        started = time.perf_counter()
+        say("section 3e: terminal cost and region after Chen and Allgower, receding-horizon NMPC")
+        record, receding = stability_part(scenario, figures, progress=lambda message: say(f"  {message}"))
+        write_json_atomic(data / "stability.json", record)
+        trajectories["receding_horizon"] = _trajectory_record(
+            receding.t,
+            receding.x,
+            receding.u,
+            f"receding horizon T = {scenario.horizon:g} s, terminal region",
+        )
+        write_json_atomic(data / "trajectories.json", trajectories)
+        finish("stability", started)
+
+    if "animations" in scenario.parts:
+        started = time.perf_counter()
+        say("animations of the arm")
+        write_animations(out)
+        finish("animations", started)
+
+    from robotmpc.reports.html import build_report
+
+    started = time.perf_counter()
+    report = build_report(out)
+    wall["report"] = time.perf_counter() - started
+    write_json_atomic(out / "manifest.json", manifest)
+    build_report(out)  # once more, so that the page shows the report's own wall time
+    return MainJobResult(out=out, report=report, wall_times_s=dict(wall))
+
+
+def stability_part(
+    scenario: MainScenario, figures: Path, *, progress: Callable[[str], None]
+) -> tuple[dict[str, Any], Any]:
+    """Terminal ingredients, their sampling check, a receding-horizon loop and a region map."""
+    import numpy as np
+
+    from robotmpc.control.plant import Plant
+    from robotmpc.control.receding import (
+        RecedingHorizonMpc,
+        RecedingHorizonSettings,
+        region_of_attraction,
+        run_receding_horizon,
+    )
+    from robotmpc.control.terminal import design_terminal, sample_check
+    from robotmpc.ocp.problems import REPORT_START
+    from robotmpc.reports.figures import plot_receding_horizon, plot_region_of_attraction, save_figure
+
+    progress("terminal cost, region and sampling check")
+    ingredients = design_terminal()
+    check = sample_check(ingredients, 20_000, rng=0)
+    record: dict[str, Any] = ingredients.to_dict()
+    record["sample_check"] = check.to_dict()
+    settings = RecedingHorizonSettings(ingredients, horizon=scenario.horizon, h=0.1, delta=0.2)
+    progress(f"receding-horizon closed loop from the report's start, T = {scenario.horizon:g} s")
+    receding = run_receding_horizon(
+        RecedingHorizonMpc(settings), Plant(ArmParameters.benchmark()), duration=6.0
+    )
+    record["receding_horizon"] = {
+        "horizon_s": scenario.horizon,
+        "entered_time_s": receding.entered_time,
+        "stays_inside": receding.stays_inside,
+        "value_decreasing": receding.value_decreasing,
+        "worst_margin": receding.worst_margin,
+        "worst_relative_margin": receding.worst_relative_margin,
+        "failures": receding.failures,
+        "terminal_error": (receding.x_final - np.asarray(REPORT_TARGET)).tolist(),
+    }
+    save_figure(
+        plot_receding_horizon(receding, title=f"Receding-horizon NMPC, T = {scenario.horizon:g} s"),
+        figures / "stability_receding_horizon.png",
+    )
+    progress(f"region of attraction on a {scenario.region_grid}x{scenario.region_grid} grid")
+    q1 = ingredients.x_target[0] + np.linspace(-12.0, 12.0, scenario.region_grid)
+    q2 = ingredients.x_target[1] + np.linspace(-12.0, 12.0, scenario.region_grid)
+    region = region_of_attraction(settings, q1, q2)
+    record["region_of_attraction"] = {
+        "feasible": region.count,
+        "points": region.size,
+        "wall_time_s": region.wall_time_s,
+    }
+    save_figure(
+        plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=REPORT_START),
+        figures / "stability_region_of_attraction.png",
+    )
+    return record, receding
+
+
+def write_animations(out: Path) -> list[Path]:
+    """GIFs of the stored trajectories (``data/trajectories.json``) into ``out/animations``."""
+    from robotmpc.reports.animation import animate_arm
+
+    path = out / "data" / "trajectories.json"
+    if not path.exists():
+        return []
+    stored = json.loads(path.read_text(encoding="utf-8"))
+    written = []
+    for name, record in stored.items():
+        written.append(
+            animate_arm(
+                record["t"],
+                record["x"],
+                out / "animations" / f"{name}.gif",
+                title=record["label"],
+                target=REPORT_TARGET,
+            )
+        )
+    return written
