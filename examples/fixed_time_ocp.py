@@ -15,7 +15,7 @@ from robotmpc.reports.figures import plot_trajectories, save_figure
 
 
 def main(out: Path) -> None:
-    exact = FixedTimeProblem(params=ArmParameters.benchmark(), tf=3.0, N=30, R=(10.0, 10.0))
+    exact = FixedTimeProblem(model=ArmParameters.benchmark(), tf=3.0, N=30, R=(10.0, 10.0))
     result = OcpSolver(exact).solve().raise_for_status()
     print(f"exact terminal: cost {result.cost:.4e}, {result.iterations} iterations")
 

@@ -8,7 +8,7 @@ import pytest
 
 from robotmpc.cli import main
 from robotmpc.errors import ConfigError
-from robotmpc.experiments.bench import BenchConfig, run_bench
+from robotmpc.experiments.bench import BENCH_MODES, MODE_NAMES, BenchConfig, BenchMode, parse_modes, run_bench
 
 MODE_KEYS = {
     "name",
@@ -61,3 +61,31 @@ def test_bench_config_validation(capsys):
     with pytest.raises(ConfigError, match="must include `baseline`"):
         BenchConfig(modes=("sqp",))
     assert main(["bench", "--repetitions", "0"]) == 2
+
+
+def test_the_mode_registry_names_every_mode_once_and_is_parsed_once():
+    assert MODE_NAMES == ("baseline", "ipopt-per-horizon", "ipopt-pinned", "fatrop-pinned", "sqp", "rti")
+    assert all(
+        isinstance(mode, BenchMode) and BENCH_MODES[name] is mode for name, mode in BENCH_MODES.items()
+    )
+    assert all(mode.name == name and mode.description for name, mode in BENCH_MODES.items())
+    with pytest.raises(TypeError):
+        BENCH_MODES["fast"] = BENCH_MODES["sqp"]  # type: ignore[index]
+    config = BenchConfig(modes=("baseline", "rti"))
+    assert config.strategies == (BENCH_MODES["baseline"], BENCH_MODES["rti"])
+    assert parse_modes("baseline,sqp") == (BENCH_MODES["baseline"], BENCH_MODES["sqp"])
+    assert BENCH_MODES["rti"].reference == "sqp"
+
+
+def test_an_unknown_mode_is_a_one_line_error_naming_the_modes(capsys):
+    with pytest.raises(ConfigError) as info:
+        parse_modes(("baseline", "turbo"))
+    message = str(info.value)
+    assert "\n" not in message
+    assert message == "unknown bench mode `turbo`; modes: " + ", ".join(MODE_NAMES)
+    with pytest.raises(ConfigError, match=r"bench mode `sqp` is given twice"):
+        BenchConfig(modes=("baseline", "sqp", "sqp"))
+    assert main(["bench", "--mc-runs", "0", "--modes", "baseline,turbo"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown bench mode `turbo`; modes: baseline, ipopt-per-horizon" in err
+    assert err.strip().count("\n") == 0

@@ -68,10 +68,14 @@ def test_feedback_beats_open_loop_under_mismatch():
     """Table 3's point: closed loop with the wrong model beats open loop with it."""
     hard = {"terminal": ExactTerminal(), "fallback_weight": 1e10}
     open_loop = run_scenario(
-        ClosedLoopScenario(settings=ShrinkingHorizonSettings(params=MISMATCHED, delta=3.0, **hard))
+        ClosedLoopScenario(
+            settings=ShrinkingHorizonSettings(model=MISMATCHED, delta=3.0, **hard), plant_model=BENCHMARK
+        )
     )
     closed = run_scenario(
-        ClosedLoopScenario(settings=ShrinkingHorizonSettings(params=MISMATCHED, delta=0.1, **hard))
+        ClosedLoopScenario(
+            settings=ShrinkingHorizonSettings(model=MISMATCHED, delta=0.1, **hard), plant_model=BENCHMARK
+        )
     )
     assert np.max(np.abs(open_loop.terminal_error[:2])) > 0.3
     assert np.max(np.abs(closed.terminal_error[:2])) <= 0.01  # the issue's bound on angles
@@ -176,11 +180,11 @@ def test_mpc_cli_json_contract(capsys):
     [
         (["mpc", "--delta", "0.15"], "`delta` = 0.15 s must be a multiple of `h` = 0.1 s"),
         (["mpc", "--delta", "5"], "`delta` must be at most tf = 3 s"),
-        (["mpc", "--noise-std=-1"], "argument --noise-std: must be one or 4 numbers >= 0"),
-        (["mpc", "--noise-std", "0.1,0.2"], "argument --noise-std: must be one or 4 numbers >= 0"),
+        (["mpc", "--noise-std=-1"], "argument --noise-std: must be one or more comma-separated numbers >= 0"),
+        (["mpc", "--noise-std", "0.1,0.2"], "`noise_std` must be a scalar or have shape (4,), got (2,)"),
         (["mpc", "--estimator", "kalman"], "argument --estimator: invalid choice: 'kalman'"),
         (["mpc", "--terminal-weight", "linear"], "argument --terminal-weight: invalid choice"),
-        (["mpc", "--plant-params", "x"], "parameters must be `benchmark`, `mismatched` or a FILE.toml"),
+        (["mpc", "--plant-params", "x"], "model must be benchmark, mismatched, FILE.toml"),
     ],
 )
 def test_mpc_cli_bad_input(capsys, argv, message):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import casadi as ca
 import numpy as np
 import pytest
 from numpy.typing import NDArray
@@ -18,6 +19,7 @@ from robotmpc.control.estimators import (
 )
 from robotmpc.control.plant import Plant, PlantTrajectory
 from robotmpc.errors import ConfigError
+from robotmpc.models import OdeModel
 
 BENCHMARK = ArmParameters.benchmark()
 H = 0.1
@@ -96,8 +98,21 @@ def test_sensor_shares_random_numbers_across_noise_levels() -> None:
 
 def test_sensor_broadcasts_scalar_and_gives_covariance() -> None:
     sensor = Sensor(0.2)
-    assert sensor.noise_std == (0.2, 0.2, 0.2, 0.2)
-    np.testing.assert_allclose(sensor.covariance, 0.04 * np.eye(4))
+    assert sensor.noise_std == 0.2 and sensor.size is None  # kept as given: any state count
+    np.testing.assert_array_equal(sensor.std_for(4), [0.2] * 4)
+    np.testing.assert_allclose(sensor.covariance_for(4), 0.04 * np.eye(4))
+    np.testing.assert_allclose(sensor.covariance_for(3), 0.04 * np.eye(3))
+    fixed = Sensor([0.1, 0.2, 0.3])
+    assert fixed.noise_std == (0.1, 0.2, 0.3) and fixed.size == 3
+    np.testing.assert_allclose(fixed.covariance_for(3), np.diag([0.01, 0.04, 0.09]))
+    with pytest.raises(
+        ConfigError, match=r"`noise_std` has 3 values, one per state, but the model has 4 states"
+    ):
+        fixed.covariance_for(4)
+    # A scalar sensor measures a state of any length, with the draws of the broadcast sequence.
+    x = np.array([1.0, 2.0, 3.0])
+    assert sensor.measure(x, 5).shape == (3,)
+    np.testing.assert_array_equal(sensor.measure(x, 5), Sensor((0.2, 0.2, 0.2)).measure(x, 5))
 
 
 @pytest.mark.parametrize(
@@ -105,9 +120,10 @@ def test_sensor_broadcasts_scalar_and_gives_covariance() -> None:
     [
         (-0.1, r"`noise_std` must be >= 0"),
         (float("nan"), r"components of `noise_std` must be finite"),
-        ((0.1, 0.2, 0.3), r"`noise_std` must be a scalar or have shape \(4,\), got \(3,\)"),
-        ("0.1", r"`noise_std` must be a number or 4 numbers"),
-        (None, r"`noise_std` must be a number or 4 numbers"),
+        ((0.1, -0.2, 0.3), r"`noise_std` must be >= 0"),
+        ((), r"`noise_std` must be a number or a non-empty sequence of numbers"),
+        ("0.1", r"`noise_std` must be a number or a sequence of numbers"),
+        (None, r"`noise_std` must be a number or a sequence of numbers"),
     ],
 )
 def test_sensor_rejects_bad_std(noise_std: object, match: str) -> None:
@@ -116,10 +132,17 @@ def test_sensor_rejects_bad_std(noise_std: object, match: str) -> None:
 
 
 def test_sensor_rejects_bad_state_and_seed() -> None:
-    with pytest.raises(ConfigError, match=r"`x` must have shape \(4,\), got \(5,\)"):
-        Sensor(0.1).measure(np.zeros(5), 1)
-    with pytest.raises(ConfigError, match=r"`x` must have shape \(n, 4\), got \(2, 3\)"):
-        Sensor(0.1).measure(np.zeros((2, 3)), 1)
+    four = Sensor((0.1,) * 4)
+    with pytest.raises(
+        ConfigError, match=r"`noise_std` has 4 values, one per state, but the model has 5 states"
+    ):
+        four.measure(np.zeros(5), 1)
+    with pytest.raises(
+        ConfigError, match=r"`noise_std` has 4 values, one per state, but the model has 3 states"
+    ):
+        four.measure(np.zeros((2, 3)), 1)
+    with pytest.raises(ConfigError, match=r"`x` must have shape \(n,\), got \(2, 3, 1\)"):
+        Sensor(0.1).measure(np.zeros((2, 3, 1)), 1)
     with pytest.raises(ConfigError, match=r"components of `x` must be finite"):
         Sensor(0.1).measure([0.0, 0.0, np.nan, 0.0], 1)
     with pytest.raises(ConfigError, match=r"`rng` must be a numpy Generator"):
@@ -261,7 +284,10 @@ def test_ekf_accepts_other_explicit_integrators() -> None:
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"params": "benchmark"}, r"`params` must be ArmParameters, got str"),
+        (
+            {"model": "benchmark"},
+            r"`model` must be a model \(TwoLinkArm, OdeModel, ...\) or ArmParameters, got str",
+        ),
         ({"process_noise_std": -1.0}, r"`process_noise_std` must be >= 0"),
         ({"process_noise_std": (0.1, 0.1)}, r"`process_noise_std` must be a scalar or have shape \(4,\)"),
         ({"measurement_noise_std": 0.0}, r"`measurement_noise_std` must be > 0"),
@@ -273,7 +299,7 @@ def test_ekf_accepts_other_explicit_integrators() -> None:
     ],
 )
 def test_ekf_rejects_bad_options(kwargs: dict[str, object], match: str) -> None:
-    args: dict[str, object] = {"params": BENCHMARK, "process_noise_std": 0.01, "measurement_noise_std": 0.05}
+    args: dict[str, object] = {"model": BENCHMARK, "process_noise_std": 0.01, "measurement_noise_std": 0.05}
     args.update(kwargs)
     with pytest.raises(ConfigError, match=match):
         ExtendedKalmanFilter(**args)  # type: ignore[arg-type]
@@ -282,13 +308,17 @@ def test_ekf_rejects_bad_options(kwargs: dict[str, object], match: str) -> None:
 @pytest.mark.parametrize("estimator", [MeasuredState(), ExtendedKalmanFilter(BENCHMARK, 0.01, 0.05)])
 def test_update_rejects_bad_input(estimator: Estimator) -> None:
     state = estimator.initial_state(np.zeros(4))
-    with pytest.raises(ConfigError, match=r"`y0` must have shape \(4,\), got \(2,\)"):
-        estimator.initial_state(np.zeros(2))
+    if isinstance(estimator, ExtendedKalmanFilter):  # MeasuredState takes any first length
+        with pytest.raises(ConfigError, match=r"`y0` must have shape \(4,\), got \(2,\)"):
+            estimator.initial_state(np.zeros(2))
+    else:
+        with pytest.raises(ConfigError, match=r"`y0` must have shape \(n,\), got \(2, 2\)"):
+            estimator.initial_state(np.zeros((2, 2)))
     with pytest.raises(ConfigError, match=r"`y` must have shape \(4,\), got \(3,\)"):
         estimator.update(state, np.zeros(3), np.zeros((1, 2)), H)
     with pytest.raises(ConfigError, match=r"components of `y` must be finite"):
         estimator.update(state, [0.0, np.inf, 0.0, 0.0], np.zeros((1, 2)), H)
-    with pytest.raises(ConfigError, match=r"`u_applied` must have shape \(m, 2\), got \(2,\)"):
+    with pytest.raises(ConfigError, match=r"`u_applied` must have shape \(m, (2|nu)\), got \(2,\)"):
         estimator.update(state, np.zeros(4), np.zeros(2), H)
     with pytest.raises(ConfigError, match=r"components of `u_applied` must be finite"):
         estimator.update(state, np.zeros(4), [[0.0, np.nan]], H)
@@ -305,7 +335,97 @@ def test_ekf_needs_a_covariance() -> None:
 
 
 def test_estimator_state_validates_shapes() -> None:
-    with pytest.raises(ConfigError, match=r"`x_hat` must have shape \(4,\), got \(3,\)"):
-        EstimatorState(x_hat=np.zeros(3))
+    with pytest.raises(ConfigError, match=r"`x_hat` must have shape \(n,\), got \(2, 2\)"):
+        EstimatorState(x_hat=np.zeros((2, 2)))
+    assert EstimatorState(x_hat=np.zeros(3), covariance=np.eye(3)).covariance.shape == (3, 3)  # type: ignore[union-attr]
+    with pytest.raises(ConfigError, match=r"`covariance` must have shape \(3, 3\), got \(4, 4\)"):
+        EstimatorState(x_hat=np.zeros(3), covariance=np.eye(4))
     with pytest.raises(ConfigError, match=r"`covariance` must have shape \(4, 4\), got \(4,\)"):
         EstimatorState(x_hat=np.zeros(4), covariance=np.ones(4))
+
+
+# -- a model of another dimension ---------------------------------------------------------------
+
+
+def motor_pendulum() -> OdeModel:
+    """Three states (angle, rate, motor current), one input (voltage): a pendulum on a DC motor.
+
+    dtheta = omega, domega = -a sin theta - b omega + k i, di = (-r i - k omega + u) / L.
+    """
+    a, b, k, r, inductance = 9.81, 0.2, 1.0, 2.0, 0.5
+    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 1)
+    xdot = ca.vertcat(
+        x[1], -a * ca.sin(x[0]) - b * x[1] + k * x[2], (-r * x[2] - k * x[1] + u[0]) / inductance
+    )
+    return OdeModel.from_expression(
+        x, u, xdot, name="motor-pendulum", x_names=("theta", "omega", "i"), u_names=("v",)
+    )
+
+
+@pytest.fixture(scope="module")
+def motor_run() -> tuple[OdeModel, PlantTrajectory, NDArray[np.float64]]:
+    """5 s of the motor pendulum from theta = 0.5 rad under a sinusoidal voltage (h = 0.05 s)."""
+    model = motor_pendulum()
+    t = 0.05 * np.arange(100)
+    u = (2.0 * np.sin(1.5 * t))[:, None]
+    trajectory = Plant(model).simulate(np.array([0.5, 0.0, 0.0]), u, 0.05).raise_for_status()
+    return model, trajectory, u
+
+
+def test_ekf_converges_on_a_three_state_model(
+    motor_run: tuple[OdeModel, PlantTrajectory, NDArray[np.float64]],
+) -> None:
+    model, trajectory, u = motor_run
+    ekf = ExtendedKalmanFilter(model, process_noise_std=1e-3, measurement_noise_std=0.05)
+    assert (ekf.nx, ekf.nu) == (3, 1) and ekf.R.shape == (3, 3)
+    sensor = Sensor((0.05, 0.05, 0.05))
+    ys = sensor.measure(trajectory.x, 21)
+    truth = trajectory.x
+    # A wrong first estimate with a wide covariance: the filter must pull it in.
+    state = EstimatorState(x_hat=truth[0] + np.array([0.4, -0.6, 0.3]), covariance=0.25 * np.eye(3))
+    errors, traces = [state.x_hat - truth[0]], [float(np.trace(state.covariance))]
+    for k in range(1, u.shape[0] + 1):
+        x_hat, state = ekf.update(state, ys[k], u[k - 1 : k], 0.05)
+        assert state.covariance is not None
+        errors.append(x_hat - truth[k])
+        traces.append(float(np.trace(state.covariance)))
+    error = np.array(errors)
+    late = error[50:]  # the last 2.5 s
+    assert np.linalg.norm(error[0]) > 0.7
+    assert rms(late) < 0.2 * rms(ys[50:] - truth[50:])  # far better than the raw measurement
+    assert np.linalg.norm(error[-1]) < 0.02
+    assert traces[-1] < traces[0] / 100  # the covariance shrinks from its wide start
+
+
+def test_ekf_prediction_follows_the_plant_of_a_three_state_model(
+    motor_run: tuple[OdeModel, PlantTrajectory, NDArray[np.float64]],
+) -> None:
+    model, trajectory, u = motor_run
+    ekf = ExtendedKalmanFilter(model, 0.0, 0.05)
+    predicted = ekf.predict(ekf.initial_state(trajectory.x[0]), u[:20], 0.05)
+    np.testing.assert_allclose(predicted.x_hat, trajectory.x[20], atol=1e-6)  # RK4, 4 substeps
+
+
+def test_three_state_ekf_and_sensor_reject_wrong_lengths() -> None:
+    model = motor_pendulum()
+    with pytest.raises(
+        ConfigError, match=r"`process_noise_std` must be a scalar or have shape \(3,\), got \(4,\)"
+    ):
+        ExtendedKalmanFilter(model, (0.1,) * 4, 0.05)
+    with pytest.raises(ConfigError, match=r"`measurement_noise_std` must be a scalar or have shape \(3,\)"):
+        ExtendedKalmanFilter(model, 0.1, (0.05, 0.05))
+    ekf = ExtendedKalmanFilter(model, 0.01, 0.05)
+    state = ekf.initial_state(np.zeros(3))
+    with pytest.raises(ConfigError, match=r"`y0` must have shape \(3,\), got \(4,\)"):
+        ekf.initial_state(np.zeros(4))
+    with pytest.raises(ConfigError, match=r"`y` must have shape \(3,\), got \(4,\)"):
+        ekf.update(state, np.zeros(4), np.zeros((1, 1)), H)
+    with pytest.raises(ConfigError, match=r"`u_applied` must have shape \(m, 1\), got \(1, 2\)"):
+        ekf.update(state, np.zeros(3), np.zeros((1, 2)), H)
+    arm_state = ExtendedKalmanFilter(BENCHMARK, 0.01, 0.05).initial_state(np.zeros(4))
+    with pytest.raises(ConfigError, match=r"`state` holds 4 states, the model has 3"):
+        ekf.update(arm_state, np.zeros(3), np.zeros((1, 1)), H)
+    with pytest.raises(
+        ConfigError, match=r"`noise_std` has 4 values, one per state, but the model has 3 states"
+    ):
+        Sensor((0.05,) * 4).measure(np.zeros(3), 1)

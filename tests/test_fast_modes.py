@@ -32,7 +32,7 @@ BENCHMARK = ArmParameters.benchmark()
 MISMATCHED = ArmParameters.mismatched()
 # The report's closed loop at a shorter horizon (N = 15) to keep the tests fast; the
 # mismatched model keeps every step's problem new, and the velocity bound is active early.
-SETTINGS = ShrinkingHorizonSettings(params=MISMATCHED, tf=1.5, h=0.1, delta=0.1, terminal=SoftTerminal(1e7))
+SETTINGS = ShrinkingHorizonSettings(model=MISMATCHED, tf=1.5, h=0.1, delta=0.1, terminal=SoftTerminal(1e7))
 U_RTOL = 1e-4  # relative to max |u| of the run
 
 
@@ -162,25 +162,21 @@ def test_rti_and_sqp_reject_what_they_do_not_support():
 def _qp_kkt_residuals(engine, w, first, dw, lam, lam_w):
     """The KKT conditions of the last linearisation's QP at (dw, lambda, lam_w): the largest
     relative stationarity residual, equality residual, bound violation and sign error."""
-    from robotmpc.control.rti import _csc
-
-    H_values, grad, A_values, gap = (np.array(a) for a in engine._data.outputs[:4])
-    H = _csc(engine._h_sparsity, H_values)
-    A = _csc(engine._a_sparsity, A_values)
-    x0 = engine._data.inputs[3]
+    qp = engine.qp_data()
+    nx = engine.nx
     lbw, ubw = engine.qp_bounds(first)
-    scale = max(1.0, np.max(np.abs(grad)), np.max(np.abs(lam_w)))
-    stationarity = np.max(np.abs(H @ dw + grad + A.T @ lam + lam_w)) / scale
-    equality = max(np.max(np.abs(A @ dw + gap)), np.max(np.abs(dw[:4] - (x0 - w[:4]))))
-    end = (w + dw)[4:]
-    violation = max(np.max(lbw[4:] - end), np.max(end - ubw[4:]), 0.0)
-    mu = lam_w[4:]
-    inside = (end > lbw[4:] + 1e-8) & (end < ubw[4:] - 1e-8)
+    scale = max(1.0, np.max(np.abs(qp.grad)), np.max(np.abs(lam_w)))
+    stationarity = np.max(np.abs(qp.H @ dw + qp.grad + qp.A.T @ lam + lam_w)) / scale
+    equality = max(np.max(np.abs(qp.A @ dw + qp.gap)), np.max(np.abs(dw[:nx] - (qp.x0 - w[:nx]))))
+    end = (w + dw)[nx:]
+    violation = max(np.max(lbw[nx:] - end), np.max(end - ubw[nx:]), 0.0)
+    mu = lam_w[nx:]
+    inside = (end > lbw[nx:] + 1e-8) & (end < ubw[nx:] - 1e-8)
     sign = (
         max(
             np.max(np.where(inside, np.abs(mu), 0.0)),
-            np.max(np.where(end <= lbw[4:] + 1e-8, np.maximum(mu, 0.0), 0.0)),
-            np.max(np.where(end >= ubw[4:] - 1e-8, np.maximum(-mu, 0.0), 0.0)),
+            np.max(np.where(end <= lbw[nx:] + 1e-8, np.maximum(mu, 0.0), 0.0)),
+            np.max(np.where(end >= ubw[nx:] - 1e-8, np.maximum(-mu, 0.0), 0.0)),
         )
         / scale
     )
@@ -192,7 +188,7 @@ def test_active_set_steps_solve_their_qps(monkeypatch):
     conditions (the QP is strictly convex on the dynamics: that is its solution), checked
     with the sparse H and A. Tighter velocity bounds make several bounds active at once (the
     general working-set loop, not only the two-bound call); the loop is the reference's."""
-    settings = dataclasses.replace(SETTINGS, bounds=Bounds(dq_max=(3.5, 3.5)))
+    settings = dataclasses.replace(SETTINGS, bounds=Bounds.arm(u_max=(1000.0, 1000.0), dq_max=(3.5, 3.5)))
     sizes = []
     original = SqpEngine.active_set_step
 

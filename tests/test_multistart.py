@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import math
 import re
+from dataclasses import dataclass
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -12,6 +15,8 @@ from robotmpc.cli import main
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies.execution import LocalExecutor
 from robotmpc.experiments.studies.multistart import GuessKind, diverse_guesses, group_optima, multistart
+from robotmpc.models import Bounds, OdeModel
+from robotmpc.models.two_link import joint_order
 from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem
 from robotmpc.ocp.solver import OcpSolver
 
@@ -79,7 +84,7 @@ def test_multistart_groups_optima_and_returns_the_best(search):
     assert max(abs(search.best.terminal_error)) < 1e-6
     for optimum in search.optima:
         assert optimum.joint_order in ("joint2-later", "joint2-earlier")
-        assert optimum.result.joint_order() == optimum.joint_order
+        assert joint_order(optimum.result) == optimum.joint_order
     distinct = {(o.joint_order, round(o.cost, -2)) for o in search.optima}
     assert len(distinct) == len(search.optima)
 
@@ -135,3 +140,75 @@ def test_the_full_problem_has_more_than_one_optimum_and_a_lower_best_than_the_de
     assert len(result.optima) >= 2
     assert {o.joint_order for o in result.optima} == {"joint2-later", "joint2-earlier"}
     assert result.best is not None and result.best.cost < default.cost * (1 - 1e-3)
+
+
+# -- any model ----------------------------------------------------------------------------------
+
+
+def _double_integrator():
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u", 1)
+    return OdeModel.from_expression(
+        x,
+        u,
+        ca.vertcat(x[1], u[0]),
+        name="double-integrator",
+        x_names=("p", "v"),
+        u_names=("F",),
+        bounds=Bounds.symmetric(u_max=(5.0,), x_max=(math.inf, 3.0)),
+        default_start=(1.0, 0.0),
+        default_target=(0.0, 0.0),
+    )
+
+
+@dataclass(frozen=True)
+class _InvertiblePendulum(OdeModel):
+    """A one-joint arm that offers its inverse dynamics, as ``TwoLinkArm`` does."""
+
+    inverse: ca.Function | None = None
+
+
+def _pendulum(inverse_offset: float = 0.0):
+    """A damped pendulum; its inverse dynamics plus ``inverse_offset`` (to tell them apart)."""
+    x, u, ddq = ca.SX.sym("x", 2), ca.SX.sym("u", 1), ca.SX.sym("ddq", 1)
+    ode = ca.Function("f", [x, u], [ca.vertcat(x[1], -9.81 * ca.sin(x[0]) - 0.5 * x[1] + u[0])])
+    torque = ddq + 9.81 * ca.sin(x[0]) + 0.5 * x[1] + inverse_offset
+    return _InvertiblePendulum(
+        ode,
+        name="pendulum",
+        bounds=Bounds.arm(u_max=(20.0,), dq_max=(10.0,)),
+        nq=1,
+        default_start=(1.0, 0.0),
+        default_target=(0.0, 0.0),
+        inverse=ca.Function("inverse", [x, ddq], [torque]),
+    )
+
+
+def test_guesses_and_search_of_a_model_without_joints():
+    problem = FixedTimeProblem(model=_double_integrator(), tf=2.0, N=10)
+    guesses = diverse_guesses(problem, 7, seed=1)
+    for g in guesses:
+        assert g.guess.x.shape == (11, 2) and g.guess.u.shape == (10, 1)
+        assert np.all(np.abs(g.guess.u) <= 5.0) and np.all(np.abs(g.guess.x[:, 1]) <= 3.0)
+        np.testing.assert_allclose(g.guess.x[0], problem.x0, atol=1e-12)
+    for g in guesses[2:4]:  # paths in the whole state end on the target, with the holding input 0
+        np.testing.assert_allclose(g.guess.x[-1], problem.x_target, atol=1e-9)
+        assert np.all(g.guess.u == 0.0)
+    result = multistart(problem, 4, seed=0)
+    assert result.optima and result.failures == 0
+    assert {o.joint_order for o in result.optima} == {"none"}
+    assert result.optima[0].peak_times == () and result.to_dict()["optima"][0]["peak_times"] == []
+    assert len(result.optima) == 1  # a convex problem: one optimum from every start
+
+
+def test_path_guesses_use_the_models_inverse_dynamics():
+    plain = FixedTimeProblem(model=_pendulum(), tf=2.0, N=10)
+    shifted = FixedTimeProblem(model=_pendulum(inverse_offset=1.0), tf=2.0, N=10)
+    for index in (2, 3):  # waypoint, perturbed: the same path, the inputs of the inverse
+        a, b = diverse_guesses(plain, 4, seed=2)[index], diverse_guesses(shifted, 4, seed=2)[index]
+        np.testing.assert_array_equal(a.guess.x, b.guess.x)
+        assert a.guess.x.shape == (11, 2)  # a joint-angle path: velocities are its derivative
+        inner = np.abs(a.guess.u) < 19.0  # away from the clipping at |u| = 20
+        np.testing.assert_allclose(b.guess.u[inner] - a.guess.u[inner], 1.0, atol=1e-12)
+    result = multistart(plain, 4, seed=0)
+    assert result.best is not None and result.optima[0].joint_order == "none"
+    assert len(result.optima[0].peak_times) == 1  # one joint

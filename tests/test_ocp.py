@@ -24,8 +24,8 @@ from robotmpc import (
     OcpSolver,
     SoftTerminal,
     SolveStatus,
-    arm_model,
 )
+from robotmpc.models.two_link import joint_order
 from robotmpc.ocp.problems import REPORT_START, REPORT_TARGET, Bounds
 
 REPORT_EXACT_COST = 6.5404e6
@@ -44,7 +44,7 @@ def min_time_result():
 
 def _rk4_defects(result, h):
     """x[k+1] - RK4(x[k], u[k]) from an independent RK4 step on the model."""
-    step = RK4().step_function(arm_model(FixedTimeProblem().params).f, h)
+    step = RK4().step_function(FixedTimeProblem().model.ode, h)
     return np.array(
         [np.asarray(step(result.x[k], result.u[k])).ravel() - result.x[k + 1] for k in range(len(result.u))]
     )
@@ -97,8 +97,8 @@ def test_guided_optima_are_two_different_local_optima():
     assert np.all(later.x[early, 2] - later.x[early, 3] >= -1e-8)
     assert np.all(later.x[late, 2] - later.x[late, 3] <= 1e-8)
     assert np.all(earlier.x[early, 2] - earlier.x[early, 3] <= 1e-8)
-    assert later.joint_order() == "joint2-later"
-    assert earlier.joint_order() == "joint2-earlier"
+    assert joint_order(later) == "joint2-later"
+    assert joint_order(earlier) == "joint2-earlier"
     # Both are optima of one problem, told apart by cost by far more than the tolerance.
     assert abs(later.cost - earlier.cost) / earlier.cost > 0.05
     assert min(later.cost, earlier.cost) <= REPORT_EXACT_COST
@@ -110,7 +110,7 @@ def test_windowed_guides_are_inactive_at_the_end_points():
     assert guide.sign_at(0.1) == 1 and guide.sign_at(0.9) == -1
     assert guide.sign_at(0.5) == 0
     result = OcpSolver(FixedTimeProblem(guide=guide)).solve()
-    assert result.success and result.joint_order() == "joint2-later"
+    assert result.success and joint_order(result) == "joint2-later"
 
 
 def test_soft_terminal_trades_error_for_energy():
@@ -141,7 +141,7 @@ def test_minimum_time_meets_the_report(min_time_result):
     at_bound = np.mean(np.abs(r.u[:, 0]) > 0.99 * 1000)
     assert at_bound > 0.7
     h = r.tf / 30
-    step = RK4().step_function(arm_model(FixedTimeProblem().params).f, h)
+    step = RK4().step_function(FixedTimeProblem().model.ode, h)
     defects = [np.asarray(step(r.x[k], r.u[k])).ravel() - r.x[k + 1] for k in range(30)]
     assert np.max(np.abs(defects)) < 1e-7
 
@@ -216,7 +216,7 @@ def test_result_to_dict_is_json_ready(exact_result):
         ({"R": (1.0,)}, r"`R` must have shape \(2,\)"),
         ({"t0": 3.0}, r"`t0` must satisfy 0 <= t0 < tf"),
         ({"terminal": "soft"}, r"`terminal` must be"),
-        ({"params": "benchmark"}, r"`params` must be ArmParameters"),
+        ({"model": "benchmark"}, r"`model` must be a model"),
     ],
 )
 def test_fixed_time_problem_validation(kwargs, message):
@@ -228,10 +228,17 @@ def test_fixed_time_problem_validation(kwargs, message):
     ("factory", "message"),
     [
         (lambda: SoftTerminal(-1.0), r"terminal `weight` must be a finite number >= 0"),
-        (lambda: SoftTerminal(1.0, P=np.ones((3, 3))), r"terminal `P` must be a finite 4x4"),
+        (
+            lambda: FixedTimeProblem(terminal=SoftTerminal(1.0, P=np.eye(3))),
+            r"terminal `P` must be 4x4 \(the model's nx\)",
+        ),
+        (lambda: SoftTerminal(1.0, P=np.ones((3, 2))), r"terminal `P` must be a finite square matrix"),
         (lambda: SoftTerminal(1.0, P=np.triu(np.ones((4, 4)))), r"terminal `P` must be symmetric"),
         (lambda: SoftTerminal(1.0, P=-np.eye(4)), r"positive semidefinite"),
-        (lambda: Bounds(u_max=(0.0, 1.0)), r"`u_max` must be > 0"),
+        (lambda: Bounds.arm(u_max=(0.0, 1.0), dq_max=(1.0, 1.0)), r"`u_max` must be > 0"),
+        (lambda: Bounds((-1.0,), (1.0,), (0.0, 0.0), (1.0, -1.0)), r"`x_min\[1\]` = 0 must be below"),
+        (lambda: FixedTimeProblem(bounds=Bounds.unbounded(3, 2)), r"`bounds` bound 3 states"),
+        (lambda: FixedTimeProblem(R=(1.0, 2.0, 3.0)), r"`R` must have shape \(2,\)"),
         (lambda: MinimumTimeProblem(tf_guess=30.0), r"`tf_guess` must lie in"),
         (lambda: MinimumTimeProblem(tf_min=-1.0), r"`tf_min` must be a finite number > 0"),
         (lambda: IpoptOptions(max_iter=-1), r"`max_iter` must be an integer >= 0"),

@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
+import casadi as ca
 import numpy as np
 import pytest
 from numpy.typing import NDArray
 from scipy.integrate import DOP853, solve_ivp
 
 from robotmpc import ArmParameters, FixedTimeProblem, OcpResult, OcpSolver
-from robotmpc.control.plant import InputHold, Plant, TorqueDisturbance
+from robotmpc.control.plant import CompiledRK4, InputHold, Plant, TorqueDisturbance
 from robotmpc.errors import ConfigError, SolveFailedError
+from robotmpc.models import Bounds, OdeModel
 
 BENCHMARK = ArmParameters.benchmark()
 X0 = np.array([-5.0, -4.0, 0.0, 0.0])
@@ -239,7 +242,16 @@ def test_disturbance_statistics() -> None:
     assert offsets.shape == (20000, 2)
     np.testing.assert_allclose(offsets.std(axis=0), [2.0, 5.0], rtol=0.03)
     assert np.all(np.abs(offsets.mean(axis=0)) < 5 * np.array([2.0, 5.0]) / np.sqrt(20000))
-    assert TorqueDisturbance(3.0).std == (3.0, 3.0)
+    # A scalar std is kept as given and fits any input count; a sequence fixes the count.
+    assert TorqueDisturbance(3.0).std == 3.0 and TorqueDisturbance(3.0).size is None
+    np.testing.assert_array_equal(TorqueDisturbance(3.0).std_for(2), [3.0, 3.0])
+    assert TorqueDisturbance([2.0, 5.0]).std == (2.0, 5.0) and TorqueDisturbance([2.0, 5.0]).size == 2
+    assert TorqueDisturbance(3.0).sample(7, np.random.default_rng(0), nu=3).shape == (7, 3)
+    # The scalar and the broadcast sequence draw the same offsets.
+    np.testing.assert_array_equal(
+        TorqueDisturbance(3.0).sample(4, np.random.default_rng(1), nu=2),
+        TorqueDisturbance((3.0, 3.0)).sample(4, np.random.default_rng(1)),
+    )
 
 
 def test_generator_advances_between_calls() -> None:
@@ -303,7 +315,10 @@ def test_simulate_rejects_bad_input(kwargs: dict[str, object], match: str) -> No
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"params": "benchmark"}, r"`params` must be ArmParameters, got str"),
+        (
+            {"model": "benchmark"},
+            r"`model` must be a model \(TwoLinkArm, OdeModel, ...\) or ArmParameters, got str",
+        ),
         ({"rtol": 0.0}, r"`rtol` must be a finite number > 0"),
         ({"rtol": 1e-16}, r"`rtol` must be >= .* \(solve_ivp's floor\)"),
         ({"atol": -1.0}, r"`atol` must be a finite number > 0"),
@@ -311,11 +326,15 @@ def test_simulate_rejects_bad_input(kwargs: dict[str, object], match: str) -> No
         ({"method": "RK54"}, r"`method` must be one of .*; did you mean `RK45`\?"),
         ({"method": int}, r"`method` must be a solve_ivp method name or an OdeSolver subclass"),
         ({"disturbance": 5.0}, r"`disturbance` must be a TorqueDisturbance or None, got float"),
+        (
+            {"disturbance": TorqueDisturbance((1.0, 2.0, 3.0))},
+            r"`disturbance.std` has 3 values, one per input, but the model has 2 inputs",
+        ),
         ({"hold": "linear"}, r"`hold` must be an InputHold, got 'linear'"),
     ],
 )
 def test_plant_rejects_bad_options(kwargs: dict[str, object], match: str) -> None:
-    args: dict[str, object] = {"params": BENCHMARK}
+    args: dict[str, object] = {"model": BENCHMARK}
     args.update(kwargs)
     with pytest.raises(ConfigError, match=match):
         Plant(**args)  # type: ignore[arg-type]
@@ -326,9 +345,13 @@ def test_plant_rejects_bad_options(kwargs: dict[str, object], match: str) -> Non
     [
         (-1.0, r"`std` must be >= 0"),
         ((1.0, float("nan")), r"components of `std` must be finite"),
-        ((1.0, 2.0, 3.0), r"`std` must be a scalar or have shape \(2,\), got \(3,\)"),
-        ("big", r"`std` must be a number or 2 numbers"),
-        (True, r"`std` must be a number or 2 numbers"),
+        ((), r"`std` must be a number or a non-empty sequence of numbers, got shape \(0,\)"),
+        (
+            ((1.0, 2.0), (3.0, 4.0)),
+            r"`std` must be a number or a non-empty sequence of numbers, got shape \(2, 2\)",
+        ),
+        ("big", r"`std` must be a number or a sequence of numbers"),
+        (True, r"`std` must be a number or a sequence of numbers"),
     ],
 )
 def test_disturbance_rejects_bad_std(std: object, match: str) -> None:
@@ -341,3 +364,124 @@ def test_numeric_model_rejects_bad_shapes() -> None:
         Plant(BENCHMARK).state_derivative(np.zeros(3), np.zeros(2))
     with pytest.raises(ConfigError, match=r"`u` must have shape \(2,\), got \(1, 2\)"):
         Plant(BENCHMARK).jacobian(np.zeros(4), np.zeros((1, 2)))
+
+
+# -- a model of another dimension ---------------------------------------------------------------
+
+OMEGA, DECAY = 2.0, 0.7
+
+
+def linear_model() -> OdeModel:
+    """Three states, one input: an undamped oscillator and a first-order lag, both driven by u.
+
+    dx1 = x2, dx2 = -omega^2 x1 + u, dx3 = -lambda x3 + u.
+    """
+    x, u = ca.SX.sym("x", 3), ca.SX.sym("u", 1)
+    xdot = ca.vertcat(x[1], -(OMEGA**2) * x[0] + u[0], -DECAY * x[2] + u[0])
+    return OdeModel.from_expression(x, u, xdot, name="oscillator-and-lag", bounds=Bounds.unbounded(3, 1))
+
+
+def analytic_zero_order(x0: NDArray[np.float64], u: NDArray[np.float64], h: float) -> NDArray[np.float64]:
+    """The exact states of ``linear_model`` at the switch grid under a zero-order hold."""
+    xs = [np.asarray(x0, dtype=float)]
+    c, s = math.cos(OMEGA * h), math.sin(OMEGA * h)
+    for (uk,) in u:
+        x1, x2, x3 = xs[-1]
+        rest = uk / OMEGA**2  # the oscillator's equilibrium under constant u
+        decay = math.exp(-DECAY * h)
+        xs.append(
+            np.array(
+                [
+                    rest + (x1 - rest) * c + x2 / OMEGA * s,
+                    -(x1 - rest) * OMEGA * s + x2 * c,
+                    uk / DECAY + (x3 - uk / DECAY) * decay,
+                ]
+            )
+        )
+    return np.array(xs)
+
+
+LINEAR_X0 = np.array([0.3, -0.5, 1.2])
+LINEAR_U = np.array([[1.0], [-2.0], [0.5], [3.0], [0.0], [-1.0]])
+
+
+@pytest.mark.parametrize(
+    ("method", "atol"),
+    [("RK45", 1e-8), ("Radau", 1e-7), (CompiledRK4(max_step=1e-3, compile=False), 1e-10)],
+    ids=["RK45", "Radau", "compiled-RK4"],
+)
+def test_plant_of_a_three_state_model_matches_the_analytic_solution(method: object, atol: float) -> None:
+    plant = Plant(linear_model(), method=method)  # type: ignore[arg-type]
+    assert (plant.nx, plant.nu) == (3, 1)
+    trajectory = plant.simulate(LINEAR_X0, LINEAR_U, 0.25, samples_per_interval=5)
+    assert trajectory.success
+    assert trajectory.x.shape == (7, 3) and trajectory.x_dense.shape == (31, 3)
+    assert trajectory.u_applied.shape == (6, 1)
+    np.testing.assert_allclose(
+        trajectory.x, analytic_zero_order(LINEAR_X0, LINEAR_U, 0.25), rtol=0, atol=atol
+    )
+    # The dense output between the switches is the same exact solution on the finer grid.
+    fine = analytic_zero_order(LINEAR_X0, np.repeat(LINEAR_U, 5, axis=0), 0.05)
+    np.testing.assert_allclose(trajectory.x_dense, fine, rtol=0, atol=atol)
+
+
+def test_three_state_plant_numeric_model_is_the_linear_system() -> None:
+    plant = Plant(linear_model())
+    a = np.array([[0.0, 1.0, 0.0], [-(OMEGA**2), 0.0, 0.0], [0.0, 0.0, -DECAY]])
+    b = np.array([1.0, 1.0])
+    x, u = np.array([0.1, 0.2, 0.3]), np.array([0.4])
+    np.testing.assert_allclose(
+        plant.state_derivative(x, u), a @ x + np.array([0.0, b[0], b[1]]) * u[0], rtol=1e-15
+    )
+    np.testing.assert_allclose(plant.jacobian(x, u), a, rtol=0, atol=0)
+
+
+def test_three_state_plant_disturbance_has_one_value_per_input() -> None:
+    model = linear_model()
+    plant = Plant(model, disturbance=TorqueDisturbance(0.5))  # a scalar fits any input count
+    trajectory = plant.simulate(LINEAR_X0, LINEAR_U, 0.25, rng=3)
+    offsets = trajectory.u_applied - LINEAR_U
+    np.testing.assert_allclose(
+        offsets, TorqueDisturbance(0.5).sample(6, np.random.default_rng(3), nu=1), atol=0
+    )
+    # The exact solution under the disturbed inputs: the disturbance acts as an input offset.
+    np.testing.assert_allclose(
+        trajectory.x, analytic_zero_order(LINEAR_X0, trajectory.u_applied, 0.25), atol=1e-8
+    )
+    np.testing.assert_array_equal(
+        Plant(model, disturbance=TorqueDisturbance([0.5]))
+        .simulate(LINEAR_X0, LINEAR_U, 0.25, rng=3)
+        .u_applied,
+        trajectory.u_applied,
+    )
+    with pytest.raises(
+        ConfigError, match=r"`disturbance.std` has 2 values, one per input, but the model has 1 input"
+    ):
+        Plant(model, disturbance=TorqueDisturbance((1.0, 1.0)))
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"x0": np.zeros(4)}, r"`x0` must have shape \(3,\), got \(4,\)"),
+        ({"u": np.zeros((2, 2))}, r"`u` must have shape \(n, 1\), got \(2, 2\)"),
+        ({"u": np.zeros(2)}, r"`u` must have shape \(n, 1\), got \(2,\)"),
+    ],
+)
+def test_three_state_plant_rejects_wrong_lengths(kwargs: dict[str, object], match: str) -> None:
+    args: dict[str, object] = {"x0": LINEAR_X0, "u": LINEAR_U, "h": 0.1}
+    args.update(kwargs)
+    with pytest.raises(ConfigError, match=match):
+        Plant(linear_model()).simulate(**args)  # type: ignore[arg-type]
+    with pytest.raises(ConfigError, match=r"`x` must have shape \(3,\), got \(4,\)"):
+        Plant(linear_model()).state_derivative(np.zeros(4), np.zeros(1))
+    with pytest.raises(ConfigError, match=r"`u` must have shape \(1,\), got \(2,\)"):
+        Plant(linear_model()).jacobian(np.zeros(3), np.zeros(2))
+
+
+def test_plant_takes_a_model_or_parameters() -> None:
+    from robotmpc.models import arm_model
+
+    assert Plant(BENCHMARK).model == arm_model(BENCHMARK)
+    assert Plant(BENCHMARK) == Plant(arm_model(BENCHMARK))
+    assert (Plant(BENCHMARK).nx, Plant(BENCHMARK).nu) == (4, 2)

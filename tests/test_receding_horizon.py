@@ -6,6 +6,7 @@ import dataclasses
 import json
 from types import SimpleNamespace
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -17,9 +18,11 @@ from robotmpc.control.receding import (
     RecedingHorizonMpc,
     RecedingHorizonSettings,
     region_of_attraction,
+    rest_to_rest_guess,
     run_receding_horizon,
 )
 from robotmpc.control.terminal import design_terminal
+from robotmpc.models import OdeModel
 from robotmpc.models.integrators import RK4
 from robotmpc.models.two_link import arm_model
 from robotmpc.ocp.problems import REPORT_START, REPORT_TARGET
@@ -49,11 +52,13 @@ class _ModelPlant:
     def __init__(self, h):
         self._step = RK4().step_function(arm_model(BENCHMARK).f, h)
 
-    def simulate(self, x0, u, h, *, t0=0.0):
+    def simulate(self, x0, u, h, *, t0=0.0, rng=None):
         states = [np.asarray(x0, dtype=float)]
         for uk in u:
             states.append(np.asarray(self._step(states[-1], uk), dtype=float).ravel())
-        return SimpleNamespace(x=np.array(states), success=True, message="")
+        x = np.array(states)
+        t = t0 + h * np.arange(x.shape[0])
+        return SimpleNamespace(x=x, u_applied=np.asarray(u), t_dense=t, x_dense=x, success=True, message="")
 
 
 def test_report_start_converges_into_omega_alpha(nominal_run, ingredients):
@@ -168,3 +173,51 @@ def test_cli_receding_bad_input_exits_2(capsys, argv, message):
     assert main(args) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+# -- the model comes from the design --------------------------------------------------------------
+
+
+def _with_model(ingredients, model):
+    """The same ingredients with another model of the arm's shape in their design."""
+    return dataclasses.replace(ingredients, design=dataclasses.replace(ingredients.design, model=model))
+
+
+def _arm_as_ode(nq):
+    """The benchmark arm's ODE as an OdeModel: no ``inverse``; an arm when nq = 2."""
+    arm = arm_model(BENCHMARK)
+    return OdeModel(arm.ode, name="arm-ode", nq=nq, bounds=arm.bounds, default_start=REPORT_START)
+
+
+def test_rest_to_rest_guess_without_inverse_dynamics_solves_for_the_torques(ingredients):
+    """A model without ``inverse`` gets the torques by Gauss-Newton on its ODE: the same ones."""
+    with_inverse = RecedingHorizonSettings(ingredients, horizon=3.0)
+    generic = RecedingHorizonSettings(_with_model(ingredients, _arm_as_ode(2)), horizon=3.0)
+    x0 = (1.0, -2.0, 0.0, 0.0)
+    reference, guess = rest_to_rest_guess(with_inverse, x0), rest_to_rest_guess(generic, x0)
+    np.testing.assert_array_equal(guess.x, reference.x)
+    np.testing.assert_allclose(guess.u, reference.u, rtol=1e-9, atol=1e-9)
+    # The torques give the smoothstep's accelerations (inside the bounds, nothing is clipped).
+    assert np.max(np.abs(guess.u)) < 1000
+    accelerations = arm_model(BENCHMARK).state_derivative(guess.x[:-1], guess.u)[:, 2:]
+    s = np.linspace(0.0, 1.0, 31)[:-1, None]
+    expected = (np.asarray(REPORT_TARGET) - x0)[None, :2] * (6 - 12 * s) / 3.0**2
+    np.testing.assert_allclose(accelerations, expected, rtol=1e-9, atol=1e-9)
+
+
+def test_arm_only_parts_reject_other_models(ingredients, controller):
+    settings = RecedingHorizonSettings(_with_model(ingredients, _arm_as_ode(None)), horizon=3.0)
+    with pytest.raises(ConfigError, match=r"`rest_to_rest_guess` needs an arm .*model `arm-ode` is none"):
+        rest_to_rest_guess(settings, REPORT_START)
+    with pytest.raises(ConfigError, match=r"`region_of_attraction` needs an arm"):
+        region_of_attraction(settings, [0.0], [0.0], workers=1)
+    # The plant must have the controller's model's shapes; x0 its state count.
+    three_states = OdeModel.from_expression(
+        x := ca.SX.sym("x", 3), u := ca.SX.sym("u", 1), ca.vertcat(x[1], u[0], -x[2])
+    )
+    with pytest.raises(
+        ConfigError, match=r"`plant` has 3 states and 1 inputs; the controller's model has 4 and 2"
+    ):
+        run_receding_horizon(controller, Plant(three_states), REPORT_START, duration=0.1)
+    with pytest.raises(ConfigError, match=r"`x0` must have shape \(4,\), got \(3,\)"):
+        run_receding_horizon(controller, Plant(BENCHMARK), (0.0, 0.0, 0.0), duration=0.1)

@@ -11,6 +11,7 @@ from robotmpc.cli import main
 from robotmpc.experiments.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
 from robotmpc.experiments.reproduction.closed_loop import FIGURE12
 from robotmpc.experiments.reproduction.open_loop import extrapolate_limit
+from robotmpc.models.two_link import joint_order
 from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
 
 
@@ -45,8 +46,8 @@ def test_open_loop_table_meets_the_report(open_loop):
         assert later.robotmpc < earlier.robotmpc - 1e4
         assert later.robotmpc <= later.report and earlier.robotmpc <= earlier.report
         assert "dq1 >= dq2 early" in later.note and "dq1 <= dq2 early" in earlier.note
-    assert open_loop.solutions["guide joint2-later"].joint_order() == "joint2-later"
-    assert open_loop.solutions["guide joint2-earlier"].joint_order() == "joint2-earlier"
+    assert joint_order(open_loop.solutions["guide joint2-later"]) == "joint2-later"
+    assert joint_order(open_loop.solutions["guide joint2-earlier"]) == "joint2-earlier"
     stage = [_row(rows, f"soft terminal, w={w:.0e}", "stage cost").robotmpc for w in (1e6, 1e7, 1e8)]
     assert stage[0] < stage[1] < stage[2]
     minimum = _row(rows, "minimum time, R=diag(0, 0), N=30", "tf")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 
+import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
@@ -20,8 +21,9 @@ from robotmpc.control.terminal import (
     linearize,
     sample_check,
 )
+from robotmpc.models import Bounds, OdeModel
 from robotmpc.models.two_link import arm_model
-from robotmpc.ocp.problems import REPORT_TARGET, Bounds
+from robotmpc.ocp.problems import REPORT_TARGET
 
 BENCHMARK = ArmParameters.benchmark()
 XF = np.asarray(REPORT_TARGET)
@@ -66,7 +68,9 @@ def test_linearization_matches_finite_differences_and_u_s_is_zero():
 
 
 def test_linearization_needs_a_steady_state():
-    with pytest.raises(ConfigError, match="steady state with zero velocities"):
+    with pytest.raises(
+        ConfigError, match=r"`x_target` must be a steady state: the arm is at rest only with dq = 0"
+    ):
         linearize(BENCHMARK, (math.pi / 2, 0.0, 1.0, 0.0))
 
 
@@ -110,8 +114,9 @@ def test_alpha_1_is_where_the_linear_feedback_meets_a_bound(ingredients):
     z /= np.linalg.norm(z, axis=1, keepdims=True)
     e = math.sqrt(ingredients.alpha_1) * z @ np.linalg.inv(np.linalg.cholesky(ingredients.P))
     u = ingredients.feedback(XF + e)
-    bounds = Bounds()
-    fractions = np.concatenate([np.abs(u) / bounds.u_max[0], np.abs(e[:, 2:]) / bounds.dq_max[0]], axis=1)
+    bounds = arm_model(BENCHMARK).bounds  # |u| <= 1000 N m, |dq| <= 3 pi / 2 rad/s, q free
+    assert bounds == Bounds.arm(u_max=(1000.0, 1000.0), dq_max=(1.5 * math.pi, 1.5 * math.pi))
+    fractions = np.concatenate([np.abs(u) / bounds.u_max[0], np.abs(e[:, 2:]) / bounds.x_max[2]], axis=1)
     assert fractions.max() <= 1.0 + 1e-12
     limiting = ("u1", "u2", "dq1", "dq2").index(ingredients.alpha_1_limited_by)
     assert fractions[:, limiting].max() > 0.99  # the sampled boundary comes close to the bound
@@ -211,7 +216,8 @@ def test_cli_text_report(capsys):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--Q", "-1"], "argument --Q: must be one or 4 numbers >= 0"),
+        (["--Q", "-1"], "argument --Q: must be one or more comma-separated numbers >= 0"),
+        (["--Q", "1,2,3"], "`Q` must be"),
         (["--Q", "0"], "`Q` must be positive definite"),
         (["--kappa", "5"], "0 <= kappa < -max Re eig(A + BK) = 1.28"),
         (["--R", "10,0"], "`R` must be > 0"),
@@ -222,3 +228,176 @@ def test_cli_bad_input_exits_2_with_one_line(capsys, argv, message):
     err = capsys.readouterr().err
     assert message in err
     assert len(err.strip().splitlines()) == 1
+
+
+# -- a model of another dimension: a planar three-link arm (6 states, 3 inputs) ------------------
+
+LENGTHS = (1.0, 0.8, 0.6)  # m
+MASSES = (2.0, 1.5, 1.0)  # kg, at the links' ends
+INERTIAS = (0.1, 0.08, 0.05)  # kg m^2, about the links' ends
+GRAVITY = 9.81
+UPRIGHT = (math.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0)
+THREE_LINK_BOUNDS = Bounds.arm(u_max=(150.0, 80.0, 30.0), dq_max=(3.0, 3.0, 3.0))
+THREE_LINK_Q = (100.0, 100.0, 100.0, 10.0, 10.0, 10.0)
+
+
+def three_link_arm(*, nq: int | None = 3) -> OdeModel:
+    """A planar three-link arm from its Lagrangian (angles relative, q1 from the horizontal).
+
+    Point masses at the link ends plus rotational inertias; M(q) is the Hessian of the kinetic
+    energy in dq, the Coriolis torques d/dt(M dq) - dT/dq, gravity the gradient of V.
+    """
+    q, dq, u = ca.SX.sym("q", 3), ca.SX.sym("dq", 3), ca.SX.sym("u", 3)
+    angles = ca.cumsum(q)
+    px = py = kinetic = potential = 0
+    for i in range(3):
+        px = px + LENGTHS[i] * ca.cos(angles[i])
+        py = py + LENGTHS[i] * ca.sin(angles[i])
+        vx, vy, w = ca.jtimes(px, q, dq), ca.jtimes(py, q, dq), ca.jtimes(angles[i], q, dq)
+        kinetic += 0.5 * MASSES[i] * (vx**2 + vy**2) + 0.5 * INERTIAS[i] * w**2
+        potential += MASSES[i] * GRAVITY * py
+    mass = ca.hessian(kinetic, dq)[0]
+    coriolis = ca.jtimes(ca.mtimes(mass, dq), q, dq) - ca.gradient(kinetic, q)
+    ddq = ca.solve(mass, u - coriolis - ca.gradient(potential, q))
+    return OdeModel.from_expression(
+        ca.vertcat(q, dq),
+        u,
+        ca.vertcat(dq, ddq),
+        name="three-link",
+        x_names=("q1", "q2", "q3", "dq1", "dq2", "dq3"),
+        u_names=("u1", "u2", "u3"),
+        nq=nq,
+        bounds=THREE_LINK_BOUNDS,
+        default_target=UPRIGHT,
+    )
+
+
+@pytest.fixture(scope="module")
+def three_link():
+    model = three_link_arm()
+    ingredients = design_terminal(TerminalDesign(model=model, Q=THREE_LINK_Q, R=1.0, directions=4000))
+    return model, ingredients
+
+
+def test_three_link_linearization_matches_finite_differences(three_link):
+    model, ingredients = three_link
+    lin = ingredients.linearization
+    assert lin.A.shape == (6, 6) and lin.B.shape == (6, 3)
+    np.testing.assert_allclose(lin.u_target, 0.0, atol=1e-10)  # upright: no gravity torque
+    xf = np.asarray(UPRIGHT)
+    step = 1e-6
+    a_fd = np.column_stack(
+        [
+            (
+                model.state_derivative(xf + step * d, lin.u_target)
+                - model.state_derivative(xf - step * d, lin.u_target)
+            )
+            / (2 * step)
+            for d in np.eye(6)
+        ]
+    )
+    b_fd = np.column_stack(
+        [
+            (
+                model.state_derivative(xf, lin.u_target + step * d)
+                - model.state_derivative(xf, lin.u_target - step * d)
+            )
+            / (2 * step)
+            for d in np.eye(3)
+        ]
+    )
+    np.testing.assert_allclose(lin.A, a_fd, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(lin.B, b_fd, rtol=1e-6, atol=1e-10)
+    # An inverted triple pendulum: three unstable modes.
+    assert np.sum(lin.eigenvalues.real > 0) == 3
+    assert ingredients.controllability_rank == 6
+
+
+def test_three_link_lqr_and_lyapunov_residuals(three_link):
+    _, ingredients = three_link
+    lin, K, X, P = ingredients.linearization, ingredients.K, ingredients.riccati, ingredients.P
+    q, r = ingredients.Q, ingredients.R
+    assert K.shape == (3, 6) and P.shape == (6, 6)
+    np.testing.assert_allclose(q, np.diag(THREE_LINK_Q))
+    np.testing.assert_allclose(r, np.eye(3))
+    # The continuous-time algebraic Riccati equation and the LQR gain, checked directly.
+    care = lin.A.T @ X + X @ lin.A - X @ lin.B @ np.linalg.solve(r, lin.B.T @ X) + q
+    assert np.linalg.norm(care) / np.linalg.norm(q) < 1e-9
+    np.testing.assert_allclose(K, -np.linalg.solve(r, lin.B.T @ X), rtol=1e-12)
+    closed = np.linalg.eigvals(lin.A + lin.B @ K)
+    assert ingredients.kappa_max == pytest.approx(-np.max(closed.real), rel=1e-12)
+    assert 0 < ingredients.kappa < ingredients.kappa_max
+    a_k = lin.A + lin.B @ K + ingredients.kappa * np.eye(6)
+    q_star = q + K.T @ r @ K
+    assert np.linalg.norm(a_k.T @ P + P @ a_k + q_star) / np.linalg.norm(q_star) < 1e-12
+    assert ingredients.lyapunov_residual < 1e-12
+    assert np.linalg.eigvalsh(P).min() > 0
+
+
+def test_three_link_alpha_1_meets_a_bound_and_the_sampling_check_passes(three_link):
+    _, ingredients = three_link
+    assert ingredients.alpha_1_limited_by in ("u1", "u2", "u3", "dq1", "dq2", "dq3")
+    assert 0 < ingredients.alpha <= ingredients.alpha_1
+    # On the level alpha_1 the feedback touches the limiting bound and exceeds none.
+    rng = np.random.default_rng(5)
+    z = rng.standard_normal((40000, 6))
+    z /= np.linalg.norm(z, axis=1, keepdims=True)
+    e = math.sqrt(ingredients.alpha_1) * z @ np.linalg.inv(np.linalg.cholesky(ingredients.P))
+    u = ingredients.feedback(np.asarray(UPRIGHT) + e)
+    fractions = np.concatenate(
+        [np.abs(u) / THREE_LINK_BOUNDS.u_max, np.abs(e[:, 3:]) / THREE_LINK_BOUNDS.x_max[3:]], axis=1
+    )
+    assert fractions.max() <= 1.0 + 1e-12
+    limiting = ("u1", "u2", "u3", "dq1", "dq2", "dq3").index(ingredients.alpha_1_limited_by)
+    assert fractions[:, limiting].max() > 0.97
+    check = sample_check(ingredients, 4000, rng=0)
+    assert check.n_samples == 4000 and check.ok
+    assert check.ratio_max <= ingredients.kappa
+    assert check.ratio_max <= ingredients.ratio_max + 1e-9  # the optimisation found the worst case
+    assert check.level_rate_max < 0 and check.decrease_margin_min >= 0
+    assert check.input_max <= 1 and check.state_max == check.velocity_max <= 1
+
+
+def test_three_link_closed_loop_from_the_boundary_stays_in_omega_alpha(three_link):
+    model, ingredients = three_link
+    rng = np.random.default_rng(2)
+    whiten = np.linalg.inv(np.linalg.cholesky(ingredients.P))
+    for _ in range(3):
+        z = rng.standard_normal(6)
+        e0 = math.sqrt(ingredients.alpha) * (z / np.linalg.norm(z)) @ whiten
+        sol = solve_ivp(
+            lambda _t, x: model.state_derivative(x, ingredients.feedback(x)),
+            (0.0, 2.0),
+            np.asarray(UPRIGHT) + e0,
+            rtol=1e-10,
+            atol=1e-12,
+        )
+        levels = np.array([ingredients.level(x) for x in sol.y.T])
+        assert levels[0] == pytest.approx(ingredients.alpha, rel=1e-9)
+        assert np.all(np.diff(levels) < 0)
+
+
+def test_three_link_design_validates_against_the_model():
+    model = three_link_arm()
+    with pytest.raises(ConfigError, match=r"`Q` is required for model `three-link`"):
+        TerminalDesign(model=model)
+    with pytest.raises(ConfigError, match=r"`Q` must be 6 finite numbers \(a diagonal\) or a 6x6 matrix"):
+        TerminalDesign(model=model, Q=DEFAULT_Q)
+    with pytest.raises(ConfigError, match=r"`R` must have shape \(3,\), got \(2,\)"):
+        TerminalDesign(model=model, Q=THREE_LINK_Q, R=(1.0, 1.0))
+    with pytest.raises(ConfigError, match=r"`x_target` must have shape \(6,\), got \(4,\)"):
+        TerminalDesign(model=model, Q=THREE_LINK_Q, x_target=REPORT_TARGET)
+    with pytest.raises(ConfigError, match=r"`bounds` bound 4 states and 2 inputs; the model has 6 and 3"):
+        TerminalDesign(model=model, Q=THREE_LINK_Q, bounds=arm_model(BENCHMARK).bounds)
+    with pytest.raises(ConfigError, match=r"`bounds` bound no input and no state"):
+        design_terminal(TerminalDesign(model=model, Q=THREE_LINK_Q, bounds=Bounds.unbounded(6, 3)))
+    with pytest.raises(ConfigError, match=r"`x_target` must be a steady state: .*no equilibrium"):
+        linearize(model, (math.pi / 2, 0.0, 0.0, 1.0, 0.0, 0.0))
+    with pytest.raises(ConfigError, match=r"`model` must be a model"):
+        linearize("three-link")  # type: ignore[arg-type]
+    # One-sided bounds: the steady state must lie inside, measured from the finite side.
+    one_sided = Bounds((0.5, -math.inf, -math.inf), (math.inf,) * 3, (-math.inf,) * 6, (math.inf,) * 6)
+    with pytest.raises(
+        ConfigError, match=r"steady state is not inside the bounds: u1 = 0 outside \(0.5, inf\)"
+    ):
+        design_terminal(TerminalDesign(model=model, Q=THREE_LINK_Q, bounds=one_sided))

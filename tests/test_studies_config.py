@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -13,7 +14,7 @@ from robotmpc.control.settings import TerminalWeightSchedule
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import EstimatorKind
 from robotmpc.experiments.studies.config import load_study, parse_study, replicate_seeds
-from robotmpc.models.two_link import ArmParameters
+from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,8 +47,8 @@ def test_a_valid_study_resolves_to_configurations_and_scenarios():
     assert first.label() == "schedule=fixed b1_scale=0.9"
     scenario = first.scenario
     assert scenario.seed is None
-    assert scenario.settings.params.b1 == pytest.approx(180.0)  # the controller's model is scaled
-    assert scenario.plant_params == ArmParameters.benchmark()  # the plant is not
+    assert scenario.settings.model.params.b1 == pytest.approx(180.0)  # the controller's model is scaled
+    assert scenario.plant_model == arm_model(ArmParameters.benchmark())  # the plant is not
     assert scenario.estimator is EstimatorKind.NOISY  # noise without an estimator: the measurement
     assert scenario.noise_std == (0.05,) * 4
     assert study.configurations[2].scenario.settings.schedule is TerminalWeightSchedule.SHRINKING
@@ -96,7 +97,14 @@ def test_the_fingerprint_follows_the_definition():
             r"base\.schedule: must be one of 'fixed' or 'shrinking'",
         ),
         ('[study]\nname = "x"\n[base]\ndelta = "0.2"', r"base\.delta: must be a number"),
-        ('[study]\nname = "x"\n[base]\nnoise_std = [0.1, 0.2]', r"base\.noise_std: too few values"),
+        (
+            '[study]\nname = "x"\n[base]\nnoise_std = [0.1, 0.2]',
+            r"^bad\.toml: base\.noise_std: must have 1 or 4 value\(s\), one per state of model `benchmark`, got 2$",
+        ),
+        (
+            '[study]\nname = "x"\n[axes]\nx0 = [[0.0, 0.0, 0.0, 0.0], [1.0]]',
+            r"configuration x0=\[1\.0\]: axes\.x0: must have 4 value\(s\), one per state",
+        ),
         ('[study]\nname = "x"\n[base]\nnoise_std = -0.1', r"base\.noise_std\[0\]: must be >= 0"),
         ('[study]\nname = "x"\n[base]\nb1_scale = 0.0', r"base\.b1_scale: must be > 0"),
         ('[study]\nname = "x"\nseeds = 0', r"study\.seeds: must be >= 1, got 0"),
@@ -113,7 +121,11 @@ def test_the_fingerprint_follows_the_definition():
             r"configuration delta=0\.25: `delta` = 0\.25 s must be a multiple",
         ),
         ('[study]\nname = "x"\n[base]\nestimator = "ekf"', r"the `ekf` estimator needs `noise_std` > 0"),
-        ('[study]\nname = "x"\n[base]\ncontroller_params = "nope"', r"parameters must be `benchmark`"),
+        (
+            '[study]\nname = "x"\n[base]\ncontroller_params = "nope"',
+            r"base\.controller_params: parameters must be `benchmark`",
+        ),
+        ('[study]\nname = "x"\n[base]\nmodel = "nope"', r"base\.model: model must be benchmark, mismatched"),
         ("[study\nname = 1", r"^bad\.toml: not valid TOML: .*line 1"),
     ],
 )
@@ -133,7 +145,7 @@ def test_parameter_files_are_relative_to_the_study_file(tmp_path):
         "b1 = 190.0\nb2 = 50.0\nb3 = 23.5\nb4 = 25.0\nb5 = 122.5\nc1 = -25.0\ng1 = 784.8\ng2 = 245.3\n"
     )
     (tmp_path / "s.toml").write_text('[study]\nname = "x"\n[base]\ncontroller_params = "arm.toml"\n')
-    assert load_study(tmp_path / "s.toml").configurations[0].scenario.settings.params.b1 == 190.0
+    assert load_study(tmp_path / "s.toml").configurations[0].scenario.settings.model.params.b1 == 190.0
 
 
 def test_malformed_toml_on_the_command_line_is_one_line_exit_2(tmp_path, capsys):
@@ -180,3 +192,16 @@ def test_the_shipped_studies_are_what_the_issue_asks_for():
     assert {c.settings["b2_scale"] for c in mismatch.configurations} == scales
     loops = {(c.settings["open_loop"], c.settings["delta"]) for c in mismatch.configurations}
     assert loops == {(True, 3.0), (False, 0.2), (False, 0.1)}
+
+
+def test_the_two_link_study_resolves_as_before():
+    """The implied values are spelled out as the fixed-size fields had them (same fingerprint)."""
+    study = parse_study('[study]\nname = "x"\n[base]\nnoise_std = 0.1\n[axes]\nR = [10.0, [1.0, 2.0]]\n')
+    base = study.resolved()["base"]
+    assert base["noise_std"] == [0.1] * 4 and base["disturbance_std"] == [0.0, 0.0]
+    assert base["x0"] == [-5.0, -4.0, 0.0, 0.0] and base["R"] == [10.0, 10.0]
+    assert (base["u_max"], base["dq_max"]) == (1000.0, 1.5 * math.pi)
+    assert (base["controller_params"], base["plant_params"]) == ("benchmark", "benchmark")
+    assert study.resolved()["axes"]["R"] == [[10.0, 10.0], [1.0, 2.0]]
+    assert [c.settings["R"] for c in study.configurations] == ["[10.0, 10.0]", "[1.0, 2.0]"]
+    np.testing.assert_array_equal(study.configurations[1].scenario.settings.R, (1.0, 2.0))

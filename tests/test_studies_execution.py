@@ -1,15 +1,21 @@
-"""Running studies: the same table with 1 and 2 workers and on a Dask LocalCluster; failures are data."""
+"""Running studies: the same table with 1 and 2 workers and on a Dask LocalCluster; failures are data;
+studies of any model (``model = "file.py:callable"``) with its names in the tables."""
 
 from __future__ import annotations
+
+import json
+import math
 
 import numpy as np
 import pyarrow as pa
 import pytest
 
+from robotmpc.cli import main
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies import execution
-from robotmpc.experiments.studies.config import parse_study
+from robotmpc.experiments.studies.config import load_study, parse_study
 from robotmpc.experiments.studies.execution import DaskExecutor, LocalExecutor, plan_chunks, run_study
+from robotmpc.experiments.studies.statistics import study_statistics
 from robotmpc.experiments.studies.storage import TIMING_COLUMNS, StudyStore
 
 # Three intervals of 1 s: a run takes a few tens of milliseconds.
@@ -161,3 +167,221 @@ def test_executor_and_limit_validation(tmp_path):
         LocalExecutor(0)
     with pytest.raises(ConfigError, match=r"`limit` must be an integer >= 1, got 0"):
         run_study(parse_study(TINY), tmp_path / "s", limit=0)
+
+
+# -- studies of any model ---------------------------------------------------------------------
+
+MODELS = '''
+import math
+
+import casadi as ca
+
+from robotmpc.models import Bounds, OdeModel
+
+
+def pendulum():
+    """A damped pendulum with one torque input: x = [theta, omega]."""
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    xdot = ca.vertcat(x[1], -9.81 * ca.sin(x[0]) - 0.5 * x[1] + u[0])
+    return OdeModel.from_expression(
+        x,
+        u,
+        xdot,
+        name="pendulum",
+        x_names=("theta", "omega"),
+        u_names=("tau",),
+        x_units=("rad", "rad/s"),
+        u_units=("N m",),
+        bounds=Bounds.arm(u_max=(20.0,), dq_max=(10.0,)),
+        nq=1,
+        default_start=(1.0, 0.0),
+        default_target=(0.0, 0.0),
+    )
+
+
+def double_integrator():
+    """A point mass pushed by a force: x = [p, v], no joints."""
+    x = ca.SX.sym("x", 2)
+    u = ca.SX.sym("u", 1)
+    return OdeModel.from_expression(
+        x,
+        u,
+        ca.vertcat(x[1], u[0]),
+        name="double-integrator",
+        x_names=("p", "v"),
+        u_names=("F",),
+        bounds=Bounds.symmetric(u_max=(5.0,), x_max=(math.inf, 3.0)),
+        default_start=(1.0, 0.0),
+        default_target=(0.0, 0.0),
+    )
+
+
+def clock():
+    """A model with a state named like a table column."""
+    x = ca.SX.sym("x", 1)
+    u = ca.SX.sym("u", 1)
+    return OdeModel.from_expression(x, u, u, x_names=("t",), default_start=(0.0,), default_target=(1.0,))
+'''
+
+PENDULUM_STUDY = """
+[study]
+name = "pendulum"
+seed = 7
+seeds = 3
+chunk = 3
+
+[base]
+model = "models.py:pendulum"
+tf = 2.0
+h = 0.2
+delta = 0.4
+noise_std = 0.01
+estimator = "noisy"
+R = 0.1
+"""
+
+
+@pytest.fixture
+def models_dir(tmp_path):
+    (tmp_path / "models.py").write_text(MODELS)
+    return tmp_path
+
+
+def _study(directory, text, name="s.toml"):
+    path = directory / name
+    path.write_text(text)
+    return load_study(path)
+
+
+def test_a_study_of_a_python_model_runs_seeded_noisy_loops_and_stores_its_names(models_dir):
+    study = _study(models_dir, PENDULUM_STUDY)
+    (configuration,) = study.configurations
+    scenario = configuration.scenario
+    assert scenario.settings.model.name == "pendulum" and scenario.plant_model is scenario.settings.model
+    assert scenario.x0 == (1.0, 0.0) and scenario.noise_std == (0.01, 0.01)
+    assert scenario.settings.R == (0.1,)
+    assert study.variables.x_names == ("theta", "omega") and study.variables.u_names == ("tau",)
+    resolved = study.resolved()["base"]
+    assert resolved["noise_std"] == [0.01, 0.01] and resolved["x0"] == [1.0, 0.0]
+    assert "controller_params" not in resolved and "u_max" in resolved  # the model's own bounds
+
+    out = models_dir / "out"
+    with LocalExecutor(1) as executor:
+        run = run_study(study, out, executor=executor)
+    assert (run.completed, run.failed) == (3, 0)
+    store = StudyStore(out)
+    table = store.read_summary()
+    assert [n for n in table.column_names if n.startswith(("err_", "tv_"))] == [
+        "err_theta",
+        "err_omega",
+        "tv_tau",
+    ]
+    rows = table.to_pylist()
+    assert [row["status"] for row in rows] == ["ok"] * 3
+    assert all(abs(row["err_theta"]) < 0.1 for row in rows)  # the pendulum reached the target
+    assert len({row["err_theta"] for row in rows}) == 3  # three seeds, three noise draws
+    trajectories = store.read_trajectories()
+    assert trajectories.column_names == ["run_id", "k", "t", "theta", "omega", "tau"]
+    assert trajectories.num_rows == 3 * 11  # on the h grid: tf / h + 1 points
+    manifest = store.read_manifest()
+    assert manifest["variables"]["x_names"] == ["theta", "omega"]
+    statistics = study_statistics(out)
+    assert statistics.metrics == ("abs_err_theta", "abs_err_omega", "energy", "tv_tau")
+    assert statistics.units == {
+        "abs_err_theta": "rad",
+        "abs_err_omega": "rad/s",
+        "energy": "N^2 m^2 s",
+        "tv_tau": "N m",
+    }
+    assert statistics.rows[0].runs == 3
+
+
+def test_a_python_model_study_does_not_depend_on_the_executor(models_dir):
+    study = _study(
+        models_dir, PENDULUM_STUDY.replace("seeds = 3", "seeds = 2").replace("chunk = 3", "chunk = 1")
+    )
+    with LocalExecutor(1) as serial:
+        run_study(study, models_dir / "serial", executor=serial)
+    with LocalExecutor(2) as pool:  # the model travels to spawned workers
+        run_study(study, models_dir / "pool", executor=pool)
+    tables = [
+        StudyStore(models_dir / n).read_summary().drop_columns(list(TIMING_COLUMNS))
+        for n in ("serial", "pool")
+    ]
+    assert tables[0].equals(tables[1])
+    assert set(tables[1].column("status").to_pylist()) == {"ok"}
+
+
+def test_study_report_names_the_models_metrics(models_dir, capsys):
+    study = _study(models_dir, PENDULUM_STUDY.replace("seeds = 3", "seeds = 1"))
+    run_study(study, models_dir / "out", executor=LocalExecutor(1))
+    assert main(["study-report", str(models_dir / "out"), "--json", "--no-figures"]) == 0
+    record = json.loads(capsys.readouterr().out)
+    assert record["metrics"] == {
+        "abs_err_theta": "rad",
+        "abs_err_omega": "rad/s",
+        "energy": "N^2 m^2 s",
+        "tv_tau": "N m",
+    }
+
+
+def test_arm_bounds_of_a_study_apply_to_a_one_joint_arm(models_dir):
+    study = _study(models_dir, PENDULUM_STUDY.replace("R = 0.1", "R = 0.1\nu_max = 4.0\ndq_max = 2.0"))
+    bounds = study.configurations[0].scenario.settings.bounds
+    assert bounds.u_max == (4.0,) and bounds.x_max == (math.inf, 2.0)
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (
+            'model = "models.py:double_integrator"\nu_max = 4.0',
+            r"base\.u_max: bounds the joint torques .* has no joints",
+        ),
+        ('model = "models.py:double_integrator"\ndq_max = 1.0', r"base\.dq_max: bounds the joint torques"),
+        (
+            'model = "models.py:pendulum"\nnoise_std = [0.1, 0.2, 0.3]',
+            r"base\.noise_std: must have 1 or 2 value\(s\), one per state",
+        ),
+        (
+            'model = "models.py:pendulum"\nR = [1.0, 2.0]',
+            r"base\.R: must have 1 value\(s\), one per input of model `pendulum`, got 2",
+        ),
+        ('model = "models.py:pendulum"\nx0 = [0.0]', r"base\.x0: must have 2 value\(s\), one per state"),
+        (
+            'model = "models.py:pendulum"\nb1_scale = 0.9',
+            r"base\.b1_scale: scales a parameter of the two-link arm",
+        ),
+        (
+            'model = "models.py:pendulum"\ncontroller_params = "benchmark"',
+            r"base\.controller_params: .* give one of the two",
+        ),
+        (
+            'model = "models.py:pendulum"\nplant_params = "benchmark"',
+            r"base\.plant_params: the plant has 4 states",
+        ),
+        (
+            'model = "models.py:nothing"',
+            r"base\.model: model `.*models\.py:nothing`: `.*models\.py` has no callable",
+        ),
+        ('model = "missing.py:pendulum"', r"base\.model: model file `.*missing\.py` does not exist"),
+        ('model = "models.py:clock"', r"base\.model: a state or input named `t` clashes"),
+    ],
+)
+def test_model_keys_give_one_line_errors_naming_the_key(models_dir, extra, message):
+    with pytest.raises(ConfigError, match=message) as info:
+        _study(models_dir, f'[study]\nname = "x"\n[base]\n{extra}\n')
+    assert "\n" not in str(info.value)
+
+
+def test_a_model_axis_needs_models_with_the_same_states(models_dir):
+    text = '[study]\nname = "x"\n[axes]\nmodel = ["models.py:pendulum", "models.py:double_integrator"]\n'
+    with pytest.raises(
+        ConfigError, match=r"axes\.model: every configuration's model must have the same states"
+    ):
+        _study(models_dir, text)
+    arms = _study(models_dir, '[study]\nname = "x"\n[axes]\nmodel = ["benchmark", "mismatched"]\n')
+    assert [c.settings["model"] for c in arms.configurations] == ["benchmark", "mismatched"]
+    assert arms.configurations[1].scenario.plant_model.name == "mismatched"  # the plant follows the model
+    assert arms.resolved()["base"]["noise_std"] == [0.0] * 4

@@ -103,3 +103,20 @@ def test_study_report_of_something_else_is_one_line_exit_2(tmp_path, capsys):
     (tmp_path / "manifest.json").write_text("{")
     with pytest.raises(ConfigError, match=r"manifest.json: not valid JSON"):
         StudyStore(tmp_path).read_manifest()
+
+
+def test_a_study_stored_before_manifests_named_their_states_still_reads(study_dir, tmp_path):
+    """Manifests without ``variables`` are two-link studies: same columns, same statistics."""
+    import shutil
+
+    old = tmp_path / "old"
+    shutil.copytree(study_dir, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    assert manifest.pop("variables")["x_names"] == ["q1", "q2", "dq1", "dq2"]
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    assert study_statistics(old).to_dict() == study_statistics(study_dir).to_dict()
+    assert (
+        StudyStore(old).read_trajectories().column_names
+        == StudyStore(study_dir).read_trajectories().column_names
+    )
+    assert study_statistics(old).metrics == METRICS

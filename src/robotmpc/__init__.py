@@ -1,4 +1,19 @@
-"""robotmpc: optimal control and nonlinear MPC of robot arms."""
+"""robotmpc: optimal control and nonlinear MPC of robot arms (and of any model).
+
+The package is layered; a module imports only from its own layer or a lower one, never in a
+circle (``tests/test_layers.py`` walks the imports)::
+
+    cli/          the command line: parses, calls the library, prints        (top)
+    reports/      figures, animations, the HTML report and the main job
+    experiments/  scenarios, studies, bench, the report's reproductions
+    control/      settings, backends, shrinking and receding horizon, RTI,
+                  terminal ingredients, plant, estimators, the one loop driver
+    ocp/          problems, one transcription, results, solvers (nlpsol, SQP, codegen)
+    models/       the Model protocol, TwoLinkArm, OdeModel, bounds, integrators
+    errors, _validation, _random, _cache                                    (base)
+
+This module re-exports the public names of every layer.
+"""
 
 from robotmpc.control.estimators import ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, simulate_closed_loop
@@ -8,10 +23,10 @@ from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.control.terminal import TerminalDesign, design_terminal, linearize
 from robotmpc.errors import ConfigError, InfeasibleProblemError, RobotMpcError, SolveFailedError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
+from robotmpc.models import Bounds, Model, OdeModel, TwoLinkArm, Variables, load
 from robotmpc.models.integrators import RK4, Collocation, ExplicitEuler, Heun, Integrator
-from robotmpc.models.two_link import ArmModel, ArmParameters, arm_model, forward_dynamics
+from robotmpc.models.two_link import ArmModel, ArmParameters, arm_model, forward_dynamics, joint_order
 from robotmpc.ocp.problems import (
-    Bounds,
     EllipsoidalTerminalSet,
     ExactTerminal,
     FixedTimeProblem,
@@ -51,9 +66,11 @@ __all__ = [
     "JointOrder",
     "MeasuredState",
     "MinimumTimeProblem",
+    "Model",
     "MultipleShooting",
     "OcpResult",
     "OcpSolver",
+    "OdeModel",
     "Plant",
     "RobotMpcError",
     "Sensor",
@@ -65,10 +82,14 @@ __all__ = [
     "TerminalDesign",
     "TerminalWeightSchedule",
     "TorqueDisturbance",
+    "TwoLinkArm",
+    "Variables",
     "arm_model",
     "design_terminal",
     "forward_dynamics",
+    "joint_order",
     "linearize",
+    "load",
     "run_scenario",
     "simulate_closed_loop",
 ]

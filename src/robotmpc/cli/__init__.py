@@ -11,11 +11,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import os
 import pkgutil
 import sys
 from collections.abc import Callable, Sequence
 
-from robotmpc.cli.common import EXIT_USAGE, UsageError, _Parser
+from robotmpc.cli.common import EXIT_FAILED, EXIT_USAGE, UsageError, _Parser
 from robotmpc.errors import ConfigError
 
 __all__ = ["build_parser", "main"]
@@ -55,3 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("robotmpc: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # e.g. `robotmpc ... | head`: the reader left; say nothing more
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return EXIT_FAILED

@@ -10,6 +10,8 @@ import sys
 from collections.abc import Callable, Iterator
 from typing import NoReturn
 
+from robotmpc.models import Bounds, Model, load
+from robotmpc.models.loading import MODEL_SPEC_HELP
 from robotmpc.models.two_link import ArmParameters
 
 __all__ = [
@@ -17,9 +19,13 @@ __all__ = [
     "EXIT_OK",
     "EXIT_USAGE",
     "UsageError",
+    "add_model_option",
     "arm_parameters",
+    "bounds_from",
     "diagonal",
+    "model_from",
     "nonnegative_float",
+    "numbers",
     "positive_float",
     "positive_int",
     "progress_printer",
@@ -100,22 +106,81 @@ def nonnegative_floats(count: int, example: str) -> Callable[[str], tuple[float,
     return parse
 
 
-def diagonal(text: str) -> tuple[float, float]:
-    """Two comma-separated numbers >= 0, the diagonal of a 2x2 weight."""
-    parts = [part.strip() for part in text.split(",")]
-    message = f"must be two numbers >= 0 like `10,10`, got {text!r}"
-    try:
-        values = [float(part) for part in parts]
-    except ValueError:
-        raise argparse.ArgumentTypeError(message) from None
-    if len(values) != 2 or not all(math.isfinite(v) and v >= 0 for v in values):
-        raise argparse.ArgumentTypeError(message)
-    return values[0], values[1]
+def numbers(*, positive: bool = False, signed: bool = False) -> Callable[[str], float | tuple[float, ...]]:
+    """A type for comma-separated finite numbers (>= 0, > 0 with ``positive``, any sign with
+    ``signed``): one number as a float (the records broadcast it), several as a tuple whose
+    length the records check against the model."""
+    bound = "any finite numbers" if signed else ("numbers > 0" if positive else "numbers >= 0")
+
+    def parse(text: str) -> float | tuple[float, ...]:
+        message = f"must be one or more comma-separated {bound} like `10,10`, got {text!r}"
+        try:
+            values = [float(part) for part in text.split(",")]
+        except ValueError:
+            raise argparse.ArgumentTypeError(message) from None
+        if not all(math.isfinite(v) and (signed or (v > 0 if positive else v >= 0)) for v in values):
+            raise argparse.ArgumentTypeError(message)
+        return values[0] if len(values) == 1 else tuple(values)
+
+    return parse
+
+
+def diagonal(text: str) -> float | tuple[float, ...]:
+    """The diagonal of a weight: one number >= 0 for every entry, or one per entry."""
+    return numbers()(text)
+
+
+def model_from(spec: str) -> Model:
+    """The model ``--model`` names (``robotmpc.models.load``; ConfigError otherwise)."""
+    return load(spec)
 
 
 def arm_parameters(spec: str) -> ArmParameters:
     """``benchmark``, ``mismatched`` or FILE.toml (ConfigError otherwise)."""
     return ArmParameters.named(spec)
+
+
+def add_model_option(
+    parser: argparse.ArgumentParser, *names: str, dest: str = "model", role: str = "the model"
+) -> None:
+    """``--model SPEC`` (and its aliases ``names``): benchmark, mismatched, FILE.toml, module:callable."""
+    parser.add_argument(
+        *(names or ("--model",)),
+        dest=dest,
+        default="benchmark",
+        metavar="SPEC",
+        help=f"{role}: {MODEL_SPEC_HELP} (default benchmark)",
+    )
+
+
+def bounds_from(args: argparse.Namespace, model: Model) -> Bounds:
+    """The model's bounds with ``--u-max`` and ``--dq-max`` applied.
+
+    One value applies to every input (joint); several must match the model's count.
+    """
+    u_max, dq_max = getattr(args, "u_max", None), getattr(args, "dq_max", None)
+    bounds = model.bounds
+    if u_max is None and dq_max is None:
+        return bounds
+    u_min, u_top = bounds.u_min, bounds.u_max
+    x_min, x_max = bounds.x_min, bounds.x_max
+    if u_max is not None:
+        u_top = _per_entry(u_max, model.nu, "--u-max")
+        u_min = tuple(-v for v in u_top)
+    if dq_max is not None:
+        if model.nq is None:
+            raise UsageError(f"--dq-max: model `{model.name}` has no joints (set its bounds in the model)")
+        dq = _per_entry(dq_max, model.nq, "--dq-max")
+        x_min = x_min[: model.nq] + tuple(-v for v in dq)
+        x_max = x_max[: model.nq] + dq
+    return Bounds(u_min, u_top, x_min, x_max)
+
+
+def _per_entry(value: float | tuple[float, ...], count: int, option: str) -> tuple[float, ...]:
+    values = (value,) * count if isinstance(value, float) else tuple(value)
+    if len(values) != count:
+        raise UsageError(f"{option} needs 1 or {count} values, got {len(values)}")
+    return values
 
 
 @contextlib.contextmanager

@@ -21,13 +21,15 @@ from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
-    arm_parameters,
+    add_model_option,
+    bounds_from,
+    model_from,
     nonnegative_float,
-    nonnegative_floats,
     nonnegative_int,
+    numbers,
     positive_float,
 )
-from robotmpc.cli.ocp import add_model_options, bounds_from, guide_from, integrator_from
+from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from
 from robotmpc.cli.stability import add_terminal_options, design_from
 from robotmpc.control.loop import ClosedLoopResult
 from robotmpc.control.plant import Plant
@@ -55,8 +57,10 @@ def _terminal(args: argparse.Namespace) -> TerminalCondition:
 def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
     """The closed-loop scenario the options describe."""
     delta = args.tf if args.open_loop else args.delta
+    model = model_from(args.model)
     settings = ShrinkingHorizonSettings(
-        params=arm_parameters(args.controller_params),
+        model=model,
+        x_target=args.target,
         tf=args.tf,
         h=args.h,
         delta=delta,
@@ -64,15 +68,16 @@ def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
         terminal=_terminal(args),
         schedule=TerminalWeightSchedule(args.terminal_weight),
         fallback_weight=args.fallback_weight if args.terminal == "hard" else None,
-        bounds=bounds_from(args),
+        bounds=bounds_from(args, model),
         guide=guide_from(args),
         integrator=integrator_from(args),
     )
     noise = args.noise_std
-    estimator = args.estimator or ("noisy" if max(noise) > 0 else "exact")
+    estimator = args.estimator or ("noisy" if np.max(noise) > 0 else "exact")
     return ClosedLoopScenario(
         settings=settings,
-        plant_params=arm_parameters(args.plant_params),
+        plant_model=model if args.plant_model is None else model_from(args.plant_model),
+        x0=args.x0,
         estimator=EstimatorKind(estimator),
         noise_std=noise,
         ekf_process_std=args.ekf_process_std,
@@ -85,13 +90,17 @@ def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
 def _print_summary(result: ClosedLoopResult) -> None:
     times = result.solve_times
     error = ", ".join(f"{v:+.4f}" for v in result.terminal_error)
+    units = ", ".join(result.settings.model.x_units)
     print(f"steps           {len(result.steps)} ({result.failures} failed)")
-    print(f"terminal error  [{error}]  (x(tf) - x_target; rad, rad, rad/s, rad/s)")
+    print(f"terminal error  [{error}]  (x(tf) - x_target; {units})")
     print(f"energy          {result.energy:.6e}  (integral of u'Ru dt)")
     print(f"solve time      median {np.median(times) * 1e3:.1f} ms, max {np.max(times) * 1e3:.1f} ms")
-    print(f"plan deviation  {result.max_plan_deviation():.3g} N m (consecutive plans, common interval)")
+    u_units = ", ".join(result.settings.model.u_units)
+    print(
+        f"plan deviation  {result.max_plan_deviation():.3g} (consecutive plans, common interval; {u_units})"
+    )
     variation = ", ".join(f"{v:.1f}" for v in result.input_variation())
-    print(f"input variation [{variation}] N m over the last second")
+    print(f"input variation [{variation}] over the last second ({u_units})")
     if not result.plant_ok:
         print(f"plant           FAILED: {result.plant_message}")
 
@@ -136,7 +145,7 @@ def _check_receding_options(args: argparse.Namespace) -> None:
     for name, default, option in _SHRINKING_ONLY:
         if getattr(args, name) != default:
             raise UsageError(f"robotmpc mpc: {option} applies to --mode shrinking only")
-    if max(args.noise_std) > 0 or max(args.disturbance_std) > 0:
+    if np.max(args.noise_std) > 0 or np.max(args.disturbance_std) > 0:
         raise UsageError(
             "robotmpc mpc: --mode receding runs the nominal loop (state feedback, no noise or disturbance)"
         )
@@ -152,7 +161,7 @@ def _print_receding_summary(result: RecedingHorizonResult) -> None:
     print(f"terminal set    e'Pe <= alpha = {s.terminal.alpha:.6g}, kappa = {s.terminal.kappa:.6g} 1/s")
     print(f"steps           {len(result.steps)} ({result.failures} failed)")
     print(f"Omega_alpha     entered {entered}, {stays}; final level {result.levels[-1]:.4g}")
-    print(f"final error     [{error}]  (x - x_target; rad, rad, rad/s, rad/s)")
+    print(f"final error     [{error}]  (x - x_target)")
     print(f"value           V_0 = {result.values[0]:.6e}, V_end = {result.values[-1]:.6e}")
     if result.decrease_margins.size:
         k = int(np.argmin(result.relative_margins))
@@ -170,12 +179,12 @@ def _print_receding_summary(result: RecedingHorizonResult) -> None:
 
 def _cmd_receding(args: argparse.Namespace) -> int:
     _check_receding_options(args)
-    ingredients = design_terminal(design_from(args, "controller_params"))
+    ingredients = design_terminal(design_from(args))
     settings = RecedingHorizonSettings(
         ingredients, horizon=args.horizon, h=args.h, delta=args.delta, integrator=integrator_from(args)
     )
     controller = RecedingHorizonMpc(settings)
-    plant = Plant(arm_parameters(args.plant_params))
+    plant = Plant(model_from(args.plant_model if args.plant_model is not None else args.model))
     result = run_receding_horizon(controller, plant, duration=args.duration)
     if args.json:
         record = result.to_dict()
@@ -211,8 +220,15 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--open-loop", action="store_true", help="one solve, the whole plan applied (delta = tf)"
     )
-    parser.add_argument("--controller-params", default="benchmark", metavar="benchmark|mismatched|FILE.toml")
-    parser.add_argument("--plant-params", default="benchmark", metavar="benchmark|mismatched|FILE.toml")
+    add_model_option(parser, "--model", "--controller-params", role="the controller's model")
+    parser.add_argument(
+        "--plant-model",
+        "--plant-params",
+        dest="plant_model",
+        default=None,
+        metavar="SPEC",
+        help="the true model of the plant, as --model (default: the controller's)",
+    )
     add_model_options(parser)
     parser.set_defaults(terminal="soft")
     parser.add_argument(
@@ -229,10 +245,10 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--noise-std",
-        type=nonnegative_floats(4, "0.1 or 0.1,0.1,0.2,0.2"),
-        default=(0.0, 0.0, 0.0, 0.0),
-        metavar="S or S1,S2,S3,S4",
-        help="sensor noise standard deviation (rad, rad/s) (default 0)",
+        type=numbers(),
+        default=0.0,
+        metavar="S or S1,S2,...",
+        help="sensor noise standard deviation, one value or one per state, in the states' units (default 0)",
     )
     parser.add_argument(
         "--estimator",
@@ -245,10 +261,10 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--disturbance-std",
-        type=nonnegative_floats(2, "5 or 5,2"),
-        default=(0.0, 0.0),
-        metavar="S or S1,S2",
-        help="torque disturbance standard deviation on the plant, N m (default 0)",
+        type=numbers(),
+        default=0.0,
+        metavar="S or S1,S2,...",
+        help="input disturbance standard deviation on the plant, one value or one per input (default 0)",
     )
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="noise seed (default 0)")
     parser.add_argument(

@@ -6,27 +6,33 @@ import argparse
 import contextlib
 import json
 import logging
-import math
 import sys
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import casadi as ca
+import numpy as np
+
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
-    arm_parameters,
+    add_model_option,
+    bounds_from,
     diagonal,
+    model_from,
     nonnegative_float,
     nonnegative_int,
+    numbers,
     positive_float,
     positive_int,
     solver_output_to_stderr,
 )
+from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
+from robotmpc.models.two_link import joint_order
 from robotmpc.ocp.problems import (
-    Bounds,
     ExactTerminal,
     FixedTimeProblem,
     GuidingConstraints,
@@ -82,14 +88,28 @@ def executor_from(args: argparse.Namespace) -> Iterator[Executor]:
         executor.close()
 
 
-def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10,10") -> None:
-    """Options shared by every command that poses the rest-to-rest problem."""
+def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10") -> None:
+    """Options shared by every command that poses the transfer problem (any model)."""
     parser.add_argument(
         "--R",
         type=diagonal,
         default=diagonal(default_r),
-        metavar="R1,R2",
-        help=f"diagonal of the input weight (default {default_r})",
+        metavar="R1,R2,...",
+        help=f"diagonal of the input weight, one value or one per input (default {default_r})",
+    )
+    parser.add_argument(
+        "--x0",
+        type=numbers(signed=True),
+        default=None,
+        metavar="X1,X2,...",
+        help="start state (default the model's)",
+    )
+    parser.add_argument(
+        "--target",
+        type=numbers(signed=True),
+        default=None,
+        metavar="X1,X2,...",
+        help="target state (default the model's)",
     )
     parser.add_argument(
         "--terminal", choices=("hard", "soft"), default="hard", help="terminal state (default hard)"
@@ -113,27 +133,27 @@ def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10,1
         "--windowed", action="store_true", help="guiding constraints on tf/12..tf/6, 5tf/6..11tf/12"
     )
     parser.add_argument(
-        "--u-max", type=positive_float, default=1000.0, help="input bound in N m (default 1000)"
+        "--u-max",
+        type=numbers(positive=True),
+        default=None,
+        metavar="U1,...",
+        help="input bound |u_i| <= u_max, one value or one per input (default the model's: 1000 N m for the two-link arm)",
     )
     parser.add_argument(
         "--dq-max",
-        type=positive_float,
-        default=1.5 * math.pi,
-        help="velocity bound in rad/s (default 3 pi/2)",
+        type=numbers(positive=True),
+        default=None,
+        metavar="DQ1,...",
+        help="joint velocity bound, one value or one per joint (arms; default the model's: 3 pi/2 rad/s for the two-link arm)",
     )
 
 
 def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -> None:
-    parser.add_argument(
-        "--params",
-        default="benchmark",
-        metavar="benchmark|mismatched|FILE.toml",
-        help="arm parameters (default: benchmark)",
-    )
+    add_model_option(parser, "--model", "--params")
     parser.add_argument("--N", type=positive_int, default=30, help="number of intervals (default 30)")
     if fixed_time:
         parser.add_argument("--tf", type=positive_float, default=3.0, help="end time in s (default 3)")
-    add_model_options(parser, default_r="10,10" if fixed_time else "0,0")
+    add_model_options(parser, default_r="10" if fixed_time else "0")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=Path, metavar="FILE.png", help="draw states and inputs")
     parser.add_argument("--verbose", action="store_true", help="show the solver's iterations")
@@ -157,16 +177,11 @@ def integrator_from(args: argparse.Namespace) -> Integrator:
     )
 
 
-def bounds_from(args: argparse.Namespace) -> Bounds:
-    return Bounds(u_max=(args.u_max, args.u_max), dq_max=(args.dq_max, args.dq_max))
-
-
-def _print_result(result: OcpResult, as_json: bool) -> None:
+def _print_result(result: OcpResult, as_json: bool, model: Model) -> None:
     if as_json:
         print(json.dumps(result.to_dict()))
         return
     error = ", ".join(f"{v:+.3e}" for v in result.terminal_error)
-    peak1, peak2 = result.peak_times()
     print(f"status          {result.status.value} ({result.solver_status}): {result.message}")
     print(f"cost            {result.cost:.6e}")
     print(f"stage cost      {result.stage_cost:.6e}")
@@ -175,7 +190,9 @@ def _print_result(result: OcpResult, as_json: bool) -> None:
     print(f"iterations      {result.iterations}")
     print(f"solve time      {result.solve_time_s * 1e3:.1f} ms")
     print(f"terminal error  [{error}]  (x(tf) - x_target)")
-    print(f"optimum type    {result.joint_order()} (speed peaks at {peak1:.2f} s, {peak2:.2f} s)")
+    if problem_has_guide(model):
+        peaks = ", ".join(f"{p:.2f} s" for p in result.peak_times())
+        print(f"optimum type    {joint_order(result)} (speed peaks at {peaks})")
 
 
 def _solve_and_report(
@@ -185,7 +202,7 @@ def _solve_and_report(
     solver = OcpSolver(problem, MultipleShooting(integrator_from(args)), options)
     with solver_output_to_stderr(args.json and args.verbose):
         result = solver.solve()
-    _print_result(result, args.json)
+    _print_result(result, args.json, problem.model)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_trajectories, save_figure
 
@@ -197,14 +214,22 @@ def _solve_and_report(
     return EXIT_OK
 
 
+def problem_has_guide(model: Model) -> bool:
+    """True when the model offers guiding constraints (and so a joint-order classification)."""
+    return model.guide_expression(ca.SX.sym("x", model.nx)) is not None
+
+
 def _cmd_ocp(args: argparse.Namespace) -> int:
+    model = model_from(args.model)
     problem = FixedTimeProblem(
-        params=arm_parameters(args.params),
+        model=model,
+        x0=args.x0,
+        x_target=args.target,
         tf=args.tf,
         N=args.N,
         R=args.R,
         terminal=terminal_from(args),
-        bounds=bounds_from(args),
+        bounds=bounds_from(args, model),
         guide=guide_from(args),
     )
     title = f"fixed end time tf = {args.tf:g} s, N = {args.N}"
@@ -223,11 +248,11 @@ def _print_optima(search: MultistartResult) -> None:
     )
     print(f"  {'#':>2}  {'cost':<14}{'joint order':<16}{'found':>6}  {'peak |dq1|, |dq2|':<19}found from")
     for rank, optimum in enumerate(search.optima, start=1):
-        peak1, peak2 = optimum.peak_times
+        peaks = ", ".join(f"{p:.2f} s" for p in optimum.peak_times) or "-"
         kinds = ", ".join(f"{kind} {count}" for kind, count in optimum.kinds)
         print(
             f"  {rank:>2}  {optimum.cost:<14.6e}{optimum.joint_order:<16}{optimum.count:>6}  "
-            f"{f'{peak1:.2f} s, {peak2:.2f} s':<19}{kinds}"
+            f"{peaks:<19}{kinds}"
         )
     failed = search.to_dict()["failed_statuses"]
     if failed:
@@ -256,7 +281,7 @@ def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, 
     else:
         _print_optima(search)
         if best is not None:
-            _print_result(best, False)
+            _print_result(best, False, problem.model)
     if best is None:
         print(f"robotmpc: none of the {args.multistart} starts converged", file=sys.stderr)
         return EXIT_FAILED
@@ -270,18 +295,20 @@ def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, 
 
 
 def _cmd_mintime(args: argparse.Namespace) -> int:
+    model = model_from(args.model)
     problem = MinimumTimeProblem(
-        params=arm_parameters(args.params),
+        model=model,
+        x0=args.x0,
+        x_target=args.target,
         N=args.N,
         R=args.R,
         terminal=terminal_from(args),
-        bounds=bounds_from(args),
+        bounds=bounds_from(args, model),
         guide=guide_from(args),
         tf_guess=args.tf_guess,
     )
-    return _solve_and_report(
-        problem, args, f"minimum time, R = diag({args.R[0]:g}, {args.R[1]:g}), N = {args.N}"
-    )
+    weights = ", ".join(f"{v:g}" for v in np.atleast_1d(problem.R))
+    return _solve_and_report(problem, args, f"minimum time, R = diag({weights}), N = {args.N}")
 
 
 def register(commands: Any) -> None:

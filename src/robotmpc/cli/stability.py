@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -15,24 +14,27 @@ import numpy as np
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
-    arm_parameters,
+    add_model_option,
+    bounds_from,
     diagonal,
+    model_from,
     nonnegative_float,
-    nonnegative_floats,
     nonnegative_int,
+    numbers,
     positive_float,
     positive_int,
 )
 from robotmpc.control.terminal import (
     DEFAULT_KAPPA_FRACTION,
     DEFAULT_Q,
+    DEFAULT_R,
     SampleCheck,
     TerminalDesign,
     TerminalIngredients,
     design_terminal,
     sample_check,
 )
-from robotmpc.ocp.problems import REPORT_START, Bounds
+from robotmpc.ocp.problems import REPORT_START
 
 ORDER = 30
 logger = logging.getLogger("robotmpc")
@@ -44,10 +46,11 @@ def add_terminal_options(parser: argparse.ArgumentParser) -> None:
     """``--Q`` and ``--kappa`` (shared with ``robotmpc mpc --mode receding``)."""
     parser.add_argument(
         "--Q",
-        type=nonnegative_floats(4, _Q_TEXT),
-        default=DEFAULT_Q,
-        metavar="Q1,Q2,Q3,Q4",
-        help=f"diagonal of the state weight, positive definite (default {_Q_TEXT})",
+        type=numbers(),
+        default=None,
+        metavar="Q1,Q2,...",
+        help=f"diagonal of the state weight, one value or one per state, positive definite (default {_Q_TEXT} "
+        "for the two-link arm; required for other models)",
     )
     parser.add_argument(
         "--kappa",
@@ -57,15 +60,11 @@ def add_terminal_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def design_from(args: argparse.Namespace, params_option: str = "params") -> TerminalDesign:
-    """The terminal design the options describe."""
-    return TerminalDesign(
-        params=arm_parameters(getattr(args, params_option)),
-        Q=args.Q,
-        R=args.R,
-        kappa=args.kappa,
-        bounds=Bounds(u_max=(args.u_max, args.u_max), dq_max=(args.dq_max, args.dq_max)),
-    )
+def design_from(args: argparse.Namespace) -> TerminalDesign:
+    """The terminal design the options describe (``--model``, ``--Q``, ``--R``, bounds)."""
+    model = model_from(args.model)
+    R = DEFAULT_R if args.R is None else args.R
+    return TerminalDesign(model=model, Q=args.Q, R=R, kappa=args.kappa, bounds=bounds_from(args, model))
 
 
 def _matrix(name: str, value: np.ndarray, fmt: str = "{:12.5g}") -> None:
@@ -81,13 +80,15 @@ def _eigen_text(values: np.ndarray) -> str:
 
 def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
     lin = ingredients.linearization
-    print(f"target x_f       {np.array2string(lin.x_target, precision=6)}  (rad, rad, rad/s, rad/s)")
-    print(f"steady input u_s {np.array2string(lin.u_target, precision=3)} N m  (g(q_f); zero to rounding)")
+    model = ingredients.design.model
+    x_units, u_units = ", ".join(model.x_units), ", ".join(model.u_units)
+    print(f"target x_f       {np.array2string(lin.x_target, precision=6)}  ({x_units})")
+    print(f"steady input u_s {np.array2string(lin.u_target, precision=3)}  ({u_units}; f(x_f, u_s) = 0)")
     _matrix("A = df/dx at (x_f, u_s)", lin.A)
     _matrix("B = df/du at (x_f, u_s)", lin.B)
     unstable = int(np.sum(lin.eigenvalues.real > 0))
     print(f"eig(A)           {_eigen_text(lin.eigenvalues)}  1/s ({unstable} in the right half-plane)")
-    print(f"controllability  rank {ingredients.controllability_rank} of 4")
+    print(f"controllability  rank {ingredients.controllability_rank} of {model.nx}")
     _matrix("Q (stage cost (x - x_f)'Q(x - x_f) + u'Ru)", ingredients.Q)
     print(f"R                diag({ingredients.R[0, 0]:g}, {ingredients.R[1, 1]:g})")
     _matrix("K (LQR, u = u_s + K (x - x_f))", ingredients.K)
@@ -107,7 +108,7 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
         f"{ingredients.kappa - ingredients.ratio_max:.3g}{above} ({ingredients.bisection_steps} levels)"
     )
     half = ", ".join(f"{v:.4g}" for v in ingredients.half_axes())
-    print(f"Omega_alpha      |e_i| <= [{half}]  (rad, rad, rad/s, rad/s)")
+    print(f"Omega_alpha      |e_i| <= [{half}]  ({x_units})")
     outside = (
         ""
         if check.ratio_max_outside is None
@@ -164,23 +165,28 @@ def register(commands: Any) -> None:
     parser = commands.add_parser(
         "stability", help="Chen-Allgower terminal cost and region, checked (report section 3e)"
     )
-    parser.add_argument("--params", default="benchmark", metavar="benchmark|mismatched|FILE.toml")
+    add_model_option(parser, "--model", "--params")
     add_terminal_options(parser)
     parser.add_argument(
         "--R",
         type=diagonal,
-        default=(10.0, 10.0),
-        metavar="R1,R2",
-        help="diagonal of the input weight (default 10,10)",
+        default=None,
+        metavar="R1,R2,...",
+        help=f"diagonal of the input weight, one value or one per input (default {DEFAULT_R:g})",
     )
     parser.add_argument(
-        "--u-max", type=positive_float, default=1000.0, help="input bound in N m (default 1000)"
+        "--u-max",
+        type=numbers(positive=True),
+        default=None,
+        metavar="U1,...",
+        help="input bound, one value or one per input (default the model's: 1000 N m for the two-link arm)",
     )
     parser.add_argument(
         "--dq-max",
-        type=positive_float,
-        default=1.5 * math.pi,
-        help="velocity bound in rad/s (default 3 pi/2)",
+        type=numbers(positive=True),
+        default=None,
+        metavar="DQ1,...",
+        help="joint velocity bound (arms; default the model's: 3 pi/2 rad/s for the two-link arm)",
     )
     parser.add_argument(
         "--samples", type=positive_int, default=20000, help="points of the sampling check (default 20000)"

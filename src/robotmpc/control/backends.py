@@ -33,9 +33,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from robotmpc.models.integrators import Integrator
-from robotmpc.models.two_link import N_STATES
+from robotmpc.ocp.nlpsol import FatropOptions, IpoptOptions
 from robotmpc.ocp.pinned import (
-    FatropOptions,
     PinnedNlp,
     PinnedNlpSolver,
     RawSolution,
@@ -46,7 +45,7 @@ from robotmpc.ocp.pinned import (
 )
 from robotmpc.ocp.problems import FixedTimeProblem, OcpProblem, SoftTerminal, TerminalCondition, _vector
 from robotmpc.ocp.results import OcpResult, SolveStatus
-from robotmpc.ocp.solver import InitialGuess, IpoptOptions
+from robotmpc.ocp.solver import InitialGuess
 from robotmpc.ocp.sqp import SqpEngine, SqpOptions
 
 __all__ = [
@@ -368,8 +367,9 @@ class TailSolver:
         initial_guess: InitialGuess | OcpResult | None = None,
     ) -> OcpResult:
         problem = self.problem
-        x0_vec = np.asarray(_vector(problem.x0 if x0 is None else x0, N_STATES, "x0"))
-        target = np.asarray(_vector(problem.x_target if x_target is None else x_target, N_STATES, "x_target"))
+        nx = problem.model.nx
+        x0_vec = np.asarray(_vector(problem.x0 if x0 is None else x0, nx, "x0"))
+        target = np.asarray(_vector(problem.x_target if x_target is None else x_target, nx, "x_target"))
         terminal = problem.terminal
         if terminal_weight is None:
             weight = terminal.weight if isinstance(terminal, SoftTerminal) else 0.0

@@ -1,4 +1,9 @@
-"""The closed-loop driver: sense, plan, fall back, apply, simulate, record."""
+"""The one closed-loop driver (sense, plan, fall back, apply, simulate, record) and the
+shrinking-horizon loop on it.
+
+``drive_loop`` runs any ``LoopPolicy``: the shrinking horizon's (``simulate_closed_loop``)
+and the receding horizon's (``robotmpc.control.receding.run_receding_horizon``).
+"""
 
 from __future__ import annotations
 
@@ -13,9 +18,8 @@ from numpy.typing import ArrayLike, NDArray
 from robotmpc.control.estimators import Estimator, EstimatorState, MeasuredState, Sensor
 from robotmpc.control.plant import Plant, RngLike, as_generator
 from robotmpc.control.settings import ShrinkingHorizonSettings
-from robotmpc.models.two_link import N_INPUTS, N_STATES
+from robotmpc.errors import ConfigError
 from robotmpc.ocp.problems import (
-    REPORT_START,
     _vector,
 )
 from robotmpc.ocp.results import OcpResult, SolveStatus
@@ -23,7 +27,11 @@ from robotmpc.ocp.results import OcpResult, SolveStatus
 __all__ = [
     "ClosedLoopResult",
     "Controller",
+    "Decision",
+    "LoopPolicy",
+    "LoopTrace",
     "MpcStep",
+    "drive_loop",
     "simulate_closed_loop",
 ]
 
@@ -70,15 +78,15 @@ class ClosedLoopResult:
     Attributes
     ----------
     t: the OCP grid 0, h, ..., tf, shape (n+1,), s.
-    x: true states on it, shape (n+1, 4).
-    u: inputs the controller commanded, shape (n, 2), N m (piecewise constant).
-    u_plant: inputs the plant received (disturbance included), shape (n, 2).
+    x: true states on it, shape (n+1, nx).
+    u: inputs the controller commanded, shape (n, nu) (piecewise constant).
+    u_plant: inputs the plant received (disturbance included), shape (n, nu).
     t_dense, x_dense: the true trajectory between the grid points, for plots.
     t_samples: sampling times, shape (K,); y and x_hat the measurements and estimates there.
     plans: every step's optimal plan (for the report's figure 10).
     steps: per-step solver records.
-    terminal_error: x(tf) - x_target, signed, shape (4,).
-    energy: integral of u'Ru dt of the commanded input (the report's "energy"), N^2 m^2 s.
+    terminal_error: x(tf) - x_target, signed, shape (nx,).
+    energy: integral of u'Ru dt of the commanded input (the report's "energy").
     plant_ok: False when the plant integration failed (the run then stops early).
     """
 
@@ -113,13 +121,15 @@ class ClosedLoopResult:
         return np.array([step.solve_time_s for step in self.steps])
 
     def input_variation(self, last_seconds: float = 1.0) -> NDArray[np.float64]:
-        """Total variation of each commanded input over the last ``last_seconds``, shape (2,), N m.
+        """Total variation of each commanded input over the last ``last_seconds``, shape (nu,).
 
         The report's "trembling": sum of |u[k+1] - u[k]| over the intervals in the window.
         """
         start = self.t[-1] - last_seconds - 1e-9
         window = self.u[self.t[:-1] >= start]
-        return np.sum(np.abs(np.diff(window, axis=0)), axis=0) if len(window) > 1 else np.zeros(2)
+        return (
+            np.sum(np.abs(np.diff(window, axis=0)), axis=0) if len(window) > 1 else np.zeros(self.u.shape[1])
+        )
 
     def max_plan_deviation(self) -> float:
         """Largest |difference| of consecutive plans' inputs on their common interval, N m.
@@ -176,83 +186,163 @@ class ClosedLoopResult:
         return record
 
 
-def simulate_closed_loop(
-    controller: Controller,
+@dataclass(frozen=True)
+class Decision:
+    """What a loop policy decides at one sample.
+
+    ``plan`` is the solver's result; ``segment`` (count, nu) the inputs the plant receives
+    until the next sample (zero-order hold on the OCP grid); ``record`` the policy's own
+    record of the step (``MpcStep`` for the shrinking horizon).
+    """
+
+    plan: OcpResult
+    segment: NDArray[np.float64]
+    record: Any
+
+
+class LoopPolicy(Protocol):
+    """One horizon's way through a sample: plan from the estimate, fall back, choose inputs."""
+
+    def decide(self, k: int, t: float, x_hat: NDArray[np.float64]) -> Decision: ...
+
+    def advance(self, decision: Decision, x_next: NDArray[np.float64]) -> None:
+        """After the plant moved: update what the next sample starts from."""
+
+
+@dataclass(frozen=True)
+class LoopTrace:
+    """What ``drive_loop`` saw: the true states on the OCP grid ``x`` (n+1, nx), the commanded
+    inputs ``u`` (n, nu) and those the plant received ``u_plant``, the dense trajectory, the
+    sampling times with measurements ``y`` and estimates ``x_hat``, every decision, and each
+    sample's grid states (``sample_states``, (count+1, nx) each)."""
+
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    u_plant: NDArray[np.float64]
+    t_dense: NDArray[np.float64]
+    x_dense: NDArray[np.float64]
+    t_samples: NDArray[np.float64]
+    y: NDArray[np.float64]
+    x_hat: NDArray[np.float64]
+    decisions: tuple[Decision, ...]
+    sample_states: tuple[NDArray[np.float64], ...]
+    plant_ok: bool
+    plant_message: str
+
+
+def drive_loop(
+    policy: LoopPolicy,
     plant: Plant,
-    x0: ArrayLike = REPORT_START,
+    x0: NDArray[np.float64],
     *,
+    samples: int,
+    h: float,
+    delta: float,
+    nu: int,
     estimator: Estimator | None = None,
     sensor: Sensor | None = None,
     rng: RngLike = None,
-    on_step: Callable[[MpcStep], None] | None = None,
-) -> ClosedLoopResult:
-    """Run the shrinking-horizon loop from the true start state x0 (4,) to tf.
+    on_step: Callable[[Any], None] | None = None,
+) -> LoopTrace:
+    """The one closed-loop driver: at each of ``samples`` sampling times k delta, sense the
+    true state, estimate, let the policy plan (and fall back), apply its inputs to the plant
+    over the OCP interval h, record; stop early when the plant fails.
 
-    Parameters
-    ----------
-    controller: the NMPC controller (its solvers are reused across calls): a
-        ``ShrinkingHorizonMpc``, ``robotmpc.control.rti.RealTimeIterationMpc`` or anything with
-        ``settings`` and ``plan(step, x_hat, previous)``.
-    plant: the true arm.
-    x0: the true initial state, rad and rad/s.
-    estimator: turns measurements into estimates (default: the measurement itself).
-    sensor: the measurement noise (default: none).
-    rng: seed of the sensor and disturbance noise (SPEC 7); the same seed, the same run.
-    on_step: called after every step (progress reporting).
+    ``rng`` seeds the sensor and the plant's disturbance (SPEC 7): the same seed, the same run.
+    ``on_step`` receives each decision's record after the plant moved.
     """
-    settings = controller.settings
     estimator = estimator or MeasuredState()
     sensor = sensor or Sensor(0.0)
     generator = as_generator(rng)
-    x_true = np.asarray(_vector(x0, N_STATES, "x0"))
-    h, m = settings.h, settings.intervals_per_step
-
+    x_true = np.asarray(x0, dtype=float)
     xs = [x_true]
     dense_t: list[NDArray[np.float64]] = [np.array([0.0])]
     dense_x: list[NDArray[np.float64]] = [x_true[None, :]]
     commanded: list[NDArray[np.float64]] = []
     received: list[NDArray[np.float64]] = []
-    samples, measurements, estimates = [], [], []
-    plans: list[OcpResult] = []
-    steps: list[MpcStep] = []
-    active: OcpResult | None = None  # the plan the plant currently follows
-    offset = 0  # intervals of `active` already applied
-    previous: OcpResult | None = None  # the latest plan, successful or not, for warm starts
+    times, measurements, estimates, per_sample = [], [], [], []
+    decisions: list[Decision] = []
     state: EstimatorState | None = None
-    last_segment = np.zeros((0, N_INPUTS))
+    last_segment = np.zeros((0, nu))
     plant_ok, plant_message = True, ""
-
-    for k in range(settings.steps):
-        tk = k * settings.delta
+    for k in range(samples):
+        tk = k * delta
         y = sensor.measure(x_true, generator)
         if state is None:
             state = estimator.initial_state(y)
             x_hat = np.array(state.x_hat)
         else:
             x_hat, state = estimator.update(state, y, last_segment, h)
-        plan, used_fallback, weight = controller.plan(k, np.asarray(x_hat, dtype=float), previous)
-        remaining = settings.intervals_total - k * m
-        count = min(m, remaining)
-        if plan.success or active is None:
-            if not plan.success:
-                logger.warning("step %d at t=%.3f s: first solve failed (%s)", k, tk, plan.solver_status)
-            active, offset = plan, 0
-            applied_previous = False
-        else:
+        decision = policy.decide(k, tk, np.asarray(x_hat, dtype=float))
+        decisions.append(decision)
+        times.append(tk)
+        measurements.append(y)
+        estimates.append(np.asarray(x_hat, dtype=float))
+        trajectory = plant.simulate(x_true, decision.segment, h, t0=tk, rng=generator)
+        commanded.append(decision.segment)
+        received.append(trajectory.u_applied)
+        per_sample.append(trajectory.x)
+        xs.extend(trajectory.x[1:])
+        dense_t.append(trajectory.t_dense[1:])
+        dense_x.append(trajectory.x_dense[1:])
+        last_segment = decision.segment  # the estimator knows what was commanded, not the disturbance
+        if on_step is not None:
+            on_step(decision.record)
+        if not trajectory.success:
+            plant_ok, plant_message = False, trajectory.message
+            logger.warning("plant integration failed at t=%.3f s: %s", tk, trajectory.message)
+            break
+        x_true = trajectory.x[-1]
+        policy.advance(decision, x_true)
+    return LoopTrace(
+        x=np.array(xs),
+        u=np.concatenate(commanded) if commanded else np.zeros((0, nu)),
+        u_plant=np.concatenate(received) if received else np.zeros((0, nu)),
+        t_dense=np.concatenate(dense_t),
+        x_dense=np.concatenate(dense_x),
+        t_samples=np.array(times),
+        y=np.array(measurements),
+        x_hat=np.array(estimates),
+        decisions=tuple(decisions),
+        sample_states=tuple(per_sample),
+        plant_ok=plant_ok,
+        plant_message=plant_message,
+    )
+
+
+class _ShrinkingPolicy:
+    """The shrinking horizon's step: plan from the estimate; when a solve fails, keep applying
+    the rest of the last successful plan (the first plan is applied even if it failed)."""
+
+    def __init__(self, controller: Controller) -> None:
+        self.controller = controller
+        self.settings = controller.settings
+        self.active: OcpResult | None = None  # the plan the plant currently follows
+        self.offset = 0  # intervals of `active` already applied
+        self.previous: OcpResult | None = None  # the latest successful plan, for warm starts
+
+    def decide(self, k: int, t: float, x_hat: NDArray[np.float64]) -> Decision:
+        s = self.settings
+        plan, used_fallback, weight = self.controller.plan(k, x_hat, self.previous)
+        count = min(s.intervals_per_step, s.intervals_total - k * s.intervals_per_step)
+        applied_previous = not plan.success and self.active is not None
+        if applied_previous:
             logger.warning(
-                "step %d at t=%.3f s: solve failed (%s), previous plan kept", k, tk, plan.solver_status
+                "step %d at t=%.3f s: solve failed (%s), previous plan kept", k, t, plan.solver_status
             )
-            applied_previous = True
-        previous = plan if plan.success else previous
-        segment = active.u[offset : offset + count]
+        else:
+            if not plan.success:
+                logger.warning("step %d at t=%.3f s: first solve failed (%s)", k, t, plan.solver_status)
+            self.active, self.offset = plan, 0
+        self.previous = plan if plan.success else self.previous
+        assert self.active is not None
+        segment = self.active.u[self.offset : self.offset + count]
         if not np.all(np.isfinite(segment)):
-            segment = np.zeros((count, N_INPUTS))
-        segment = np.clip(segment, -np.asarray(settings.bounds.u_max), np.asarray(settings.bounds.u_max))
-        offset += count
-        plans.append(plan)
+            segment = np.zeros((count, s.model.nu))
+        self.offset += count
         record = MpcStep(
             index=k,
-            t=tk,
+            t=t,
             status=plan.status,
             solver_status=plan.solver_status,
             iterations=plan.iterations,
@@ -261,45 +351,72 @@ def simulate_closed_loop(
             used_fallback=used_fallback,
             applied_previous=applied_previous,
         )
-        steps.append(record)
-        samples.append(tk)
-        measurements.append(y)
-        estimates.append(np.asarray(x_hat, dtype=float))
-        trajectory = plant.simulate(x_true, segment, h, t0=tk, rng=generator)
-        commanded.append(segment)
-        received.append(trajectory.u_applied)
-        xs.extend(trajectory.x[1:])
-        dense_t.append(trajectory.t_dense[1:])
-        dense_x.append(trajectory.x_dense[1:])
-        last_segment = segment  # the estimator knows what was commanded, not the disturbance
-        if on_step is not None:
-            on_step(record)
-        if not trajectory.success:
-            plant_ok, plant_message = False, trajectory.message
-            logger.warning("plant integration failed at t=%.3f s: %s", tk, trajectory.message)
-            break
-        x_true = trajectory.x[-1]
+        return Decision(plan, np.clip(segment, *s.bounds.u_arrays()), record)
 
-    x = np.array(xs)
-    u = np.concatenate(commanded) if commanded else np.zeros((0, N_INPUTS))
-    t = h * np.arange(x.shape[0], dtype=float)
-    r = np.diag(settings.R)
-    energy = float(h * np.einsum("ki,ij,kj->", u, r, u))
+    def advance(self, decision: Decision, x_next: NDArray[np.float64]) -> None:
+        return None
+
+
+def simulate_closed_loop(
+    controller: Controller,
+    plant: Plant,
+    x0: ArrayLike | None = None,
+    *,
+    estimator: Estimator | None = None,
+    sensor: Sensor | None = None,
+    rng: RngLike = None,
+    on_step: Callable[[MpcStep], None] | None = None,
+) -> ClosedLoopResult:
+    """Run the shrinking-horizon loop from the true start state x0 (nx,; default the model's) to tf.
+
+    Parameters
+    ----------
+    controller: the NMPC controller (its solvers are reused across calls): a
+        ``ShrinkingHorizonMpc``, ``robotmpc.control.rti.RealTimeIterationMpc`` or anything with
+        ``settings`` and ``plan(step, x_hat, previous)``.
+    plant: the true system.
+    x0: the true initial state, in the model's units.
+    estimator: turns measurements into estimates (default: the measurement itself).
+    sensor: the measurement noise (default: none).
+    rng: seed of the sensor and disturbance noise (SPEC 7); the same seed, the same run.
+    on_step: called after every step (progress reporting).
+    """
+    settings = controller.settings
+    model = settings.model
+    start = model.default_start if x0 is None else x0
+    if start is None:
+        raise ConfigError(f"`x0` is required: model `{model.name}` has no default start")
+    x_true = np.asarray(_vector(start, model.nx, "x0"))
+    trace = drive_loop(
+        _ShrinkingPolicy(controller),
+        plant,
+        x_true,
+        samples=settings.steps,
+        h=settings.h,
+        delta=settings.delta,
+        nu=model.nu,
+        estimator=estimator,
+        sensor=sensor,
+        rng=rng,
+        on_step=on_step,
+    )
+    h, u = settings.h, trace.u
+    energy = float(h * np.einsum("ki,ij,kj->", u, np.diag(settings.R), u))
     return ClosedLoopResult(
         settings=settings,
-        t=t,
-        x=x,
+        t=h * np.arange(trace.x.shape[0], dtype=float),
+        x=trace.x,
         u=u,
-        u_plant=np.concatenate(received) if received else np.zeros((0, N_INPUTS)),
-        t_dense=np.concatenate(dense_t),
-        x_dense=np.concatenate(dense_x),
-        t_samples=np.array(samples),
-        y=np.array(measurements),
-        x_hat=np.array(estimates),
-        plans=tuple(plans),
-        steps=tuple(steps),
-        terminal_error=x[-1] - np.asarray(settings.x_target),
+        u_plant=trace.u_plant,
+        t_dense=trace.t_dense,
+        x_dense=trace.x_dense,
+        t_samples=trace.t_samples,
+        y=trace.y,
+        x_hat=trace.x_hat,
+        plans=tuple(d.plan for d in trace.decisions),
+        steps=tuple(d.record for d in trace.decisions),
+        terminal_error=trace.x[-1] - np.asarray(settings.x_target),
         energy=energy,
-        plant_ok=plant_ok,
-        plant_message=plant_message,
+        plant_ok=trace.plant_ok,
+        plant_message=trace.plant_message,
     )

@@ -1,8 +1,9 @@
 """The "true" arm of a closed-loop simulation: SciPy integration of the CasADi model.
 
-The plant integrates ``dx/dt = f(x, u)`` of its own ``ArmParameters`` (which may differ
-from the controller's model) with ``scipy.integrate.solve_ivp``, as the report's plant
-used MATLAB's ``ode45`` (section 3b). How the input acts between its samples is an
+The plant integrates ``dx/dt = f(x, u)`` of its own model (any ``Model``, e.g. the two-link
+arm of some ``ArmParameters``, which may differ from the controller's model) with
+``scipy.integrate.solve_ivp``, as the report's plant used MATLAB's ``ode45`` (section 3b).
+All shapes come from the model: states (nx,), inputs (nu,). How the input acts between its samples is an
 ``InputHold``:
 
 - ``InputHold.ZERO_ORDER`` -- each input is held constant over its interval, as the
@@ -31,19 +32,21 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import KW_ONLY, dataclass, field
-from typing import Any, TypeAlias
+from typing import Any, cast
 
 import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import BDF, LSODA, OdeSolver, Radau, solve_ivp
 
+from robotmpc._random import RngLike, as_generator, noise_std
+from robotmpc._random import std_for as _std_for
 from robotmpc._validation import finite_array as _finite_array
 from robotmpc._validation import finite_number as _finite_float
 from robotmpc._validation import positive_number as _positive_float
-from robotmpc._validation import std_vector as _std_vector
 from robotmpc.errors import ConfigError, SolveFailedError
-from robotmpc.models.two_link import N_INPUTS, N_STATES, ArmParameters, arm_model
+from robotmpc.models.base import Model
+from robotmpc.models.two_link import as_model
 
 __all__ = [
     "METHOD_NAMES",
@@ -58,27 +61,9 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-RngLike: TypeAlias = np.random.Generator | int | None
-"""A seed as SciPy's SPEC 7 has it: a ``Generator``, an integer seed, or ``None`` (fresh entropy)."""
-
 METHOD_NAMES = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 _IMPLICIT_SOLVERS: tuple[type[OdeSolver], ...] = (Radau, BDF, LSODA)
 _RTOL_FLOOR = 100 * np.finfo(float).eps  # solve_ivp raises smaller rtol to this, with a warning
-
-
-# -- seeds ------------------------------------------------------------------------------------------
-
-
-def as_generator(rng: RngLike, name: str = "rng") -> np.random.Generator:
-    """``np.random.default_rng(rng)``, with a ``ConfigError`` naming the argument on bad input."""
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if isinstance(rng, bool) or not (rng is None or isinstance(rng, (int, np.integer))):
-        raise ConfigError(f"`{name}` must be a numpy Generator, an integer seed or None, got {rng!r}")
-    try:
-        return np.random.default_rng(rng)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"`{name}` is not a valid seed: {exc}") from None
 
 
 # -- options ------------------------------------------------------------------------------------
@@ -100,27 +85,44 @@ class TorqueDisturbance:
     Parameters
     ----------
     std:
-        Standard deviation per joint, N m: a scalar (both joints) or two values, each
-        finite and >= 0.
+        Standard deviation per input in the input's unit (N m for an arm's torques): a
+        scalar (every input, of any model) or one value per input (which fixes the input
+        count; the ``Plant`` checks it against its model), each finite and >= 0. Stored as
+        given: a float or a tuple.
     """
 
     std: float | Sequence[float] = 0.0
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "std", _std_vector(self.std, N_INPUTS, "std"))
+        object.__setattr__(self, "std", noise_std(self.std, "std"))
+
+    @property
+    def size(self) -> int | None:
+        """The input count the std fixes, or None for a scalar (any count)."""
+        return len(self.std) if isinstance(self.std, tuple) else None
 
     @property
     def std_vector(self) -> NDArray[np.float64]:
-        """The standard deviations, shape (2,), N m."""
+        """The standard deviations as an array: shape (nu,), or () for a scalar (broadcasts)."""
         return np.asarray(self.std, dtype=float)
 
-    def sample(self, n: int, rng: np.random.Generator) -> NDArray[np.float64]:
-        """``n`` torque offsets, shape (n, 2), N m.
+    def std_for(self, nu: int, name: str = "disturbance.std") -> NDArray[np.float64]:
+        """The standard deviations for a model with nu inputs, shape (nu,); a ``ConfigError``
+        naming ``name`` when the record fixes another count."""
+        std = self.std if isinstance(self.std, tuple) else float(cast(float, self.std))
+        return _std_for(std, nu, name, "input")
 
-        The draw is ``std * z`` with ``z`` standard normal, so a zero std gives exact zeros
-        and runs with different std but the same seed share their random numbers.
+    def sample(self, n: int, rng: np.random.Generator, nu: int | None = None) -> NDArray[np.float64]:
+        """``n`` input offsets, shape (n, nu).
+
+        ``nu`` defaults to the count the std fixes (required for a scalar std). The draw is
+        ``std * z`` with ``z`` standard normal, so a zero std gives exact zeros and runs with
+        different std but the same seed share their random numbers.
         """
-        return rng.standard_normal((n, N_INPUTS)) * self.std_vector
+        count = self.size if nu is None else nu
+        if count is None:
+            raise ConfigError("`nu` is required to sample a scalar-std disturbance (it fits any input count)")
+        return rng.standard_normal((n, count)) * self.std_for(count)
 
 
 # -- result ---------------------------------------------------------------------------------------
@@ -133,13 +135,12 @@ class PlantTrajectory:
     Attributes
     ----------
     t: switch grid t0 + k h, shape (n+1,), s.
-    x: states at the switch grid, shape (n+1, 4), rad and rad/s; rows after a failed
-        integration are NaN.
+    x: states at the switch grid, shape (n+1, nx); rows after a failed integration are NaN.
     t_dense: the grid refined ``samples_per_interval`` times, shape (n s + 1,), s, for plots
         (shorter after a failure).
-    x_dense: states at ``t_dense``, shape (len(t_dense), 4).
+    x_dense: states at ``t_dense``, shape (len(t_dense), nx).
     u_applied: the inputs at the interval starts as applied, disturbance included,
-        shape (n, 2), N m.
+        shape (n, nu).
     hold: how the inputs were held between the switches.
     nfev: right-hand-side evaluations, all intervals together.
     njev: Jacobian evaluations (implicit methods only).
@@ -160,7 +161,7 @@ class PlantTrajectory:
 
     @property
     def x_final(self) -> NDArray[np.float64]:
-        """The state at the end of the last interval, shape (4,)."""
+        """The state at the end of the last interval, shape (nx,)."""
         return self.x[-1]
 
     def raise_for_status(self) -> PlantTrajectory:
@@ -195,8 +196,8 @@ class CompiledRK4:
 
 
 def _rk4_block(f: ca.Function) -> ca.Function:
-    x = ca.SX.sym("x", N_STATES)
-    u = ca.SX.sym("u", N_INPUTS)
+    x = ca.SX.sym("x", f.size1_in(0))
+    u = ca.SX.sym("u", f.size1_in(1))
     dt = ca.SX.sym("dt")
     xk = x
     for _ in range(_RK4_BLOCK):
@@ -216,10 +217,11 @@ class _Evaluator:
     """
 
     def __init__(self, rhs: ca.Function, jac: ca.Function) -> None:
-        self.x = np.zeros(N_STATES)
-        self.u = np.zeros(N_INPUTS)
-        self._xdot = np.zeros(N_STATES)
-        self._dfdx = np.zeros(N_STATES * N_STATES)
+        self.nx = nx = rhs.size1_in(0)
+        self.x = np.zeros(nx)
+        self.u = np.zeros(rhs.size1_in(1))
+        self._xdot = np.zeros(nx)
+        self._dfdx = np.zeros(nx * nx)
         # Typed Any: CasADi's stub asks for a byte size that its runtime takes from the buffer
         # (and checks against the function's input and output sizes).
         self._f_buffer: Any
@@ -239,7 +241,7 @@ class _Evaluator:
     def dfdx(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         self.x[:] = x
         self._j_eval()
-        return self._dfdx.reshape(N_STATES, N_STATES).T.copy()  # CasADi is column-major
+        return self._dfdx.reshape(self.nx, self.nx).T.copy()  # CasADi is column-major
 
 
 def _method_name(method: str | type[OdeSolver] | CompiledRK4) -> str:
@@ -260,25 +262,27 @@ def _takes_jacobian(method: str | type[OdeSolver] | CompiledRK4) -> bool:
 
 @dataclass(frozen=True)
 class Plant:
-    """The simulated arm: its parameters, integrator options, disturbance and input hold.
+    """The simulated system: its model, integrator options, disturbance and input hold.
 
     Parameters
     ----------
-    params:
-        The true arm (may differ from the controller's model).
+    model:
+        The true system (may differ from the controller's model): any ``Model``, or
+        ``ArmParameters`` for the two-link arm of that set (``Plant(ArmParameters.benchmark())``);
+        stored as the model.
     rtol, atol:
-        solve_ivp's relative and absolute tolerances (absolute in rad and rad/s).
+        solve_ivp's relative and absolute tolerances (absolute in the states' units).
     method:
         A solve_ivp method name (one of ``METHOD_NAMES``), an ``OdeSolver`` subclass, or
         ``CompiledRK4()`` (compiled fixed-step integration, much faster; ``rtol`` and
         ``atol`` do not apply to it). Implicit methods get the CasADi Jacobian.
     disturbance:
-        Torque noise on the input, or None for none.
+        Noise on the input, or None for none; a std of fixed length must have nu values.
     hold:
         How inputs act between their sample times (see ``InputHold``).
     """
 
-    params: ArmParameters
+    model: Model
     _: KW_ONLY
     rtol: float = 1e-10
     atol: float = 1e-10
@@ -291,8 +295,8 @@ class Plant:
     _runs: dict[int, ca.Function] = field(init=False, repr=False, compare=False, default_factory=dict)
 
     def __post_init__(self) -> None:
-        if not isinstance(self.params, ArmParameters):
-            raise ConfigError(f"`params` must be ArmParameters, got {type(self.params).__name__}")
+        model = as_model(self.model, "model")
+        object.__setattr__(self, "model", model)
         object.__setattr__(self, "rtol", _positive_float(self.rtol, "rtol"))
         object.__setattr__(self, "atol", _positive_float(self.atol, "atol"))
         if self.rtol < _RTOL_FLOOR:
@@ -316,11 +320,13 @@ class Plant:
             raise ConfigError(
                 f"`disturbance` must be a TorqueDisturbance or None, got {type(self.disturbance).__name__}"
             )
+        if self.disturbance is not None:
+            self.disturbance.std_for(model.nu)
         if not isinstance(self.hold, InputHold):
             raise ConfigError(f"`hold` must be an InputHold, got {self.hold!r}")
-        f = arm_model(self.params).f
-        x = ca.SX.sym("x", N_STATES)
-        u = ca.SX.sym("u", N_INPUTS)
+        f = model.ode
+        x = ca.SX.sym("x", model.nx)
+        u = ca.SX.sym("u", model.nu)
         xdot = f(x, u)
         rhs = ca.Function("plant_rhs", [x, u], [ca.densify(xdot)], ["x", "u"], ["xdot"])
         jac = ca.Function("plant_jac", [x, u], [ca.densify(ca.jacobian(xdot, x))], ["x", "u"], ["dfdx"])
@@ -331,16 +337,26 @@ class Plant:
 
     # -- numeric model ------------------------------------------------------------------------
 
+    @property
+    def nx(self) -> int:
+        """The model's state count."""
+        return int(self.model.nx)
+
+    @property
+    def nu(self) -> int:
+        """The model's input count."""
+        return int(self.model.nu)
+
     def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """dx/dt at state x (4,) and input u (2,), shape (4,)."""
-        xv = _finite_array(x, (N_STATES,), "x")
-        uv = _finite_array(u, (N_INPUTS,), "u")
+        """dx/dt at state x (nx,) and input u (nu,), shape (nx,)."""
+        xv = _finite_array(x, (self.nx,), "x")
+        uv = _finite_array(u, (self.nu,), "u")
         return np.asarray(self._rhs(xv, uv), dtype=float).ravel()
 
     def jacobian(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-        """d(dx/dt)/dx at state x (4,) and input u (2,), shape (4, 4)."""
-        xv = _finite_array(x, (N_STATES,), "x")
-        uv = _finite_array(u, (N_INPUTS,), "u")
+        """d(dx/dt)/dx at state x (nx,) and input u (nu,), shape (nx, nx)."""
+        xv = _finite_array(x, (self.nx,), "x")
+        uv = _finite_array(u, (self.nu,), "u")
         return np.asarray(self._jac(xv, uv), dtype=float)
 
     # -- simulation ---------------------------------------------------------------------------
@@ -359,8 +375,8 @@ class Plant:
 
         Parameters
         ----------
-        x0: start state, shape (4,), rad and rad/s.
-        u: inputs at the interval starts, shape (n, 2), N m.
+        x0: start state, shape (nx,).
+        u: inputs at the interval starts, shape (n, nu).
         h: interval length, s.
         t0: start time, s.
         rng: seed of the torque disturbance (unused without one). In a loop of calls pass
@@ -371,8 +387,8 @@ class Plant:
         -------
         PlantTrajectory; a failed integration is reported there (``success`` False), not raised.
         """
-        x_start = _finite_array(x0, (N_STATES,), "x0")
-        u_in = _finite_array(u, (None, N_INPUTS), "u")
+        x_start = _finite_array(x0, (self.nx,), "x0")
+        u_in = _finite_array(u, (None, self.nu), "u")
         step = _positive_float(h, "h")
         start = _finite_float(t0, "t0")
         spi = samples_per_interval
@@ -384,7 +400,7 @@ class Plant:
         n = u_in.shape[0]
         u_applied = u_in.copy()
         if self.disturbance is not None:
-            u_applied = u_applied + self.disturbance.sample(n, generator)
+            u_applied = u_applied + self.disturbance.sample(n, generator, self.nu)
         t_dense = start + step * (np.arange(n * spi + 1) / spi)
         if isinstance(self.method, CompiledRK4):
             x_dense, nfev = self._integrate_compiled(self.method, x_start, u_applied, step, spi)
@@ -411,7 +427,7 @@ class Plant:
             message = f"integrated {n} interval(s) with {_method_name(self.method)} ({nfev} evaluations)"
         else:
             logger.warning("plant integration failed: %s", message)
-        x_grid = np.full((n + 1, N_STATES), np.nan)
+        x_grid = np.full((n + 1, self.nx), np.nan)
         reached = x_dense[::spi]
         x_grid[: reached.shape[0]] = reached
         return PlantTrajectory(
@@ -447,20 +463,21 @@ class Plant:
         blocks = max(1, math.ceil(sample / (_RK4_BLOCK * method.max_step) - 1e-12))
         count = blocks * spi  # blocks per hold interval: one call each
         run = self._run_function(count)
+        nx, nu = self.nx, self.nu
         x_in = np.array(x0, dtype=float)
-        u_in = np.zeros(N_INPUTS * count)
+        u_in = np.zeros(nu * count)
         dt = np.full(count, sample / (blocks * _RK4_BLOCK))
-        x_out = np.zeros(N_STATES * count)
+        x_out = np.zeros(nx * count)
         buffer: Any
         buffer, evaluate = run.buffer()
         buffer.set_arg(0, x_in.data)
         buffer.set_arg(1, u_in.data)
         buffer.set_arg(2, dt.data)
         buffer.set_res(0, x_out.data)
-        u_columns = u_in.reshape(count, N_INPUTS)
-        ends = x_out.reshape(count, N_STATES)  # CasADi is column-major: one row per block
+        u_columns = u_in.reshape(count, nu)
+        ends = x_out.reshape(count, nx)  # CasADi is column-major: one row per block
         n = u.shape[0]
-        x_dense = np.empty((n * spi + 1, N_STATES))
+        x_dense = np.empty((n * spi + 1, nx))
         x_dense[0] = x0
         for k in range(n):
             u_columns[:] = u[k]

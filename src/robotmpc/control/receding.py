@@ -6,8 +6,8 @@ solves, from the state x(t_k), the fixed-horizon problem
 
     min  sum_j h u_j'R u_j + trapezoid of (x - x_f)'Q(x - x_f) over [t_k, t_k + T]
          + (x(t_k + T) - x_f)' P (x(t_k + T) - x_f)
-    s.t. the arm's dynamics (multiple shooting), |u| <= u_max, |dq| <= dq_max,
-         (x(t_k + T) - x_f)' P (x(t_k + T) - x_f) <= alpha
+    s.t. the model's dynamics (multiple shooting), its bounds (for the arm |u| <= u_max,
+         |dq| <= dq_max), (x(t_k + T) - x_f)' P (x(t_k + T) - x_f) <= alpha
 
 with P, alpha from ``robotmpc.control.terminal.design_terminal``, applies the first delta / h
 inputs and repeats. One ``OcpSolver`` is built for the problem and called at every sample,
@@ -27,8 +27,10 @@ inputs held over h, the terminal inequality of the continuous-time design used o
 sampled-data tail), the plant integrates with RK45 to 1e-10, and IPOPT stops at its
 tolerance. ``DECREASE_RTOL`` states the tolerance the tests allow, relative to V_k.
 
-``region_of_attraction`` maps, over a grid of rest states (q1, q2, 0, 0), whether the
-controller's problem is feasible there (the set from which the nominal closed loop is
+Every shape comes from the terminal design's model (any ``Model``: nx states, nu inputs).
+``region_of_attraction`` maps, over a grid of rest states (q1, q2, 0, 0) of an arm (for more
+joints: the first two joints on the grid, the others at the target's angles, all at rest),
+whether the controller's problem is feasible there (the set from which the nominal closed loop is
 guaranteed to converge); the grid runs in parallel processes, each point from the same
 cold guess, so the map does not depend on the number of workers.
 """
@@ -44,21 +46,22 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
+import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import positive_number
+from robotmpc.control.loop import Decision, drive_loop
 from robotmpc.control.plant import Plant
 from robotmpc.control.terminal import TerminalIngredients
 from robotmpc.errors import ConfigError
+from robotmpc.models.base import Model
 from robotmpc.models.integrators import RK4, Integrator
-from robotmpc.models.two_link import N_INPUTS, N_STATES, arm_model
 from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
 from robotmpc.ocp.problems import (
-    REPORT_START,
     ExactTerminal,
     FixedTimeProblem,
-    _vector,
     grid_count,
     whole_multiple,
 )
@@ -98,7 +101,7 @@ class RecedingHorizonSettings:
 
     Parameters
     ----------
-    terminal: the terminal ingredients (arm, target, Q, R, bounds, P, alpha).
+    terminal: the terminal ingredients (model, target, Q, R, bounds, P, alpha).
     horizon: the prediction horizon T, s; a multiple of h.
     h: the OCP interval, s.
     delta: the sampling interval, s; a multiple of h, at most T.
@@ -145,11 +148,23 @@ class RecedingHorizonSettings:
         """delta / h."""
         return grid_count(self.delta, self.h)
 
-    def problem(self, x0: ArrayLike = REPORT_START) -> FixedTimeProblem:
-        """The OCP solved at every sample (over [0, T]; only x0 changes between samples)."""
+    @property
+    def model(self) -> Model:
+        """The controller's model (the terminal design's)."""
+        return self.terminal.design.model
+
+    def problem(self, x0: ArrayLike | None = None) -> FixedTimeProblem:
+        """The OCP solved at every sample (over [0, T]; only x0 changes between samples).
+
+        ``x0`` defaults to the model's start, else its target (the solver takes the state
+        at every solve).
+        """
         design = self.terminal.design
+        model = design.model
+        if x0 is None:
+            x0 = model.default_start if model.default_start is not None else design.x_target
         return FixedTimeProblem(
-            params=design.params,
+            model=model,
             x0=tuple(np.asarray(x0, dtype=float)),
             x_target=design.x_target,
             tf=self.horizon,
@@ -162,7 +177,7 @@ class RecedingHorizonSettings:
         )
 
     def stage_cost(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> float:
-        """The OCP's stage cost of inputs u (n, 2) held over h from the states x (n+1, 4)."""
+        """The OCP's stage cost of inputs u (n, nu) held over h from the states x (n+1, nx)."""
         design = self.terminal.design
         e = x - np.asarray(design.x_target)
         nodes = np.einsum("ki,ij,kj->k", e, design.Q_matrix, e)
@@ -170,28 +185,72 @@ class RecedingHorizonSettings:
         return float(self.h * inputs + self.h * (np.sum(nodes) - 0.5 * (nodes[0] + nodes[-1])))
 
 
+def _joint_count(model: Model, what: str) -> int:
+    """The model's joint count nq; a ``ConfigError`` naming ``what`` for a non-arm model."""
+    nq = model.nq
+    if nq is None or 2 * nq != model.nx:
+        raise ConfigError(
+            f"{what} needs an arm (state [q, dq] with nq joints); model `{model.name}` is none (nq = {nq})"
+        )
+    return int(nq)
+
+
+def _accelerating_inputs(
+    model: Model, x: NDArray[np.float64], ddq: NDArray[np.float64], *, max_iter: int = 20
+) -> NDArray[np.float64]:
+    """Per row k, the input u with the model's accelerations f(x_k, u)[nq:] = ddq_k, by
+    Gauss-Newton on model.ode (least squares when no input reaches them exactly).
+
+    This is the inverse dynamics of a model that offers none (for an arm affine in u, the
+    first step is exact, the second confirms it).
+    """
+    nq = ddq.shape[1]
+    x_sym, u_sym, a_sym = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("ddq", nq)
+    residual = model.ode(x_sym, u_sym)[nq:] - a_sym
+    step = ca.Function("gauss_newton", [x_sym, u_sym, a_sym], [residual, ca.jacobian(residual, u_sym)])
+    inputs = np.zeros((x.shape[0], model.nu))
+    for k in range(x.shape[0]):
+        u = np.zeros(model.nu)
+        for _ in range(max_iter):
+            value, jac = (np.asarray(v, dtype=float) for v in step(x[k], u, ddq[k]))
+            delta, *_ = np.linalg.lstsq(jac, -value.ravel(), rcond=None)
+            u = u + delta
+            if np.abs(delta).max(initial=0.0) <= 1e-12 * (1.0 + np.abs(u).max(initial=0.0)):
+                break
+        inputs[k] = u
+    return inputs
+
+
 def rest_to_rest_guess(settings: RecedingHorizonSettings, x0: ArrayLike) -> InitialGuess:
     """A dynamically consistent guess from the rest state x0 to the target over the horizon.
 
-    The angles follow the smoothstep q0 + (q_f - q0)(3 s^2 - 2 s^3), s = t / T, with its
-    velocities; the inputs are the inverse dynamics along it at the interval starts,
-    clipped to the bounds. x0's velocities are kept in the first state only.
+    For an arm (``model.nq`` joints, x = [q, dq]; ``ConfigError`` for other models): the
+    angles follow the smoothstep q0 + (q_f - q0)(3 s^2 - 2 s^3), s = t / T, with its
+    velocities; the inputs are the inverse dynamics along it at the interval starts (the
+    model's ``inverse`` when it has one, as the two-link arm does, else a Gauss-Newton solve
+    of f(x, u) = (dq, ddq) on ``model.ode``), clipped to the bounds. x0's velocities are kept
+    in the first state only.
     """
     design = settings.terminal.design
-    start = np.asarray(_vector(x0, N_STATES, "x0"))
+    model = design.model
+    nq = _joint_count(model, "`rest_to_rest_guess`")
+    start = np.asarray(_vector(x0, model.nx, "x0"))
     target = np.asarray(design.x_target)
     T, N = settings.horizon, settings.N
     s = np.linspace(0.0, 1.0, N + 1)[:, None]
-    dq_total = (target - start)[None, :2]
-    q = start[None, :2] + dq_total * (3 * s**2 - 2 * s**3)
+    dq_total = (target - start)[None, :nq]
+    q = start[None, :nq] + dq_total * (3 * s**2 - 2 * s**3)
     dq = dq_total * (6 * s - 6 * s**2) / T
     ddq = dq_total * (6 - 12 * s) / T**2
     x = np.hstack([q, dq])
     x[0] = start
-    inverse = arm_model(design.params).inverse
-    u_max = np.asarray(design.bounds.u_max)
-    u = np.array([np.asarray(inverse(x[k], ddq[k]), dtype=float).ravel() for k in range(N)])
-    return InitialGuess(x=x, u=np.clip(u, -u_max, u_max))
+    inverse = getattr(model, "inverse", None)
+    if inverse is not None:
+        u = np.array([np.asarray(inverse(x[k], ddq[k]), dtype=float).ravel() for k in range(N)])
+    else:
+        u = _accelerating_inputs(model, x[:N], ddq[:N])
+    u_min, u_max = design.bounds.u_arrays()
+    return InitialGuess(x=x, u=np.clip(u, u_min, u_max))
 
 
 class RecedingHorizonMpc:
@@ -204,13 +263,11 @@ class RecedingHorizonMpc:
         self.settings = settings
         self.solver = OcpSolver(settings.problem(), MultipleShooting(settings.integrator), settings.ipopt)
         self.build_time_s = self.solver.build_time_s
-        self._step = settings.integrator.step_function(
-            arm_model(settings.terminal.design.params).f, settings.h
-        )
+        self._step = settings.integrator.step_function(settings.model.ode, settings.h)
         self._open_loop: OcpSolver | None = None
 
     def plan(self, x: ArrayLike, guess: InitialGuess | OcpResult | None = None) -> OcpResult:
-        """Solve from the state x (4,); ``guess`` None is the solver's cold guess."""
+        """Solve from the state x (nx,); ``guess`` None is the solver's cold guess."""
         return self.solver.solve(x, initial_guess=guess)
 
     def feasible_plan(self, result: OcpResult) -> bool:
@@ -219,15 +276,15 @@ class RecedingHorizonMpc:
         return result.success and float(ing.level(result.x[-1])) <= ing.alpha * (1 + _LEVEL_RTOL)
 
     def tail(self, x: NDArray[np.float64], count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """``count`` intervals of the linear feedback from x: states (count+1, 4), inputs (count, 2)."""
+        """``count`` intervals of the linear feedback from x: states (count+1, nx), inputs (count, nu)."""
         ing = self.settings.terminal
-        u_max = np.asarray(ing.design.bounds.u_max)
+        u_min, u_max = ing.design.bounds.u_arrays()
         states, inputs = [np.asarray(x, dtype=float)], []
         for _ in range(count):
-            u = np.clip(ing.feedback(states[-1]), -u_max, u_max)
+            u = np.clip(ing.feedback(states[-1]), u_min, u_max)
             inputs.append(u)
             states.append(np.asarray(self._step(states[-1], u), dtype=float).ravel())
-        return np.array(states), np.array(inputs).reshape(count, N_INPUTS)
+        return np.array(states), np.array(inputs).reshape(count, self.settings.model.nu)
 
     def shifted_guess(self, previous: OcpResult | InitialGuess, x: NDArray[np.float64]) -> InitialGuess:
         """The previous plan shifted by one sample, extended by the linear feedback, from x."""
@@ -245,7 +302,7 @@ class RecedingHorizonMpc:
         if self._open_loop is None:
             s = self.settings
             exact = FixedTimeProblem(
-                params=s.terminal.design.params,
+                model=s.model,
                 x_target=s.terminal.design.x_target,
                 tf=s.horizon,
                 N=s.N,
@@ -290,8 +347,8 @@ class RecedingHorizonResult:
     Attributes
     ----------
     settings: the controller's settings.
-    t: the OCP grid 0, h, ..., n h, shape (n+1,), s; x the plant's states there, (n+1, 4).
-    u: the applied inputs, (n, 2), N m, u[j] held on [t[j], t[j+1]).
+    t: the OCP grid 0, h, ..., n h, shape (n+1,), s; x the plant's states there, (n+1, nx).
+    u: the applied inputs, (n, nu), u[j] held on [t[j], t[j+1]).
     t_samples: sampling times, (K,); values the optimal values V_k there, (K,).
     stage_costs: l_k, the stage cost accrued over each sample as the OCP measures it, (K,).
     decrease_margins: V_k - V_{k+1} - l_k, (K-1,); >= 0 in exact arithmetic (see the module).
@@ -407,19 +464,19 @@ class RecedingHorizonResult:
 def run_receding_horizon(
     controller: RecedingHorizonMpc,
     plant: Plant,
-    x0: ArrayLike = REPORT_START,
+    x0: ArrayLike | None = None,
     *,
     duration: float = 5.0,
     initial_guess: InitialGuess | OcpResult | None = None,
     on_step: Callable[[RecedingStep], None] | None = None,
 ) -> RecedingHorizonResult:
-    """Run the receding-horizon loop from x0 (4,) for ``duration`` s (nominal state feedback).
+    """Run the receding-horizon loop from x0 (nx,) for ``duration`` s (nominal state feedback).
 
     Parameters
     ----------
     controller: the controller (its solver is reused across samples and runs).
-    plant: the simulated arm.
-    x0: the initial state, rad and rad/s.
+    plant: the simulated system (its model may differ from the controller's, not its shapes).
+    x0: the initial state; None for the controller's model's default start.
     duration: how long to regulate, s (rounded up to whole samples).
     initial_guess: the first solve's guess; None tries the solver's cold guess, then the
         exact-terminal (rest-to-rest) solution over the horizon.
@@ -430,100 +487,104 @@ def run_receding_horizon(
     step counts as failed.
     """
     s = controller.settings
-    x = np.asarray(_vector(x0, N_STATES, "x0"))
+    model = s.model
+    if x0 is None:
+        if model.default_start is None:
+            raise ConfigError(f"`x0` is required: model `{model.name}` has no default start")
+        x0 = model.default_start
+    x = np.asarray(_vector(x0, model.nx, "x0"))
+    plant_shape = (getattr(plant, "nx", model.nx), getattr(plant, "nu", model.nu))
+    if plant_shape != (model.nx, model.nu):
+        raise ConfigError(
+            f"`plant` has {plant_shape[0]} states and {plant_shape[1]} inputs; the controller's model "
+            f"has {model.nx} and {model.nu}"
+        )
     total = positive_number(duration, "duration", unit="s")
-    m = s.intervals_per_step
     samples = max(1, math.ceil(total / s.delta - _GRID_TOL))
-    ing = s.terminal
+    policy = _RecedingPolicy(controller, initial_guess)
+    trace = drive_loop(policy, plant, x, samples=samples, h=s.h, delta=s.delta, nu=model.nu, on_step=on_step)
+    steps = tuple(d.record for d in trace.decisions)
+    values = np.array([step.value for step in steps])
+    stage_costs = np.array(
+        [s.stage_cost(xs, d.segment) for xs, d in zip(trace.sample_states, trace.decisions, strict=True)]
+    )
+    margins = values[:-1] - values[1:] - stage_costs[:-1]
+    levels = np.array(policy.levels)
+    inside = np.flatnonzero(levels <= s.terminal.alpha)
+    return RecedingHorizonResult(
+        settings=s,
+        t=s.h * np.arange(trace.x.shape[0], dtype=float),
+        x=trace.x,
+        u=trace.u,
+        t_samples=trace.t_samples,
+        values=values,
+        stage_costs=stage_costs,
+        decrease_margins=margins,
+        levels=levels,
+        entered_index=int(inside[0]) if inside.size else None,
+        steps=steps,
+        plans=tuple(d.plan for d in trace.decisions),
+        plant_ok=trace.plant_ok,
+        plant_message=trace.plant_message,
+    )
 
-    xs, us = [x], []
-    values, stage_costs, levels, times = [], [], [], []
-    steps: list[RecedingStep] = []
-    plans: list[OcpResult] = []
-    previous: OcpResult | None = None
-    candidate: InitialGuess | None = None
-    plant_ok, plant_message = True, ""
 
-    for k in range(samples):
-        tk = k * s.delta
+class _RecedingPolicy:
+    """The receding horizon's step: solve from the shifted previous plan; retry cold (or from
+    the rest-to-rest guess at the first sample); when no feasible plan is found, apply the
+    previous plan's shifted candidate (the proof's feasible sequence)."""
+
+    def __init__(
+        self, controller: RecedingHorizonMpc, initial_guess: InitialGuess | OcpResult | None
+    ) -> None:
+        self.controller = controller
+        self.initial_guess = initial_guess
+        self.previous: OcpResult | None = None
+        self.candidate: InitialGuess | None = None
+        self.levels: list[float] = []
+
+    def decide(self, k: int, t: float, x_hat: NDArray[np.float64]) -> Decision:
+        controller, s = self.controller, self.controller.settings
+        ing, m = s.terminal, s.intervals_per_step
         started = time.perf_counter()
-        guess: InitialGuess | OcpResult | None = candidate if previous is not None else initial_guess
-        plan = controller.plan(x, guess)
-        retried = False
-        if not controller.feasible_plan(plan):
-            retried = True
-            fallback = controller.open_loop_guess(x) if previous is None and initial_guess is None else None
+        guess = self.candidate if self.previous is not None else self.initial_guess
+        plan = controller.plan(x_hat, guess)
+        retried = not controller.feasible_plan(plan)
+        if retried:
+            first = self.previous is None and self.initial_guess is None
             logger.info("sample %d: solve failed (%s), retrying", k, plan.solver_status)
-            plan = controller.plan(x, fallback)
+            plan = controller.plan(x_hat, controller.open_loop_guess(x_hat) if first else None)
         feasible = controller.feasible_plan(plan)
-        applied_candidate = not feasible and candidate is not None
         if feasible:
             segment = plan.u[:m]
-            previous = plan
-        elif candidate is not None:
-            logger.warning("sample %d at t = %.3f s: no feasible plan, applying the shifted candidate", k, tk)
-            segment = candidate.u[:m]
+            self.previous = plan
+        elif self.candidate is not None:
+            logger.warning("sample %d at t = %.3f s: no feasible plan, applying the shifted candidate", k, t)
+            segment = self.candidate.u[:m]
         else:
-            logger.warning("sample %d at t = %.3f s: no feasible plan from the start state", k, tk)
-            segment = np.clip(
-                plan.u[:m], -np.asarray(ing.design.bounds.u_max), np.asarray(ing.design.bounds.u_max)
-            )
-        plans.append(plan)
-        values.append(plan.cost if feasible else math.nan)
-        levels.append(float(ing.level(x)))
-        times.append(tk)
-        trajectory = plant.simulate(x, segment, s.h, t0=tk)
-        stage_costs.append(s.stage_cost(trajectory.x, segment))
+            logger.warning("sample %d at t = %.3f s: no feasible plan from the start state", k, t)
+            segment = np.clip(plan.u[:m], *ing.design.bounds.u_arrays())
+        self.levels.append(float(ing.level(x_hat)))
         record = RecedingStep(
             index=k,
-            t=tk,
+            t=t,
             status=plan.status if feasible or not plan.success else SolveStatus.INFEASIBLE,
             solver_status=plan.solver_status,
             iterations=plan.iterations,
             solve_time_s=time.perf_counter() - started,
-            value=values[-1],
+            value=plan.cost if feasible else math.nan,
             terminal_level=float(ing.level(plan.x[-1])),
             retried=retried,
-            applied_candidate=applied_candidate,
+            applied_candidate=not feasible and self.candidate is not None,
         )
-        steps.append(record)
-        us.append(segment)
-        xs.extend(trajectory.x[1:])
-        if on_step is not None:
-            on_step(record)
-        if not trajectory.success:
-            plant_ok, plant_message = False, trajectory.message
-            logger.warning("plant integration failed at t = %.3f s: %s", tk, trajectory.message)
-            break
-        x = trajectory.x[-1]
-        # The next sample's guess: this plan (or, after a failure, the candidate) shifted.
-        if feasible:
-            candidate = controller.shifted_guess(plan, x)
-        elif candidate is not None:
-            candidate = controller.shifted_guess(candidate, x)
+        return Decision(plan, segment, record)
 
-    value_array = np.array(values)
-    margins = value_array[:-1] - value_array[1:] - np.array(stage_costs[:-1])
-    level_array = np.array(levels)
-    inside = np.flatnonzero(level_array <= ing.alpha)
-    u_all = np.concatenate(us) if us else np.zeros((0, N_INPUTS))
-    x_all = np.array(xs)
-    return RecedingHorizonResult(
-        settings=s,
-        t=s.h * np.arange(x_all.shape[0], dtype=float),
-        x=x_all,
-        u=u_all,
-        t_samples=np.array(times),
-        values=value_array,
-        stage_costs=np.array(stage_costs),
-        decrease_margins=margins,
-        levels=level_array,
-        entered_index=int(inside[0]) if inside.size else None,
-        steps=tuple(steps),
-        plans=tuple(plans),
-        plant_ok=plant_ok,
-        plant_message=plant_message,
-    )
+    def advance(self, decision: Decision, x_next: NDArray[np.float64]) -> None:
+        """The next sample's guess: this plan (or, after a failure, the candidate) shifted."""
+        if math.isfinite(decision.record.value):
+            self.candidate = self.controller.shifted_guess(decision.plan, x_next)
+        elif self.candidate is not None:
+            self.candidate = self.controller.shifted_guess(self.candidate, x_next)
 
 
 # -- region of attraction ----------------------------------------------------------------------
@@ -532,6 +593,9 @@ def run_receding_horizon(
 @dataclass(frozen=True, eq=False)
 class RegionOfAttraction:
     """Feasibility of the controller's problem over a grid of rest states (q1, q2, 0, 0).
+
+    For an arm of more joints the grid moves the first two joints; the others stay at the
+    target's angles, every velocity zero.
 
     Attributes
     ----------
@@ -596,11 +660,22 @@ def _roa_init(settings: RecedingHorizonSettings, ipopt: IpoptOptions) -> None:
     _WORKER["solver"] = OcpSolver(settings.problem(), MultipleShooting(settings.integrator), ipopt)
 
 
+def _rest_state(target: NDArray[np.float64], q1: float, q2: float) -> NDArray[np.float64]:
+    """The rest state with joints 1 and 2 at q1, q2, the others at the target's angles."""
+    x = np.zeros_like(target)
+    nq = target.shape[0] // 2
+    x[:nq] = target[:nq]
+    x[0], x[1] = q1, q2
+    return x
+
+
 def _roa_point(task: tuple[float, float, NDArray[np.float64], float]) -> _Outcome:
     q1, q2, p_matrix, alpha = task
     solver: OcpSolver = _WORKER["solver"]
-    guess = rest_to_rest_guess(_WORKER["settings"], (q1, q2, 0.0, 0.0))
-    result = solver.solve((q1, q2, 0.0, 0.0), initial_guess=guess)
+    settings: RecedingHorizonSettings = _WORKER["settings"]
+    x0 = _rest_state(np.asarray(settings.terminal.design.x_target), q1, q2)
+    guess = rest_to_rest_guess(settings, x0)
+    result = solver.solve(x0, initial_guess=guess)
     e = result.x[-1] - np.asarray(solver.problem.x_target)
     feasible = result.success and float(e @ p_matrix @ e) <= alpha * (1 + _LEVEL_RTOL)
     return feasible, result.cost if feasible else math.nan, result.status.value, result.iterations
@@ -616,7 +691,8 @@ def region_of_attraction(
 ) -> RegionOfAttraction:
     """For every rest state (q1[j], q2[i], 0, 0): is the controller's problem feasible?
 
-    Every point is solved from ``rest_to_rest_guess`` (a smoothstep path to the target with
+    The model must be an arm of at least two joints (``ConfigError`` otherwise); with more,
+    joints 3.. stay at the target's angles. Every point is solved from ``rest_to_rest_guess`` (a smoothstep path to the target with
     its inverse-dynamics torques), which depends only on the point, so the map does not
     depend on the order of the points or the number of ``workers`` (default
     ``os.cpu_count()``; 1 runs in this process). A local solver can miss a feasible point
@@ -625,6 +701,10 @@ def region_of_attraction(
 
     ``ipopt`` defaults to ``ROA_IPOPT`` (at most 200 iterations per point).
     """
+    if _joint_count(settings.model, "`region_of_attraction`") < 2:
+        raise ConfigError(
+            f"`region_of_attraction` maps a grid over two joints; model `{settings.model.name}` has one"
+        )
     q1_grid = np.asarray(q1, dtype=float).ravel()
     q2_grid = np.asarray(q2, dtype=float).ravel()
     for name, grid in (("q1", q1_grid), ("q2", q2_grid)):

@@ -35,7 +35,6 @@ from robotmpc.control.backends import PinnedEngine, PinnedIpopt, PinnedSqp
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import pinned_engine
 from robotmpc.errors import ConfigError
-from robotmpc.models.two_link import N_STATES
 from robotmpc.ocp.pinned import RawSolution, tail_result
 from robotmpc.ocp.problems import SoftTerminal, _vector
 from robotmpc.ocp.results import OcpResult, SolveStatus
@@ -63,8 +62,8 @@ class _Prepared:
     dw: NDArray[np.float64]
     lam: NDArray[np.float64]
     lam_w: NDArray[np.float64]
-    sensitivity: NDArray[np.float64]  # d dw / d x0, (size, 4)
-    lam_sensitivity: NDArray[np.float64]  # d lam_gap / d x0, (4N, 4)
+    sensitivity: NDArray[np.float64]  # d dw / d x0, (size, nx)
+    lam_sensitivity: NDArray[np.float64]  # d lam_gap / d x0, (nx N, nx)
     active: NDArray[np.intp]  # bound indices held active (x_0 excluded)
     active_mu: NDArray[np.float64]
     active_mu_sensitivity: NDArray[np.float64]
@@ -101,14 +100,14 @@ class RealTimeIterationMpc:
         self.engine  # noqa: B018
 
     def prepare(self, x0: ArrayLike | None = None) -> float:
-        """Solve the first step's problem once before any loop, from a nominal start x0 (4,)
+        """Solve the first step's problem once before any loop, from a nominal start x0 (nx,)
         (default: the settings' problem start), as ``ShrinkingHorizonMpc.prepare`` does: a
         run's first step then converges by SQP from it. Returns the seconds spent (also in
         ``preparation_time_s``)."""
         s = self.settings
         engine = self.engine
         start = np.asarray(
-            _vector(s.problem(s.intervals_total, t0=0.0).x0 if x0 is None else x0, N_STATES, "x0")
+            _vector(s.problem(s.intervals_total, t0=0.0).x0 if x0 is None else x0, engine.nlp.nx, "x0")
         )
         started = time.perf_counter()
         weight = s.terminal_weight_at(0.0)
@@ -193,77 +192,68 @@ class RealTimeIterationMpc:
             return
         p = sqp.parameters(np.asarray(s.x_target), weight, first)
         lbw, ubw = sqp.qp_bounds(first)
-        layout = sqp.nlp.layout
-        x_pred = np.array(w[layout.x_index(first)])
+        x_pred = np.array(w[sqp.nlp.layout.x_index(first)])
         sqp.linearize(w, lam, p, x_pred)
         dw, lam_new, lam_x0, pivot, sensitivity = sqp.riccati
-        size = sqp.size
+        prepared = _Prepared(
+            first=first,
+            w=np.array(w),
+            x_pred=x_pred,
+            dw=dw.copy(),
+            lam=lam_new.copy(),
+            lam_w=np.zeros(sqp.size),
+            sensitivity=sensitivity,
+            lam_sensitivity=np.zeros((lam_new.size, sqp.nx)),
+            active=np.zeros(0, dtype=np.intp),
+            active_mu=np.zeros(0),
+            active_mu_sensitivity=np.zeros((0, sqp.nx)),
+            lbw=lbw,
+            ubw=ubw,
+            time_s=0.0,
+        )
         if pivot > 0 and np.all(np.isfinite(dw)) and sqp.within_bounds(w + dw, lbw, ubw):
-            lam_w = np.zeros(size)
-            lam_w[:N_STATES] = lam_x0
-            # The multipliers only shape the next Hessian: the predicted ones are kept.
-            lam_sens = np.zeros((lam_new.size, N_STATES))
-            self._prepared = _Prepared(
-                first=first,
-                w=np.array(w),
-                x_pred=x_pred,
-                dw=dw.copy(),
-                lam=lam_new.copy(),
-                lam_w=lam_w,
-                sensitivity=sensitivity.copy(),
-                lam_sensitivity=lam_sens,
-                active=np.zeros(0, dtype=np.intp),
-                active_mu=np.zeros(0),
-                active_mu_sensitivity=np.zeros((0, N_STATES)),
-                lbw=lbw,
-                ubw=ubw,
-                time_s=0.0,
-            )
+            # No bound active: the Riccati step and its affine law in x0. The multipliers
+            # only shape the next Hessian: the predicted ones are kept.
+            prepared.lam_w[: sqp.nx] = lam_x0
         else:
-            dw_qp, lam_qp, lam_w_qp = (a.copy() for a in sqp.solve_qp(w, lbw, ubw, x_pred))
-            w_new = w + dw_qp
-            scale = max(1.0, float(np.max(np.abs(lam_w_qp))))
-            at_bound = (np.abs(w_new - lbw) <= 1e-8) | (np.abs(w_new - ubw) <= 1e-8)
-            active = np.where((np.abs(lam_w_qp) > 1e-9 * scale) | at_bound)[0]
-            active = active[active >= N_STATES]
-            dw_sens, lam_sens, mu_sens = self._kkt_sensitivity(active)
-            self._prepared = _Prepared(
-                first=first,
-                w=np.array(w),
-                x_pred=x_pred,
-                dw=dw_qp,
-                lam=lam_qp,
-                lam_w=lam_w_qp,
-                sensitivity=dw_sens,
-                lam_sensitivity=lam_sens,
-                active=active,
-                active_mu=lam_w_qp[active],
-                active_mu_sensitivity=mu_sens,
-                lbw=lbw,
-                ubw=ubw,
-                time_s=0.0,
-            )
-        self._prepared.time_s = time.perf_counter() - started
+            self._with_active_bounds(prepared)
+        prepared.time_s = time.perf_counter() - started
+        self._prepared = prepared
+
+    def _with_active_bounds(self, prepared: _Prepared) -> None:
+        """The prepared QP with its bounds (by the QP solver at x_pred), and the derivatives of
+        its solution with the active set held fixed."""
+        sqp = self._sqp
+        w, lbw, ubw = prepared.w, prepared.lbw, prepared.ubw
+        dw_qp, lam_qp, lam_w_qp = (a.copy() for a in sqp.solve_qp(w, lbw, ubw, prepared.x_pred))
+        w_new = w + dw_qp
+        scale = max(1.0, float(np.max(np.abs(lam_w_qp))))
+        at_bound = (np.abs(w_new - lbw) <= 1e-8) | (np.abs(w_new - ubw) <= 1e-8)
+        active = np.where((np.abs(lam_w_qp) > 1e-9 * scale) | at_bound)[0]
+        active = active[active >= sqp.nx]
+        dw_sens, lam_sens, mu_sens = self._kkt_sensitivity(active)
+        prepared.dw, prepared.lam, prepared.lam_w = dw_qp, lam_qp, lam_w_qp
+        prepared.sensitivity, prepared.lam_sensitivity = dw_sens, lam_sens
+        prepared.active, prepared.active_mu = active, lam_w_qp[active]
+        prepared.active_mu_sensitivity = mu_sens
 
     def _kkt_sensitivity(self, active: NDArray[np.intp]) -> tuple[NDArray, NDArray, NDArray]:
         """d(dw, lambda, mu_active)/d x0 of the last linearisation's QP, active set fixed."""
         sqp = self._sqp
-        H_values, _, A_values, _ = sqp._data.outputs[:4]
-        n = sqp.size
-        m = sqp._a_sparsity.size1()
-        H = _csc(sqp._h_sparsity, H_values)
-        A = _csc(sqp._a_sparsity, A_values)
-        pinned = np.concatenate([np.arange(N_STATES), active])
+        qp = sqp.qp_data()
+        nx, n, m = sqp.nx, sqp.size, qp.A.shape[0]
+        pinned = np.concatenate([np.arange(nx), active])
         E = sp.csc_matrix((np.ones(pinned.size), (np.arange(pinned.size), pinned)), shape=(pinned.size, n))
-        kkt = sp.bmat([[H, A.T, E.T], [A, None, None], [E, None, None]], format="csc")
-        rhs = np.zeros((n + m + pinned.size, N_STATES))
-        rhs[n + m : n + m + N_STATES, :] = np.eye(N_STATES)
+        kkt = sp.bmat([[qp.H, qp.A.T, E.T], [qp.A, None, None], [E, None, None]], format="csc")
+        rhs = np.zeros((n + m + pinned.size, nx))
+        rhs[n + m : n + m + nx, :] = np.eye(nx)
         solution = spla.splu(kkt).solve(rhs)
-        return solution[:n], solution[n : n + m], solution[n + m + N_STATES :]
+        return solution[:n], solution[n : n + m], solution[n + m + nx :]
 
     def _feedback(
         self, prepared: _Prepared, x_hat: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], str]:
+        nx = prepared.x_pred.size
         delta = x_hat - prepared.x_pred
         dw = prepared.dw + prepared.sensitivity @ delta
         w_new = prepared.w + dw
@@ -277,15 +267,13 @@ class RealTimeIterationMpc:
                 inactive_ok = False
             free = np.ones(w_new.size, dtype=bool)
             free[prepared.active] = False
-            free[:N_STATES] = False
+            free[:nx] = False
             if inactive_ok and (
                 np.any(w_new[free] < prepared.lbw[free] - tol)
                 or np.any(w_new[free] > prepared.ubw[free] + tol)
             ):
                 inactive_ok = False
-        elif np.any(w_new[N_STATES:] < prepared.lbw[N_STATES:] - tol) or np.any(
-            w_new[N_STATES:] > prepared.ubw[N_STATES:] + tol
-        ):
+        elif np.any(w_new[nx:] < prepared.lbw[nx:] - tol) or np.any(w_new[nx:] > prepared.ubw[nx:] + tol):
             inactive_ok = False
         if inactive_ok:
             lam = prepared.lam + prepared.lam_sensitivity @ delta
@@ -294,10 +282,3 @@ class RealTimeIterationMpc:
         # The active set changed: solve the prepared QP at x_hat (the data do not depend on it).
         dw_qp, lam_qp, lam_w_qp = self._sqp.solve_qp(prepared.w, prepared.lbw, prepared.ubw, x_hat)
         return dw_qp.copy(), lam_qp.copy(), lam_w_qp.copy(), "qp"
-
-
-def _csc(sparsity: object, values: NDArray[np.float64]) -> sp.csc_matrix:
-    rows = np.asarray(sparsity.row(), dtype=np.intp)  # type: ignore[attr-defined]
-    colind = np.asarray(sparsity.colind(), dtype=np.intp)  # type: ignore[attr-defined]
-    shape = (sparsity.size1(), sparsity.size2())  # type: ignore[attr-defined]
-    return sp.csc_matrix((values, rows, colind), shape=shape)

@@ -10,19 +10,16 @@ from dataclasses import dataclass, field
 from robotmpc._validation import positive_number
 from robotmpc.control.backends import BACKEND_TYPES, ControllerBackend, default_backend
 from robotmpc.errors import ConfigError
+from robotmpc.models.base import Model
+from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import RK4, Integrator
-from robotmpc.models.two_link import N_STATES, ArmParameters
+from robotmpc.models.two_link import ArmParameters, GuidingConstraints, arm_model, as_model
 from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
 from robotmpc.ocp.problems import (
-    REPORT_START,
-    REPORT_TARGET,
-    Bounds,
     ExactTerminal,
     FixedTimeProblem,
-    GuidingConstraints,
     SoftTerminal,
     TerminalCondition,
-    _vector,
     grid_count,
     whole_multiple,
 )
@@ -45,17 +42,24 @@ class TerminalWeightSchedule(enum.Enum):
     """w(t_k) = (tf - t_k) / tf * w (the report's section 3d)."""
 
 
+def _benchmark_model() -> Model:
+    return arm_model(ArmParameters.benchmark())
+
+
 @dataclass(frozen=True)
 class ShrinkingHorizonSettings:
     """The shrinking-horizon controller: its model, horizon, cost and sampling.
 
     Parameters
     ----------
-    params: the controller's model of the arm (may differ from the plant's).
+    model: the controller's model (may differ from the plant's); ``ArmParameters`` are
+        accepted for the two-link arm of that set.
+    x_target: the target state (nx,); default the model's.
     tf: the fixed end time, s.
     h: the OCP interval, s; tf must be a multiple of h.
     delta: the control (and measurement) interval, s; a multiple of h, at most tf.
-    R: diagonal of the input weight.
+    R: diagonal of the input weight, one value per input or one for all.
+    bounds: box bounds (default the model's).
     terminal: ``SoftTerminal(w)`` (the report's closed loop uses w = 1e7) or ``ExactTerminal()``.
     schedule: fixed or shrinking terminal weight (soft terminal only).
     fallback_weight: with an exact terminal, the soft weight of a second solve when the
@@ -65,16 +69,16 @@ class ShrinkingHorizonSettings:
         ``default_backend``: the compiled SQP on one pinned NLP where it applies.
     """
 
-    params: ArmParameters = field(default_factory=ArmParameters.benchmark)
-    x_target: tuple[float, ...] = REPORT_TARGET
+    model: Model = field(default_factory=_benchmark_model)
+    x_target: tuple[float, ...] = None  # type: ignore[assignment]
     tf: float = 3.0
     h: float = 0.1
     delta: float = 0.2
-    R: tuple[float, float] = (10.0, 10.0)
+    R: float | tuple[float, ...] = 10.0
     terminal: TerminalCondition = field(default_factory=lambda: SoftTerminal(1e7))
     schedule: TerminalWeightSchedule = TerminalWeightSchedule.FIXED
     fallback_weight: float | None = None
-    bounds: Bounds = field(default_factory=Bounds)
+    bounds: Bounds = None  # type: ignore[assignment]
     guide: GuidingConstraints | None = None
     integrator: Integrator = field(default_factory=RK4)
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
@@ -103,9 +107,11 @@ class ShrinkingHorizonSettings:
             raise ConfigError(
                 "`backend` must be one of " + ", ".join(t.__name__ for t in BACKEND_TYPES) + " or None"
             )
-        object.__setattr__(self, "x_target", _vector(self.x_target, N_STATES, "x_target"))
-        # Validate the rest through the problem record once.
-        self.problem(self.intervals_total, t0=0.0)
+        object.__setattr__(self, "model", as_model(self.model))
+        # Validate the rest through the problem record once, and keep its resolved values.
+        full = self.problem(self.intervals_total, t0=0.0)
+        for name in ("x_target", "R", "bounds"):
+            object.__setattr__(self, name, getattr(full, name))
 
     def resolved_backend(self) -> ControllerBackend:
         """``backend``, or the default one for these settings."""
@@ -142,10 +148,13 @@ class ShrinkingHorizonSettings:
         self, intervals: int, *, t0: float, terminal: TerminalCondition | None = None
     ) -> FixedTimeProblem:
         """The tail problem over [t0, tf] with the given number of intervals."""
+        model = self.model
+        target = self.x_target
+        placeholder = model.default_start if model.default_start is not None else target
         return FixedTimeProblem(
-            params=self.params,
-            x0=REPORT_START,
-            x_target=self.x_target,
+            model=model,
+            x0=placeholder,  # each solve passes its own start
+            x_target=target,
             tf=self.tf,
             N=intervals,
             R=self.R,

@@ -31,7 +31,6 @@ from robotmpc.control.backends import (
 )
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
-from robotmpc.models.two_link import N_INPUTS, N_STATES
 from robotmpc.ocp.problems import (
     ExactTerminal,
     SoftTerminal,
@@ -106,7 +105,7 @@ class ShrinkingHorizonMpc:
             intervals = s.intervals_total - k * s.intervals_per_step
             if can_fall_back:
                 self.solver(intervals, fallback=True)
-            if not (can_fall_back and intervals * N_INPUTS < N_STATES):
+            if not (can_fall_back and intervals * s.model.nu < s.model.nx):
                 self.solver(intervals)
 
     def prepare(self, x0: ArrayLike | None = None) -> float:
@@ -120,13 +119,13 @@ class ShrinkingHorizonMpc:
 
         Parameters
         ----------
-        x0: the nominal start state (4,), rad and rad/s; default the settings' problem start
+        x0: the nominal start state (nx,), in the model's units; default the settings' problem start
             (the report's).
         """
         s = self.settings
         self.prebuild()
         problem = s.problem(s.intervals_total, t0=0.0)
-        start = np.asarray(_vector(problem.x0 if x0 is None else x0, N_STATES, "x0"))
+        start = np.asarray(_vector(problem.x0 if x0 is None else x0, s.model.nx, "x0"))
         started = time.perf_counter()
         weight = s.terminal_weight_at(0.0)
         if isinstance(self.backend, PerHorizonIpopt):
@@ -156,7 +155,7 @@ class ShrinkingHorizonMpc:
         weight = s.terminal_weight_at(tk)
         can_fall_back = isinstance(s.terminal, ExactTerminal) and s.fallback_weight is not None
         # With fewer inputs than terminal conditions the exact terminal state is out of reach.
-        if can_fall_back and intervals * N_INPUTS < N_STATES:
+        if can_fall_back and intervals * s.model.nu < s.model.nx:
             return (
                 self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess),
                 True,

@@ -1,12 +1,15 @@
 """Quasi-infinite-horizon terminal ingredients after Chen and Allgower (1998), computed and checked.
 
 The report's section 3e argues the stability assumptions A1 to A6 in words and ends by
-pointing at Chen and Allgower's scheme. This module computes it for the arm at its target
-x_f (upright, q = (pi/2, 0): an inverted double pendulum, an unstable equilibrium):
+pointing at Chen and Allgower's scheme. This module computes it for any ``Model`` at a
+steady state x_f; for the report's arm at its target (upright, q = (pi/2, 0): an inverted
+double pendulum, an unstable equilibrium) by default. All shapes come from the model
+(nx states, nu inputs), the bounds from ``design.bounds`` (the model's by default):
 
-1. ``linearize``: A, B of dx/dt = f(x, u) at (x_f, u_s) from CasADi Jacobians, with
-   u_s = g(q_f) the torque that holds the arm still (zero at the report's target, to
-   rounding), and a controllability test (``check_controllable``).
+1. ``linearize``: A, B of dx/dt = f(x, u) (``model.ode``) at (x_f, u_s) from CasADi
+   Jacobians, with u_s = ``model.equilibrium_input(x_f)`` the input that holds the model
+   still (for the arm g(q_f), zero at the report's target to rounding), and a
+   controllability test (``check_controllable``).
 2. ``design_terminal``: the stage cost F(x, u) = (x - x_f)'Q(x - x_f) + (u - u_s)'R(u - u_s),
    the LQR gain K of the linearisation (u = u_s + K (x - x_f)), kappa with
    0 <= kappa < -max Re eig(A + BK), and P from the Lyapunov equation
@@ -14,8 +17,9 @@ x_f (upright, q = (pi/2, 0): an inverted double pendulum, an unstable equilibriu
        (A_K + kappa I)' P + P (A_K + kappa I) = -(Q + K'RK),      A_K = A + BK.
 
    The terminal region is Omega_alpha = {x : (x - x_f)'P(x - x_f) <= alpha}. ``alpha_1`` is
-   the largest level on which the linear feedback respects the input and velocity bounds
-   (in closed form: max of c'e over e'Pe <= a is sqrt(a c'P^-1 c)); ``alpha`` <= alpha_1 is
+   the largest level on which the linear feedback respects the input and state bounds (for
+   the arm: the torque and velocity bounds; in closed form: max of c'e over e'Pe <= a is
+   sqrt(a c'P^-1 c)); ``alpha`` <= alpha_1 is
    the largest level on which the nonlinear remainder phi(x) = f(x, u_s + K e) - A_K e
    satisfies e'P phi <= kappa e'P e (Chen and Allgower's condition). Then along the
    nonlinear closed loop under the linear feedback
@@ -32,8 +36,8 @@ Why Q must be positive definite (assumption A2): the report's stage cost F = u'R
 not depend on x, so F(x, u_s) = 0 at any x != x_f and no class-K lower bound
 F(x, u) >= a(|x - x_f|) exists; its argument that F can reach 2e7 with |u| = 1000 bounds F
 from above, not from below. A small Q > 0 repairs that without changing the character of
-the report's energy-optimal problem. The default ``DEFAULT_Q = diag(1e3, 1e3, 1e2, 1e2)``
-is scaled to R = diag(10, 10) and torques of up to 1000 N m: a 1 rad angle error costs per
+the report's energy-optimal problem. The two-link arm's default ``DEFAULT_Q =
+diag(1e3, 1e3, 1e2, 1e2)`` (other models must give Q) is scaled to R = diag(10, 10) and torques of up to 1000 N m: a 1 rad angle error costs per
 second what a 10 N m torque (1 % of the bound) costs, a 1 rad/s velocity error what 3.2 N m
 cost; the energy term, up to 2e7 per second, still dominates far from the target. Near the
 target the LQR gain is dominated by stabilising the two unstable modes (eigenvalues
@@ -57,10 +61,13 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
-from robotmpc.control.plant import RngLike, as_generator
+from robotmpc._random import RngLike, as_generator
+from robotmpc._validation import finite_vector as _vector
 from robotmpc.errors import ConfigError
-from robotmpc.models.two_link import N_INPUTS, N_STATES, ArmParameters, arm_model
-from robotmpc.ocp.problems import REPORT_TARGET, Bounds, EllipsoidalTerminalSet, SoftTerminal, _vector
+from robotmpc.models.base import Model
+from robotmpc.models.bounds import Bounds
+from robotmpc.models.two_link import ArmParameters, TwoLinkArm, as_model
+from robotmpc.ocp.problems import EllipsoidalTerminalSet, SoftTerminal
 from robotmpc.ocp.solver import IpoptOptions
 
 __all__ = [
@@ -78,12 +85,14 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-DEFAULT_Q: tuple[float, float, float, float] = (1e3, 1e3, 1e2, 1e2)
-"""Diagonal of the default state weight (rad^-2 and (rad/s)^-2, in the units of u'Ru)."""
+DEFAULT_Q: tuple[float, ...] = (1e3, 1e3, 1e2, 1e2)
+"""Diagonal of the two-link arm's default state weight (rad^-2 and (rad/s)^-2, in the units
+of u'Ru); other models have no default Q."""
 DEFAULT_KAPPA_FRACTION = 0.75
 """The default kappa as a fraction of its upper bound -max Re eig(A + BK)."""
+DEFAULT_R = 10.0
+"""The default input weight, every input (the report's R = diag(10, 10) for the arm)."""
 
-_BOUND_NAMES = ("u1", "u2", "dq1", "dq2")
 _RADIUS_FLOOR = 1e-4  # the worst-ratio search covers levels in [1e-8 a, a] (ratio -> 0 below)
 
 
@@ -96,10 +105,11 @@ class Linearization:
 
     Attributes
     ----------
-    x_target: the steady state x_f, shape (4,), rad and rad/s (velocities zero).
-    u_target: u_s = g(q_f), shape (2,), N m; f(x_f, u_s) = 0.
-    A: df/dx at (x_f, u_s), shape (4, 4), 1/s and 1/s^2.
-    B: df/du at (x_f, u_s), shape (4, 2), rad/(N m s^2).
+    x_target: the steady state x_f, shape (nx,) (for an arm: velocities zero).
+    u_target: u_s, the model's equilibrium input at x_f, shape (nu,) (for the arm g(q_f), N m);
+        f(x_f, u_s) = 0.
+    A: df/dx at (x_f, u_s), shape (nx, nx) (for the arm 1/s and 1/s^2).
+    B: df/du at (x_f, u_s), shape (nx, nu) (for the arm rad/(N m s^2)).
     """
 
     x_target: NDArray[np.float64]
@@ -109,27 +119,34 @@ class Linearization:
 
     @property
     def eigenvalues(self) -> NDArray[np.complex128]:
-        """Eigenvalues of A, shape (4,), 1/s (the upright arm has two in the right half-plane)."""
+        """Eigenvalues of A, shape (nx,), 1/s (the upright arm has two in the right half-plane)."""
         return np.linalg.eigvals(self.A).astype(np.complex128)
 
 
-def linearize(params: ArmParameters, x_target: ArrayLike = REPORT_TARGET) -> Linearization:
-    """A and B of the arm at the steady state x_target with u_s = g(q_target).
+def _target_of(model: Model, x_target: ArrayLike | None) -> tuple[float, ...]:
+    if x_target is None:
+        if model.default_target is None:
+            raise ConfigError(f"`x_target` is required: model `{model.name}` has no default target")
+        x_target = model.default_target
+    return _vector(x_target, model.nx, "x_target")
 
-    Raises ``ConfigError`` if x_target has non-zero velocities (no steady state there).
+
+def linearize(model: Model | ArmParameters, x_target: ArrayLike | None = None) -> Linearization:
+    """A and B of the model at the steady state x_target (default: the model's target) with
+    u_s = ``model.equilibrium_input(x_target)`` (g(q_target) for the arm).
+
+    ``model`` may be ``ArmParameters`` (the two-link arm of that set). Raises ``ConfigError``
+    if x_target is no steady state (for the arm: non-zero velocities).
     """
-    if not isinstance(params, ArmParameters):
-        raise ConfigError(f"`params` must be ArmParameters, got {type(params).__name__}")
-    xf = np.asarray(_vector(x_target, N_STATES, "x_target"))
-    if np.any(xf[2:] != 0.0):
-        raise ConfigError(
-            f"`x_target` must be a steady state with zero velocities, got dq = {xf[2:].tolist()}"
-        )
-    model = arm_model(params)
-    us = np.asarray(model.gravity(xf), dtype=float).ravel()
-    x = ca.SX.sym("x", N_STATES)
-    u = ca.SX.sym("u", N_INPUTS)
-    xdot = model.f(x, u)
+    resolved: Model = as_model(model, "model")
+    xf: NDArray[np.float64] = np.asarray(_target_of(resolved, x_target), dtype=float)
+    try:
+        us = np.asarray(resolved.equilibrium_input(xf), dtype=float).ravel()
+    except ConfigError as exc:
+        raise ConfigError(f"`x_target` must be a steady state: {exc}") from None
+    x = ca.SX.sym("x", resolved.nx)
+    u = ca.SX.sym("u", resolved.nu)
+    xdot = resolved.ode(x, u)
     jacobians = ca.Function("AB", [x, u], [ca.jacobian(xdot, x), ca.jacobian(xdot, u)])
     a, b = jacobians(xf, us)
     return Linearization(x_target=xf, u_target=us, A=np.asarray(a, dtype=float), B=np.asarray(b, dtype=float))
@@ -173,15 +190,22 @@ def check_controllable(A: ArrayLike, B: ArrayLike, *, rtol: float = 1e-9) -> int
 # -- 2. terminal ingredients --------------------------------------------------------------------
 
 
-def _weight_matrix(value: Any, name: str) -> NDArray[np.float64]:
-    """A 4x4 matrix, or its diagonal as 4 numbers (one number is broadcast)."""
-    array = np.asarray(value, dtype=float)
+def _weight_matrix(value: Any, n: int, name: str) -> NDArray[np.float64]:
+    """An n x n matrix, or its diagonal as n numbers (one number is broadcast)."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(
+            f"`{name}` must be {n} numbers (a diagonal) or a {n}x{n} matrix, got {value!r}"
+        ) from None
     if array.ndim == 0:
-        array = np.full(N_STATES, float(array))
-    if array.shape == (N_STATES,):
+        array = np.full(n, float(array))
+    if array.shape == (n,):
         array = np.diag(array)
-    if array.shape != (N_STATES, N_STATES) or not np.all(np.isfinite(array)):
-        raise ConfigError(f"`{name}` must be 4 finite numbers (a diagonal) or a 4x4 matrix, got {value!r}")
+    if array.shape != (n, n) or not np.all(np.isfinite(array)):
+        raise ConfigError(
+            f"`{name}` must be {n} finite numbers (a diagonal) or a {n}x{n} matrix, got {value!r}"
+        )
     if not np.allclose(array, array.T, rtol=1e-10, atol=1e-12):
         raise ConfigError(f"`{name}` must be symmetric")
     return 0.5 * (array + array.T)
@@ -193,14 +217,17 @@ class TerminalDesign:
 
     Parameters
     ----------
-    params: the arm.
-    x_target: the steady state x_f, shape (4,) (zero velocities).
-    Q: state weight, a 4x4 symmetric positive definite matrix or its diagonal (4 numbers);
-        default ``DEFAULT_Q``.
-    R: diagonal of the input weight, both > 0 (default the report's (10, 10)).
+    model: the model (any ``Model``; ``ArmParameters`` for the two-link arm of that set;
+        default the benchmark arm).
+    x_target: the steady state x_f, shape (nx,) (an arm's at rest); default the model's target.
+    Q: state weight, an nx x nx symmetric positive definite matrix, its diagonal (nx numbers)
+        or one number for all; default ``DEFAULT_Q`` for the two-link arm, required otherwise.
+    R: diagonal of the input weight, nu values (or one for all), each > 0 (default 10: the
+        report's (10, 10) for the arm). Stored as nu values.
     kappa: the Lyapunov shift, 0 <= kappa < -max Re eig(A + BK), 1/s; None for
         ``DEFAULT_KAPPA_FRACTION`` of the bound.
-    bounds: the input and velocity bounds the linear feedback must respect in Omega_alpha.
+    bounds: the input and state bounds the linear feedback must respect in Omega_alpha
+        (infinite ones are free; at least one must be finite); default the model's.
     starts: starts of the worst-ratio optimisation (IPOPT) on every level of the bisection:
         the best of ``directions`` seeded directions on the level, plus the previous worst point.
     directions: seeded unit directions sampled on every level to pick the starts.
@@ -208,22 +235,30 @@ class TerminalDesign:
     rtol: relative width at which the bisection on alpha stops.
     """
 
-    params: ArmParameters = field(default_factory=ArmParameters.benchmark)
-    x_target: tuple[float, ...] = REPORT_TARGET
-    Q: Any = DEFAULT_Q
-    R: tuple[float, float] = (10.0, 10.0)
+    model: Model = field(default_factory=lambda: as_model(ArmParameters.benchmark()))
+    x_target: tuple[float, ...] = None  # type: ignore[assignment]
+    Q: Any = None
+    R: float | tuple[float, ...] = DEFAULT_R
     kappa: float | None = None
-    bounds: Bounds = field(default_factory=Bounds)
+    bounds: Bounds = None  # type: ignore[assignment]
     starts: int = 4
     directions: int = 20000
     seed: int = 0
     rtol: float = 1e-5
 
     def __post_init__(self) -> None:
-        if not isinstance(self.params, ArmParameters):
-            raise ConfigError(f"`params` must be ArmParameters, got {type(self.params).__name__}")
-        object.__setattr__(self, "x_target", _vector(self.x_target, N_STATES, "x_target"))
-        q = _weight_matrix(self.Q, "Q")
+        model = as_model(self.model, "model")
+        object.__setattr__(self, "model", model)
+        nx, nu = model.nx, model.nu
+        object.__setattr__(self, "x_target", _target_of(model, self.x_target))
+        if self.Q is None:
+            if not isinstance(model, TwoLinkArm):
+                raise ConfigError(
+                    f"`Q` is required for model `{model.name}` (DEFAULT_Q is the two-link arm's): "
+                    f"{nx} numbers (a diagonal), a matrix of {nx}x{nx}, or one number"
+                )
+            object.__setattr__(self, "Q", DEFAULT_Q)
+        q = _weight_matrix(self.Q, nx, "Q")
         smallest = float(np.linalg.eigvalsh(q).min())
         if smallest <= 0:
             raise ConfigError(
@@ -232,7 +267,7 @@ class TerminalDesign:
                 "(the report's F = u'Ru is Q = 0); pick a small Q > 0, e.g. diag(1e3, 1e3, 1e2, 1e2)"
             )
         object.__setattr__(self, "Q", tuple(tuple(float(v) for v in row) for row in q))
-        r = _vector(self.R, N_INPUTS, "R")
+        r = _input_weight(self.R, nu)
         if min(r) <= 0:
             raise ConfigError(f"`R` must be > 0 (LQR needs a positive definite input weight), got {list(r)}")
         object.__setattr__(self, "R", r)
@@ -242,8 +277,10 @@ class TerminalDesign:
             if not (math.isfinite(self.kappa) and self.kappa >= 0):
                 raise ConfigError(f"`kappa` must be a finite number >= 0, got {self.kappa}")
             object.__setattr__(self, "kappa", float(self.kappa))
-        if not isinstance(self.bounds, Bounds):
-            raise ConfigError(f"`bounds` must be Bounds, got {type(self.bounds).__name__}")
+        bounds = model.bounds if self.bounds is None else self.bounds
+        if not isinstance(bounds, Bounds):
+            raise ConfigError(f"`bounds` must be Bounds or None, got {type(bounds).__name__}")
+        object.__setattr__(self, "bounds", bounds.check_dimensions(nx, nu))
         if isinstance(self.starts, bool) or not isinstance(self.starts, int) or self.starts < 1:
             raise ConfigError(f"`starts` must be an integer >= 1, got {self.starts!r}")
         if isinstance(self.directions, bool) or not isinstance(self.directions, int) or self.directions < 1:
@@ -255,13 +292,24 @@ class TerminalDesign:
 
     @property
     def Q_matrix(self) -> NDArray[np.float64]:
-        """Q, shape (4, 4)."""
+        """Q, shape (nx, nx)."""
         return np.asarray(self.Q, dtype=float)
 
     @property
     def R_matrix(self) -> NDArray[np.float64]:
-        """diag(R), shape (2, 2)."""
+        """diag(R), shape (nu, nu)."""
         return np.diag(self.R)
+
+
+def _input_weight(value: Any, nu: int) -> tuple[float, ...]:
+    """R's diagonal: one number (every input) or nu numbers."""
+    if isinstance(value, bool):
+        raise ConfigError(f"`R` must be a number or {nu} numbers, got {value!r}")
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"`R` must be a number or {nu} numbers, got {value!r}") from None
+    return _vector(np.full(nu, float(array)) if array.ndim == 0 else array, nu, "R")
 
 
 @dataclass(frozen=True, eq=False)
@@ -272,16 +320,19 @@ class TerminalIngredients:
     ----------
     design: what they were computed from.
     linearization: A, B, x_f, u_s.
-    controllability_rank: rank of [B, AB, A^2B, A^3B] (4).
-    K: LQR gain, shape (2, 4), N m/rad and N m s/rad; the feedback is u = u_s + K (x - x_f).
-    riccati: the LQR Riccati solution X (cost-to-go e'Xe of the linearisation), (4, 4).
+    controllability_rank: rank of [B, AB, ..., A^(nx-1)B] (nx).
+    K: LQR gain, shape (nu, nx) (for the arm N m/rad and N m s/rad); the feedback is
+        u = u_s + K (x - x_f).
+    riccati: the LQR Riccati solution X (cost-to-go e'Xe of the linearisation), (nx, nx).
     kappa: the shift used, 1/s; kappa_max = -max Re eig(A + BK) its (exclusive) upper bound.
-    closed_loop_eigenvalues: eig(A + BK), shape (4,), 1/s.
-    P: the Lyapunov solution, (4, 4), symmetric positive definite.
+    closed_loop_eigenvalues: eig(A + BK), shape (nx,), 1/s.
+    P: the Lyapunov solution, (nx, nx), symmetric positive definite.
     lyapunov_residual: ||(A_K + kappa I)'P + P(A_K + kappa I) + Q + K'RK|| / ||Q + K'RK||
         (Frobenius).
-    alpha_1: the largest level on which u_s + K e and the velocities respect the bounds.
-    alpha_1_limited_by: which bound fixes alpha_1 (``u1``, ``u2``, ``dq1`` or ``dq2``).
+    alpha_1: the largest level on which u_s + K e and the states respect the bounds (for the
+        arm: the torques and the velocities).
+    alpha_1_limited_by: the name of the input or state whose bound fixes alpha_1 (for the
+        arm ``u1``, ``u2``, ``dq1`` or ``dq2``).
     alpha: the largest level <= alpha_1 on which e'P phi <= kappa e'Pe (to ``design.rtol``).
     ratio_max: the worst e'P phi / e'Pe found on Omega_alpha (<= kappa).
     ratio_above: the worst ratio found on the first level above alpha that the bisection
@@ -339,18 +390,18 @@ class TerminalIngredients:
         return EllipsoidalTerminalSet(tuple(tuple(float(v) for v in row) for row in self.P), self.alpha)
 
     def level(self, x: ArrayLike) -> NDArray[np.float64] | float:
-        """(x - x_f)'P(x - x_f) for x of shape (4,) or (n, 4)."""
+        """(x - x_f)'P(x - x_f) for x of shape (nx,) or (n, nx)."""
         e = np.asarray(x, dtype=float) - self.x_target
         values = np.einsum("...i,ij,...j->...", e, self.P, e)
         return float(values) if np.ndim(values) == 0 else values
 
     def feedback(self, x: ArrayLike) -> NDArray[np.float64]:
-        """u_s + K (x - x_f), shape (2,) or (n, 2), N m."""
+        """u_s + K (x - x_f), shape (nu,) or (n, nu)."""
         e = np.asarray(x, dtype=float) - self.x_target
         return self.u_target + e @ self.K.T
 
     def half_axes(self) -> NDArray[np.float64]:
-        """Largest |e_i| over Omega_alpha per state, sqrt(alpha (P^-1)_ii), shape (4,)."""
+        """Largest |e_i| over Omega_alpha per state, sqrt(alpha (P^-1)_ii), shape (nx,)."""
         return np.sqrt(self.alpha * np.diag(np.linalg.inv(self.P)))
 
     def to_dict(self) -> dict[str, Any]:
@@ -392,11 +443,11 @@ def _complex_list(values: NDArray[np.complex128]) -> list[list[float]]:
 
 
 def _remainder_ratio(
-    params: ArmParameters, lin: Linearization, K: NDArray[np.float64], P: NDArray[np.float64]
+    model: Model, lin: Linearization, K: NDArray[np.float64], P: NDArray[np.float64]
 ) -> tuple[ca.Function, ca.Function]:
     """(ratio(e) = e'P phi(e) / e'Pe, rate(e) = d/dt e'Pe under u_s + Ke), as CasADi functions."""
-    f = arm_model(params).f
-    e = ca.SX.sym("e", N_STATES)
+    f = model.ode
+    e = ca.SX.sym("e", model.nx)
     k_dm, p_dm = ca.DM(K), ca.DM(P)
     xdot = f(ca.DM(lin.x_target) + e, ca.DM(lin.u_target) + ca.mtimes(k_dm, e))
     phi = xdot - ca.mtimes(ca.DM(lin.A + lin.B @ K), e)
@@ -415,7 +466,7 @@ class _WorstRatio:
 
     def __init__(self, ratio: ca.Function, P: NDArray[np.float64]) -> None:
         self._whiten = np.linalg.inv(np.linalg.cholesky(P).T)  # L^-T
-        z = ca.SX.sym("z", N_STATES)
+        z = ca.SX.sym("z", P.shape[0])
         scale = ca.SX.sym("sqrt_a")
         e = scale * ca.mtimes(ca.DM(self._whiten), z)
         value = ratio(e)
@@ -430,7 +481,7 @@ class _WorstRatio:
     ) -> tuple[float, NDArray[np.float64]]:
         """(worst ratio, its z) on the level.
 
-        ``directions`` (m, 4) are seeded unit vectors: the ratio is evaluated at all of them on
+        ``directions`` (m, nx) are seeded unit vectors: the ratio is evaluated at all of them on
         the level, and IPOPT polishes the ``starts`` best of them that point in distinct
         directions (and ``extra``, worst points of earlier levels).
         """
@@ -464,25 +515,50 @@ class _WorstRatio:
         return math.sqrt(level) * self._whiten @ z
 
 
+def _bounded_rows(
+    lin: Linearization, K: NDArray[np.float64], bounds: Bounds, model: Model
+) -> list[tuple[str, NDArray[np.float64], float, float, float]]:
+    """(name, row c, centre, lower, upper) of every input and state with a finite bound, inputs
+    first: u_i = u_s,i + K_i e and x_j = x_f,j + e_j."""
+    rows = []
+    identity = np.eye(model.nx)
+    for names, matrix, centres, lower, upper in (
+        (model.u_names, K, lin.u_target, bounds.u_min, bounds.u_max),
+        (model.x_names, identity, lin.x_target, bounds.x_min, bounds.x_max),
+    ):
+        for i, name in enumerate(names):
+            if math.isfinite(lower[i]) or math.isfinite(upper[i]):
+                rows.append((name, matrix[i], float(centres[i]), float(lower[i]), float(upper[i])))
+    return rows
+
+
 def _alpha_1(
-    lin: Linearization, K: NDArray[np.float64], P: NDArray[np.float64], bounds: Bounds
+    lin: Linearization, K: NDArray[np.float64], P: NDArray[np.float64], bounds: Bounds, model: Model
 ) -> tuple[float, str]:
-    """Largest a with |u_s + K e| <= u_max and |dq_f + e_dq| <= dq_max on e'Pe <= a."""
+    """Largest a with u_min <= u_s + K e <= u_max and x_min <= x_f + e <= x_max on e'Pe <= a."""
     p_inv = np.linalg.inv(P)
-    rows = [K[0], K[1], np.eye(N_STATES)[2], np.eye(N_STATES)[3]]
-    centres = [*lin.u_target, *lin.x_target[2:]]
-    limits = [*bounds.u_max, *bounds.dq_max]
-    levels = []
-    for name, row, centre, limit in zip(_BOUND_NAMES, rows, centres, limits, strict=True):
-        room = limit - abs(centre)
+    levels, names = [], []
+    for name, row, centre, lower, upper in _bounded_rows(lin, K, bounds, model):
+        room = min(upper - centre, centre - lower)  # = limit - |centre| for symmetric bounds
         if room <= 0:
+            where = (
+                f"|{name}| = {abs(centre):g} >= {upper:g}"
+                if lower == -upper
+                else f"{name} = {centre:g} outside ({lower:g}, {upper:g})"
+            )
             raise ConfigError(
-                f"the steady state is not inside the bounds: |{name}| = {abs(centre):g} >= {limit:g} "
+                f"the steady state is not inside the bounds: {where} "
                 "(assumption A1 needs (x_f, u_s) in the interior)"
             )
         levels.append(room**2 / float(row @ p_inv @ row))
+        names.append(name)
+    if not levels:
+        raise ConfigError(
+            "`bounds` bound no input and no state: the linear feedback then meets no bound and "
+            "alpha_1 is unbounded; give the design finite bounds"
+        )
     index = int(np.argmin(levels))
-    return float(levels[index]), _BOUND_NAMES[index]
+    return float(levels[index]), names[index]
 
 
 def design_terminal(design: TerminalDesign | None = None) -> TerminalIngredients:
@@ -493,7 +569,9 @@ def design_terminal(design: TerminalDesign | None = None) -> TerminalIngredients
     """
     design = design or TerminalDesign()
     started = time.perf_counter()
-    lin = linearize(design.params, design.x_target)
+    model = design.model
+    nx = model.nx
+    lin = linearize(model, design.x_target)
     rank = check_controllable(lin.A, lin.B)
     q, r = design.Q_matrix, design.R_matrix
     riccati = scipy.linalg.solve_continuous_are(lin.A, lin.B, q, r)
@@ -508,18 +586,18 @@ def design_terminal(design: TerminalDesign | None = None) -> TerminalIngredients
             f"`kappa` must satisfy 0 <= kappa < -max Re eig(A + BK) = {kappa_max:.6g} 1/s, got {kappa:g}"
         )
     q_star = q + K.T @ r @ K
-    shifted = a_k + kappa * np.eye(N_STATES)
+    shifted = a_k + kappa * np.eye(nx)
     P = scipy.linalg.solve_continuous_lyapunov(shifted.T, -q_star)
     P = 0.5 * (P + P.T)
     residual = float(np.linalg.norm(shifted.T @ P + P @ shifted + q_star) / np.linalg.norm(q_star))
     if np.linalg.eigvalsh(P).min() <= 0:  # cannot happen for a Hurwitz A_K + kappa I; kept as a guard
         raise ConfigError("the Lyapunov solution P is not positive definite; lower `kappa`")
-    alpha_1, limited_by = _alpha_1(lin, K, P, design.bounds)
+    alpha_1, limited_by = _alpha_1(lin, K, P, design.bounds, model)
 
-    ratio, _ = _remainder_ratio(design.params, lin, K, P)
+    ratio, _ = _remainder_ratio(model, lin, K, P)
     worst = _WorstRatio(ratio, P)
     rng = np.random.default_rng(design.seed)
-    directions = rng.standard_normal((design.directions, N_STATES))
+    directions = rng.standard_normal((design.directions, nx))
     directions /= np.linalg.norm(directions, axis=1, keepdims=True)
 
     found: list[NDArray[np.float64]] = []  # the worst point of every level so far
@@ -598,8 +676,10 @@ class SampleCheck:
     decrease_margin_min: the smallest [-(d/dt e'Pe) - F(x, u_s + K e)] / F(x, u_s + K e)
         (>= 0: the level falls at least as fast as the stage cost accrues, the property the
         NMPC's stability proof uses).
-    input_max: the largest |u_i - 0| / u_max_i sampled (<= 1: bounds kept).
-    velocity_max: the largest |dq_i| / dq_max_i sampled (<= 1).
+    input_max: the largest fraction of an input bound used, |u_i| / u_max_i for symmetric
+        bounds (<= 1: bounds kept; see ``_bound_fractions``).
+    velocity_max: the largest fraction of a state bound used (<= 1); for the arm, whose
+        angles are free, |dq_i| / dq_max_i. ``state_max`` is the same number.
     violations: sampled points breaking any of the above.
     ratio_max_outside: the largest ratio sampled on the level ``outside_factor`` alpha
         (> kappa shows that alpha is tight; None when alpha = alpha_1).
@@ -620,6 +700,11 @@ class SampleCheck:
     def ok(self) -> bool:
         return self.violations == 0
 
+    @property
+    def state_max(self) -> float:
+        """The largest fraction of a state bound used (``velocity_max``, named for any model)."""
+        return self.velocity_max
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "n_samples": self.n_samples,
@@ -639,13 +724,42 @@ class SampleCheck:
 def _sample_ellipsoid(
     ingredients: TerminalIngredients, level: float, n: int, rng: np.random.Generator, *, boundary: bool
 ) -> NDArray[np.float64]:
-    """n error vectors e with e'Pe = level (boundary) or uniform in e'Pe <= level, shape (n, 4)."""
-    z = rng.standard_normal((n, N_STATES))
+    """n error vectors e with e'Pe = level (boundary) or uniform in e'Pe <= level, shape (n, nx)."""
+    nx = ingredients.P.shape[0]
+    z = rng.standard_normal((n, nx))
     z /= np.linalg.norm(z, axis=1, keepdims=True)
     if not boundary:
-        z *= rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / N_STATES)  # uniform in the 4-ball
+        z *= rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / nx)  # uniform in the nx-ball
     whiten = np.linalg.inv(np.linalg.cholesky(ingredients.P).T)
     return math.sqrt(level) * z @ whiten.T
+
+
+def _bound_fractions(
+    values: NDArray[np.float64],
+    lower: tuple[float, ...],
+    upper: tuple[float, ...],
+    centre: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """Per row of ``values`` (n, k), the largest fraction of a bound used, shape (n,) (zeros
+    when no component is bounded).
+
+    A component is measured from a reference r inside its box: the box's middle when both
+    sides are finite (0 for symmetric bounds, so the fraction is |v| / v_max), else the
+    steady state's value; the fraction is (v - r) / (upper - r) above r and (r - v) / (r - lower)
+    below. It is <= 1 exactly where the bound is kept.
+    """
+    lo, hi = np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+    fractions = np.zeros(values.shape[0])
+    for i in range(values.shape[1]):
+        finite_lo, finite_hi = math.isfinite(lo[i]), math.isfinite(hi[i])
+        if not (finite_lo or finite_hi):
+            continue
+        ref = 0.5 * (lo[i] + hi[i]) if finite_lo and finite_hi else float(centre[i])
+        v = values[:, i]
+        above = (v - ref) / (hi[i] - ref) if finite_hi else np.zeros_like(v)
+        below = (ref - v) / (ref - lo[i]) if finite_lo else np.zeros_like(v)
+        fractions = np.maximum(fractions, np.where(v >= ref, above, below))
+    return fractions
 
 
 def sample_check(
@@ -675,7 +789,7 @@ def sample_check(
             _sample_ellipsoid(ingredients, ingredients.alpha, half, generator, boundary=True),
         ]
     )
-    ratio, rate = _remainder_ratio(design.params, lin, ingredients.K, ingredients.P)
+    ratio, rate = _remainder_ratio(design.model, lin, ingredients.K, ingredients.P)
     ratios = np.asarray(ratio.map(e.shape[0])(e.T), dtype=float).ravel()
     rates = np.asarray(rate.map(e.shape[0])(e.T), dtype=float).ravel()
     levels = np.einsum("ni,ij,nj->n", e, ingredients.P, e)
@@ -684,9 +798,10 @@ def sample_check(
         "ni,ij,nj->n", du, design.R_matrix, du
     )
     u = lin.u_target + du
-    dq = lin.x_target[2:] + e[:, 2:]
-    input_fraction = np.max(np.abs(u) / np.asarray(design.bounds.u_max), axis=1)
-    velocity_fraction = np.max(np.abs(dq) / np.asarray(design.bounds.dq_max), axis=1)
+    x = lin.x_target + e
+    bounds = design.bounds
+    input_fraction = _bound_fractions(u, bounds.u_min, bounds.u_max, lin.u_target)
+    velocity_fraction = _bound_fractions(x, bounds.x_min, bounds.x_max, lin.x_target)
     margins = (-rates - stage) / stage
     # A relative tolerance for rounding in the ratio (it is ~kappa on the boundary by construction).
     tolerance = 1e-9 * max(1.0, ingredients.kappa)

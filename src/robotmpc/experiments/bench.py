@@ -33,14 +33,16 @@ first step's time from the noisy estimates.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import multiprocessing
 import os
 import platform
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from types import MappingProxyType
 from typing import Any
 
 import casadi as ca
@@ -48,6 +50,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.integrate import solve_ivp
 
+from robotmpc._cache import worker_cache
 from robotmpc.control.backends import ControllerBackend, PerHorizonIpopt, PinnedFatrop, PinnedIpopt
 from robotmpc.control.estimators import MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, simulate_closed_loop
@@ -57,20 +60,34 @@ from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
+from robotmpc.models.base import Model
 from robotmpc.models.two_link import ArmParameters, arm_model
-from robotmpc.ocp.problems import REPORT_START, SoftTerminal
+from robotmpc.ocp.problems import SoftTerminal
 
-__all__ = ["MODE_NAMES", "BenchConfig", "BenchReport", "ModeResult", "report_settings", "run_bench"]
+__all__ = [
+    "BENCH_MODES",
+    "MODE_NAMES",
+    "BenchConfig",
+    "BenchMode",
+    "BenchReport",
+    "BenchSetup",
+    "ModeResult",
+    "bench_plant_model",
+    "parse_modes",
+    "report_settings",
+    "run_bench",
+]
 
 logger = logging.getLogger(__name__)
 
-MODE_NAMES = ("baseline", "ipopt-per-horizon", "ipopt-pinned", "fatrop-pinned", "sqp", "rti")
+RK45_PLANT = "solve_ivp RK45, rtol = atol = 1e-10"
+COMPILED_PLANT = "compiled RK4, 1 ms substeps"
 
 
 def report_settings(tf: float = 3.0, **changes: Any) -> ShrinkingHorizonSettings:
     """The benchmark's controller settings (mismatched model, soft terminal 1e7, delta = h = 0.1 s)."""
     base: dict[str, Any] = {
-        "params": ArmParameters.mismatched(),
+        "model": arm_model(ArmParameters.mismatched()),
         "tf": tf,
         "h": 0.1,
         "delta": 0.1,
@@ -80,9 +97,311 @@ def report_settings(tf: float = 3.0, **changes: Any) -> ShrinkingHorizonSettings
     return ShrinkingHorizonSettings(**base)
 
 
+def bench_plant_model() -> Model:
+    """The benchmark's true system: the report's benchmark arm."""
+    return arm_model(ArmParameters.benchmark())
+
+
+# -- the baseline: a plain Opti + IPOPT script ----------------------------------------------------
+
+
+def _bounded(opti: ca.Opti, expression: Any, low: float, high: float) -> None:
+    """low <= expression <= high, leaving out infinite sides (a free component adds nothing)."""
+    if math.isfinite(low) and math.isfinite(high):
+        opti.subject_to(opti.bounded(low, expression, high))
+    elif math.isfinite(low):
+        opti.subject_to(expression >= low)
+    elif math.isfinite(high):
+        opti.subject_to(expression <= high)
+
+
+class OptiBaseline:
+    """A shrinking-horizon loop as a typical CasADi user writes it (kept for the benchmark).
+
+    One ``casadi.Opti`` per horizon length, built before the loop; RK4 written out on the
+    controller model's ODE; IPOPT with default options except printing, ``expand`` on (as
+    CasADi's examples advise); the shifted previous solution as the (primal) guess. The plant
+    is ``solve_ivp`` RK45 on ``plant_model``'s ODE with a Python right-hand side.
+    """
+
+    def __init__(self, settings: ShrinkingHorizonSettings, plant_model: Model) -> None:
+        started = time.perf_counter()
+        self.settings = settings
+        self.plant_model = plant_model
+        model = settings.model
+        f = model.ode
+        x = ca.SX.sym("x", model.nx)
+        u = ca.SX.sym("u", model.nu)
+        h = settings.h
+        k1 = f(x, u)
+        k2 = f(x + h / 2 * k1, u)
+        k3 = f(x + h / 2 * k2, u)
+        k4 = f(x + h * k3, u)
+        self.F = ca.Function("F", [x, u], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
+        self.problems: dict[int, tuple[ca.Opti, Any, Any, Any, Any]] = {}
+        for k in range(settings.steps):
+            n = settings.intervals_total - k * settings.intervals_per_step
+            self.problems[n] = self._build(n)
+        self.build_time_s = time.perf_counter() - started
+
+    def _build(self, n: int) -> tuple[ca.Opti, Any, Any, Any, Any]:
+        s = self.settings
+        nx, nu = s.model.nx, s.model.nu
+        opti = ca.Opti()
+        X = opti.variable(nx, n + 1)
+        U = opti.variable(nu, n)
+        X0 = opti.parameter(nx)
+        W = opti.parameter()
+        cost: Any = 0
+        for k in range(n):
+            r = np.atleast_1d(s.R)
+            terms = [r[i] * U[i, k] ** 2 for i in range(nu)]
+            cost += s.h * sum(terms[1:], terms[0])
+            opti.subject_to(X[:, k + 1] == self.F(X[:, k], U[:, k]))
+        target = ca.DM(s.x_target)
+        opti.minimize(cost + W * ca.sumsqr(X[:, n] - target))
+        opti.subject_to(X[:, 0] == X0)
+        for i in range(nu):
+            _bounded(opti, U[i, :], s.bounds.u_min[i], s.bounds.u_max[i])
+        for i in range(nx):  # the start node is the measurement: never bounded
+            _bounded(opti, X[i, 1:], s.bounds.x_min[i], s.bounds.x_max[i])
+        opti.solver(
+            "ipopt", {"print_time": False, "expand": True}, {"print_level": 0, "sb": "yes", "tol": 1e-8}
+        )
+        return opti, X, U, X0, W
+
+    def run(self, x0: Sequence[float]) -> tuple[list[float], NDArray[np.float64], float]:
+        """The closed loop from x0: (step solve times, final state, wall time incl. plant)."""
+        s = self.settings
+        nx, nu = s.model.nx, s.model.nu
+        plant_ode = self.plant_model.ode
+        started = time.perf_counter()
+        x = np.asarray(x0, dtype=float)
+        times: list[float] = []
+        previous: tuple[NDArray, NDArray] | None = None
+        m = s.intervals_per_step
+        for k in range(s.steps):
+            n = s.intervals_total - k * m
+            opti, X, U, X0, W = self.problems[n]
+            opti.set_value(X0, x)
+            opti.set_value(W, float(s.terminal_weight_at(k * s.delta) or 0.0))
+            if previous is None:
+                fraction = np.linspace(0, 1, n + 1)
+                opti.set_initial(X, x[:, None] + fraction[None, :] * (np.asarray(s.x_target) - x)[:, None])
+                opti.set_initial(U, np.zeros((nu, n)))
+            else:
+                opti.set_initial(X, previous[0][:, m:])
+                opti.set_initial(U, previous[1][:, m:])
+            t = time.perf_counter()
+            solution = opti.solve()
+            times.append(time.perf_counter() - t)
+            xs = np.asarray(solution.value(X)).reshape(nx, n + 1)
+            us = np.asarray(solution.value(U)).reshape(nu, n)
+            previous = (xs, us)
+            for j in range(min(m, n)):
+                uk = us[:, j]
+                sol = solve_ivp(
+                    lambda _t, xv, uk=uk: np.asarray(plant_ode(xv, uk)).ravel(),
+                    (0.0, s.h),
+                    x,
+                    method="RK45",
+                    rtol=1e-10,
+                    atol=1e-10,
+                )
+                x = sol.y[:, -1]
+        return times, x, time.perf_counter() - started
+
+
+# -- modes: one registry from the CLI/JSON name to a strategy record -------------------------------
+
+_RunOutcome = tuple[list[float], NDArray[np.float64], float, dict[str, Any]]
+
+
+class BenchSetup:
+    """What every mode is built from: the controller settings, the true model and the start.
+
+    ``plant(kind)`` gives the plant of a mode: a new RK45 plant, or the one compiled plant
+    that every compiled-plant mode shares (compiled, or loaded from the cache, on first use).
+    """
+
+    def __init__(self, settings: ShrinkingHorizonSettings, plant_model: Model, x0: Sequence[float]) -> None:
+        self.settings = settings
+        self.plant_model = plant_model
+        self.x0 = tuple(float(v) for v in x0)
+        self._compiled: Plant | None = None
+
+    def plant(self, kind: str) -> Plant:
+        if kind == RK45_PLANT:
+            return Plant(self.plant_model)
+        if self._compiled is None:
+            self._compiled = Plant(self.plant_model, method=CompiledRK4())
+            self._compiled.simulate(self.x0, np.zeros((1, self.plant_model.nu)), self.settings.h)
+        return self._compiled
+
+
+@dataclass
+class _Runner:
+    """A built mode: one closed loop per ``run()`` call, and what building it cost."""
+
+    run: Callable[[], _RunOutcome]
+    build_time_s: float
+    prepare_time_s: float = 0.0
+    controller: Any = None
+
+
+@dataclass(frozen=True)
+class BenchMode:
+    """One controller mode of the benchmark (a strategy record of ``BENCH_MODES``).
+
+    ``name`` is its CLI and JSON name; ``plant`` the plant it runs on (``RK45_PLANT`` or
+    ``COMPILED_PLANT``); ``build(setup)`` builds it (solvers, preparation). ``extras(result)``
+    adds mode-specific figures from its last closed loop; ``reference`` names the converged
+    mode whose inputs this one's are compared with (from the same estimates) when both run.
+    """
+
+    name: str
+    description: str
+    plant: str
+    build: Callable[[BenchSetup], _Runner] = field(repr=False)
+    extras: Callable[[ClosedLoopResult], dict[str, Any]] | None = field(default=None, repr=False)
+    reference: str | None = None
+
+
+def _build_baseline(setup: BenchSetup) -> _Runner:
+    baseline = OptiBaseline(setup.settings, setup.plant_model)
+
+    def run() -> _RunOutcome:
+        times, x, wall = baseline.run(setup.x0)
+        return times, x, wall, {}
+
+    return _Runner(run, baseline.build_time_s)
+
+
+def _controller_runner(
+    setup: BenchSetup, controller: Any, plant_kind: str, *, prepare: bool, started: float
+) -> _Runner:
+    controller.prebuild()
+    build_time = time.perf_counter() - started
+    # The first step's problem solved once from the nominal start, before any loop (its
+    # time reported apart); unprepared modes keep the cold first step.
+    prepare_time = controller.prepare() if prepare else 0.0
+    plant = setup.plant(plant_kind)
+
+    def run() -> _RunOutcome:
+        begun = time.perf_counter()
+        result = simulate_closed_loop(controller, plant, setup.x0)
+        wall = time.perf_counter() - begun
+        return (
+            list(result.solve_times),
+            result.x_final,
+            wall,
+            {"failures": result.failures, "_result": result},
+        )
+
+    return _Runner(run, build_time, prepare_time, controller)
+
+
+def _shrinking(
+    backend: Callable[[], ControllerBackend | None], plant_kind: str, *, prepare: bool
+) -> Callable[[BenchSetup], _Runner]:
+    def build(setup: BenchSetup) -> _Runner:
+        started = time.perf_counter()
+        controller = ShrinkingHorizonMpc(replace(setup.settings, backend=backend()))
+        return _controller_runner(setup, controller, plant_kind, prepare=prepare, started=started)
+
+    return build
+
+
+def _build_rti(setup: BenchSetup) -> _Runner:
+    started = time.perf_counter()
+    controller = RealTimeIterationMpc(setup.settings)
+    return _controller_runner(setup, controller, COMPILED_PLANT, prepare=True, started=started)
+
+
+def _sqp_extras(result: ClosedLoopResult) -> dict[str, Any]:
+    plans = result.plans
+    return {
+        "sqp_qp_solver_steps": int(sum(bool(p.stats.get("sqp_qp_solver_calls")) for p in plans)),
+        "sqp_conic_qp_steps": int(sum(bool(p.stats.get("sqp_conic_qp_calls")) for p in plans)),
+        "ipopt_fallback_steps": int(sum(bool(p.stats.get("sqp_fallback_to_ipopt")) for p in plans)),
+    }
+
+
+def _rti_extras(result: ClosedLoopResult) -> dict[str, Any]:
+    preparation = [p.stats.get("preparation_time_s", 0.0) for p in result.plans[1:]]
+    return {
+        "preparation_median_s": float(np.median(preparation)) if preparation else 0.0,
+        "feedback_steps": len(result.plans) - 1,
+        "feedback_qp_steps": int(sum(p.stats.get("feedback") == "qp" for p in result.plans)),
+    }
+
+
+def _registry(*modes: BenchMode) -> Mapping[str, BenchMode]:
+    return MappingProxyType({mode.name: mode for mode in modes})
+
+
+BENCH_MODES: Mapping[str, BenchMode] = _registry(
+    BenchMode("baseline", "Opti + IPOPT script", RK45_PLANT, _build_baseline),
+    BenchMode(
+        "ipopt-per-horizon",
+        "robotmpc's original controller (cold first step)",
+        RK45_PLANT,
+        _shrinking(PerHorizonIpopt, RK45_PLANT, prepare=False),
+    ),
+    BenchMode(
+        "ipopt-pinned",
+        "IPOPT on the pinned NLP, warm duals, prepared",
+        COMPILED_PLANT,
+        _shrinking(PinnedIpopt, COMPILED_PLANT, prepare=True),
+    ),
+    BenchMode(
+        # fatrop's first step is IPOPT's cold solve anyway: not prepared
+        "fatrop-pinned",
+        "fatrop on the pinned NLP (cold first step by IPOPT)",
+        COMPILED_PLANT,
+        _shrinking(PinnedFatrop, COMPILED_PLANT, prepare=False),
+    ),
+    BenchMode(
+        "sqp",
+        "default: compiled SQP to convergence, prepared",
+        COMPILED_PLANT,
+        _shrinking(lambda: None, COMPILED_PLANT, prepare=True),
+        extras=_sqp_extras,
+    ),
+    BenchMode(
+        "rti",
+        "real-time iteration (feedback phase timed), prepared",
+        COMPILED_PLANT,
+        _build_rti,
+        extras=_rti_extras,
+        reference="sqp",
+    ),
+)
+"""Every bench mode by its CLI and JSON name, in the order the report lists them."""
+
+MODE_NAMES = tuple(BENCH_MODES)
+BASELINE = "baseline"
+
+
+def parse_modes(names: Sequence[str]) -> tuple[BenchMode, ...]:
+    """The registry's records of ``names``; a one-line ``ConfigError`` names an unknown one."""
+    if isinstance(names, str):
+        names = tuple(part.strip() for part in names.split(","))
+    unknown = [name for name in names if name not in BENCH_MODES]
+    if unknown:
+        raise ConfigError(f"unknown bench mode `{unknown[0]}`; modes: {', '.join(MODE_NAMES)}")
+    if len(set(names)) != len(names):
+        duplicate = next(name for name in names if list(names).count(name) > 1)
+        raise ConfigError(f"bench mode `{duplicate}` is given twice")
+    return tuple(BENCH_MODES[name] for name in names)
+
+
 @dataclass(frozen=True)
 class BenchConfig:
-    """What ``run_bench`` runs: repetitions per mode, Monte Carlo size, horizon, modes."""
+    """What ``run_bench`` runs: repetitions per mode, Monte Carlo size, horizon, modes.
+
+    ``modes`` are names of ``BENCH_MODES``, parsed once into ``strategies``.
+    """
 
     repetitions: int = 5
     mc_runs: int = 400
@@ -90,6 +409,7 @@ class BenchConfig:
     tf: float = 3.0
     modes: tuple[str, ...] = MODE_NAMES
     mc_noise_std: float = 0.005
+    strategies: tuple[BenchMode, ...] = field(init=False, repr=False, compare=False, default=())
 
     def __post_init__(self) -> None:
         if (
@@ -102,11 +422,11 @@ class BenchConfig:
             raise ConfigError(f"`mc_runs` must be an integer >= 0, got {self.mc_runs!r}")
         if self.workers is not None and (not isinstance(self.workers, int) or self.workers < 1):
             raise ConfigError(f"`workers` must be an integer >= 1 or None, got {self.workers!r}")
-        unknown = [m for m in self.modes if m not in MODE_NAMES]
-        if unknown:
-            raise ConfigError(f"unknown bench mode `{unknown[0]}`; modes: {', '.join(MODE_NAMES)}")
-        if "baseline" not in self.modes:
-            raise ConfigError("the modes must include `baseline` (the ratios refer to it)")
+        strategies = parse_modes(self.modes)
+        object.__setattr__(self, "modes", tuple(mode.name for mode in strategies))
+        object.__setattr__(self, "strategies", strategies)
+        if BASELINE not in self.modes:
+            raise ConfigError(f"the modes must include `{BASELINE}` (the ratios refer to it)")
 
 
 @dataclass(frozen=True)
@@ -180,14 +500,21 @@ class BenchReport:
                 f"{m.first_step_s * 1e3:9.2f} {m.loop_wall_s:9.3f} {m.terminal_error:9.2e} "
                 f"{m.ratio_vs_baseline:8.1f} {m.build_time_s:8.2f} {m.prepare_time_s:8.3f}  {m.plant}"
             )
-        rti = next((m for m in self.modes if m.name == "rti"), None)
-        if rti is not None and "u_deviation_vs_converged" in rti.extra:
-            lines.append(
-                f"rti: max |u - u_converged| {rti.extra['u_deviation_vs_converged']:.3g} N m along the loop; "
-                f"terminal error {rti.extra['terminal_error_vs_converged']:+.2%} vs converged; "
-                f"preparation median {rti.extra['preparation_median_s'] * 1e3:.2f} ms; "
-                f"feedback by QP solver in {rti.extra['feedback_qp_steps']} of {rti.extra['feedback_steps']} steps"
+        for m in self.modes:  # modes compared with a converged reference (the real-time iteration)
+            extra = m.extra
+            if "u_deviation_vs_converged" not in extra:
+                continue
+            line = (
+                f"{m.name}: max |u - u_converged| {extra['u_deviation_vs_converged']:.3g} N m along the loop"
             )
+            if "terminal_error_vs_converged" in extra:
+                line += f"; terminal error {extra['terminal_error_vs_converged']:+.2%} vs converged"
+            if "preparation_median_s" in extra:
+                line += (
+                    f"; preparation median {extra['preparation_median_s'] * 1e3:.2f} ms; feedback by QP "
+                    f"solver in {extra['feedback_qp_steps']} of {extra['feedback_steps']} steps"
+                )
+            lines.append(line)
         mc = self.monte_carlo
         if mc.get("runs"):
             lines.append(
@@ -206,192 +533,7 @@ class BenchReport:
         return "\n".join(lines)
 
 
-# -- the baseline: a plain Opti + IPOPT script ----------------------------------------------------
-
-
-class OptiBaseline:
-    """A shrinking-horizon loop as a typical CasADi user writes it (kept for the benchmark).
-
-    One ``casadi.Opti`` per horizon length, built before the loop; RK4 written out; IPOPT
-    with default options except printing, ``expand`` on (as CasADi's examples advise); the
-    shifted previous solution as the (primal) guess.
-    """
-
-    def __init__(self, settings: ShrinkingHorizonSettings) -> None:
-        started = time.perf_counter()
-        self.settings = settings
-        p = settings.params
-        x = ca.SX.sym("x", 4)
-        u = ca.SX.sym("u", 2)
-        c2, s2 = ca.cos(x[1]), ca.sin(x[1])
-        B = ca.vertcat(ca.horzcat(p.b1 + p.b2 * c2, p.b3 + p.b4 * c2), ca.horzcat(p.b3 + p.b4 * c2, p.b5))
-        C = -p.c1 * s2 * ca.vertcat(ca.horzcat(x[3], x[2] + x[3]), ca.horzcat(-x[2], 0))
-        g = ca.vertcat(p.g1 * ca.cos(x[0]) + p.g2 * ca.cos(x[0] + x[1]), p.g2 * ca.cos(x[0] + x[1]))
-        ddq = ca.solve(B, u - ca.mtimes(C, x[2:4]) - g)
-        f = ca.Function("f", [x, u], [ca.vertcat(x[2:4], ddq)])
-        h = settings.h
-        k1 = f(x, u)
-        k2 = f(x + h / 2 * k1, u)
-        k3 = f(x + h / 2 * k2, u)
-        k4 = f(x + h * k3, u)
-        self.F = ca.Function("F", [x, u], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-        self.problems: dict[int, tuple[ca.Opti, Any, Any, Any, Any]] = {}
-        for k in range(settings.steps):
-            n = settings.intervals_total - k * settings.intervals_per_step
-            self.problems[n] = self._build(n)
-        self.build_time_s = time.perf_counter() - started
-        self._previous: tuple[NDArray, NDArray] | None = None
-
-    def _build(self, n: int) -> tuple[ca.Opti, Any, Any, Any, Any]:
-        s = self.settings
-        opti = ca.Opti()
-        X = opti.variable(4, n + 1)
-        U = opti.variable(2, n)
-        X0 = opti.parameter(4)
-        W = opti.parameter()
-        cost: Any = 0
-        for k in range(n):
-            cost += s.h * (s.R[0] * U[0, k] ** 2 + s.R[1] * U[1, k] ** 2)
-            opti.subject_to(X[:, k + 1] == self.F(X[:, k], U[:, k]))
-        target = ca.DM(s.x_target)
-        opti.minimize(cost + W * ca.sumsqr(X[:, n] - target))
-        opti.subject_to(X[:, 0] == X0)
-        opti.subject_to(opti.bounded(-s.bounds.u_max[0], U[0, :], s.bounds.u_max[0]))
-        opti.subject_to(opti.bounded(-s.bounds.u_max[1], U[1, :], s.bounds.u_max[1]))
-        opti.subject_to(opti.bounded(-s.bounds.dq_max[0], X[2, 1:], s.bounds.dq_max[0]))
-        opti.subject_to(opti.bounded(-s.bounds.dq_max[1], X[3, 1:], s.bounds.dq_max[1]))
-        opti.solver(
-            "ipopt", {"print_time": False, "expand": True}, {"print_level": 0, "sb": "yes", "tol": 1e-8}
-        )
-        return opti, X, U, X0, W
-
-    def run(self, x0: Sequence[float]) -> tuple[list[float], NDArray[np.float64], float]:
-        """The closed loop from x0: (step solve times, final state, wall time incl. plant)."""
-        s = self.settings
-        plant_model = arm_model(ArmParameters.benchmark()).f
-        started = time.perf_counter()
-        x = np.asarray(x0, dtype=float)
-        times: list[float] = []
-        previous: tuple[NDArray, NDArray] | None = None
-        m = s.intervals_per_step
-        for k in range(s.steps):
-            n = s.intervals_total - k * m
-            opti, X, U, X0, W = self.problems[n]
-            opti.set_value(X0, x)
-            opti.set_value(W, float(s.terminal_weight_at(k * s.delta) or 0.0))
-            if previous is None:
-                fraction = np.linspace(0, 1, n + 1)
-                opti.set_initial(X, x[:, None] + fraction[None, :] * (np.asarray(s.x_target) - x)[:, None])
-                opti.set_initial(U, np.zeros((2, n)))
-            else:
-                opti.set_initial(X, previous[0][:, m:])
-                opti.set_initial(U, previous[1][:, m:])
-            t = time.perf_counter()
-            solution = opti.solve()
-            times.append(time.perf_counter() - t)
-            xs = np.asarray(solution.value(X)).reshape(4, n + 1)
-            us = np.asarray(solution.value(U)).reshape(2, n)
-            previous = (xs, us)
-            for j in range(min(m, n)):
-                uk = us[:, j]
-                sol = solve_ivp(
-                    lambda _t, xv, uk=uk: np.asarray(plant_model(xv, uk)).ravel(),
-                    (0.0, s.h),
-                    x,
-                    method="RK45",
-                    rtol=1e-10,
-                    atol=1e-10,
-                )
-                x = sol.y[:, -1]
-        return times, x, time.perf_counter() - started
-
-
-# -- modes -------------------------------------------------------------------------------------------
-
-
-RK45_PLANT = "solve_ivp RK45, rtol = atol = 1e-10"
-COMPILED_PLANT = "compiled RK4, 1 ms substeps"
-
-
-@dataclass
-class _Mode:
-    name: str
-    description: str
-    run: Callable[[], tuple[list[float], NDArray[np.float64], float, dict[str, Any]]]
-    build_time_s: float
-    plant: str
-    prepare_time_s: float = 0.0
-
-
-def _robotmpc_mode(
-    name: str, description: str, controller: Any, plant: Plant, settings: ShrinkingHorizonSettings
-) -> _Mode:
-    def run() -> tuple[list[float], NDArray[np.float64], float, dict[str, Any]]:
-        started = time.perf_counter()
-        result = simulate_closed_loop(controller, plant, REPORT_START)
-        wall = time.perf_counter() - started
-        extra: dict[str, Any] = {"failures": result.failures, "_result": result}
-        return list(result.solve_times), result.x_final, wall, extra
-
-    plant_name = COMPILED_PLANT if isinstance(plant.method, CompiledRK4) else RK45_PLANT
-    return _Mode(name, description, run, controller.build_time_s, plant_name)
-
-
-def _build_modes(config: BenchConfig) -> tuple[list[_Mode], dict[str, Any]]:
-    settings = report_settings(config.tf)
-    fast_plant = Plant(ArmParameters.benchmark(), method=CompiledRK4())
-    fast_plant.simulate(REPORT_START, np.zeros((1, 2)), settings.h)  # compiled (or loaded) now
-    modes: list[_Mode] = []
-    helpers: dict[str, Any] = {}
-    for name in config.modes:
-        started = time.perf_counter()
-        if name == "baseline":
-            baseline = OptiBaseline(settings)
-
-            def run_baseline(
-                b: OptiBaseline = baseline,
-            ) -> tuple[list[float], NDArray, float, dict[str, Any]]:
-                times, x, wall = b.run(REPORT_START)
-                return times, x, wall, {}
-
-            modes.append(_Mode(name, "Opti + IPOPT script", run_baseline, baseline.build_time_s, RK45_PLANT))
-            continue
-        if name == "rti":
-            controller: Any = RealTimeIterationMpc(settings)
-            description = "real-time iteration (feedback phase timed), prepared"
-        else:
-            backends: dict[str, ControllerBackend | None] = {
-                "ipopt-per-horizon": PerHorizonIpopt(),
-                "ipopt-pinned": PinnedIpopt(),
-                "fatrop-pinned": PinnedFatrop(),
-                "sqp": None,
-            }
-            backend = backends[name]
-            controller = ShrinkingHorizonMpc(replace(settings, backend=backend))
-            description = {
-                "ipopt-per-horizon": "robotmpc's original controller (cold first step)",
-                "ipopt-pinned": "IPOPT on the pinned NLP, warm duals, prepared",
-                "fatrop-pinned": "fatrop on the pinned NLP (cold first step by IPOPT)",
-                "sqp": "default: compiled SQP to convergence, prepared",
-            }[name]
-            if name == "sqp":
-                helpers["converged"] = controller
-        controller.prebuild()
-        build_time = time.perf_counter() - started
-        # The first step's problem solved once from the nominal start, before any loop (its
-        # time reported apart); the original controller stays unprepared for reference, and
-        # fatrop's first step is IPOPT's cold solve anyway.
-        unprepared = ("ipopt-per-horizon", "fatrop-pinned")
-        prepare_time = 0.0 if name in unprepared else controller.prepare()
-        plant = Plant(ArmParameters.benchmark()) if name == "ipopt-per-horizon" else fast_plant
-        mode = _robotmpc_mode(name, description, controller, plant, settings)
-        mode.build_time_s = build_time
-        mode.prepare_time_s = prepare_time
-        modes.append(mode)
-    return modes, helpers
-
-
-def _rti_accuracy(result: ClosedLoopResult, converged: ShrinkingHorizonMpc) -> dict[str, Any]:
+def _rti_accuracy(result: ClosedLoopResult, converged: Any) -> dict[str, Any]:
     """Each RTI step's first input against the converged controller's from the same estimate."""
     previous = None
     worst = 0.0
@@ -404,40 +546,64 @@ def _rti_accuracy(result: ClosedLoopResult, converged: ShrinkingHorizonMpc) -> d
 
 # -- Monte Carlo ---------------------------------------------------------------------------------------
 
-_WORKER: dict[str, Any] = {}
+
+@dataclass(frozen=True)
+class _MonteCarloWorker:
+    """One pool process's prepared controller, plant, sensor and scenario."""
+
+    controller: ShrinkingHorizonMpc
+    plant: Plant
+    sensor: Sensor
+    scenario: ClosedLoopScenario
 
 
-def _worker_setup(tf: float, noise: float) -> None:
+def _build_worker(tf: float, noise: float) -> _MonteCarloWorker:
     settings = report_settings(tf)
     controller = ShrinkingHorizonMpc(settings)
     controller.prepare()  # built and prepared once per process
-    _WORKER.update(
+    plant_model = bench_plant_model()
+    return _MonteCarloWorker(
         controller=controller,
-        plant=Plant(ArmParameters.benchmark(), method=CompiledRK4()),
+        plant=Plant(plant_model, method=CompiledRK4()),
         sensor=Sensor(noise),
         scenario=ClosedLoopScenario(
-            settings=settings, estimator=EstimatorKind.NOISY, noise_std=(noise,) * 4, seed=0
+            settings=settings,
+            plant_model=plant_model,
+            estimator=EstimatorKind.NOISY,
+            noise_std=(noise,) * settings.model.nx,
+            seed=0,
         ),
     )
 
 
-def _worker_run(seed: int) -> tuple[float, float, int]:
+def _worker(tf: float, noise: float) -> _MonteCarloWorker:
+    """This process's Monte Carlo worker (built on first use: the pool's initializer)."""
+    worker, _ = worker_cache("bench-monte-carlo", 1).get((tf, noise), lambda: _build_worker(tf, noise))
+    return worker
+
+
+def _worker_setup(tf: float, noise: float) -> None:
+    _worker(tf, noise)
+
+
+def _worker_run(tf: float, noise: float, seed: int) -> tuple[float, float, int]:
     """One noisy closed loop: (max |terminal error|, first step's solve time, failures)."""
+    worker = _worker(tf, noise)
     result = simulate_closed_loop(
-        _WORKER["controller"],
-        _WORKER["plant"],
-        REPORT_START,
+        worker.controller,
+        worker.plant,
+        worker.scenario.x0,
         estimator=MeasuredState(),
-        sensor=_WORKER["sensor"],
+        sensor=worker.sensor,
         rng=seed,
     )
     return float(np.max(np.abs(result.terminal_error))), float(result.solve_times[0]), result.failures
 
 
-def _worker_scenario(seed: int) -> tuple[float, float, int]:
+def _worker_scenario(tf: float, noise: float, seed: int) -> tuple[float, float, int]:
     """The same run as a study runs it: ``run_scenario`` with the scenario's own plant."""
-    scenario = replace(_WORKER["scenario"], seed=seed)
-    result = run_scenario(scenario, _WORKER["controller"], prepare=True)
+    worker = _worker(tf, noise)
+    result = run_scenario(replace(worker.scenario, seed=seed), worker.controller, prepare=True)
     return float(np.max(np.abs(result.terminal_error))), float(result.solve_times[0]), result.failures
 
 
@@ -467,12 +633,15 @@ def _monte_carlo(config: BenchConfig) -> dict[str, Any]:
         return {"runs": 0, "workers": workers}
     started = time.perf_counter()
     context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_worker_setup, initargs=(config.tf, config.mc_noise_std)) as pool:
-        pool.map(_worker_run, range(workers), chunksize=1)  # every worker built and warm
-        pool.map(_worker_scenario, range(workers), chunksize=1)
+    key = (config.tf, config.mc_noise_std)
+    run = functools.partial(_worker_run, *key)
+    scenario_run = functools.partial(_worker_scenario, *key)
+    with context.Pool(workers, initializer=_worker_setup, initargs=key) as pool:
+        pool.map(run, range(workers), chunksize=1)  # every worker built and warm
+        pool.map(scenario_run, range(workers), chunksize=1)
         setup = time.perf_counter() - started
-        compiled = _pool_runs(pool, _worker_run, config.mc_runs, workers)
-        scenario = _pool_runs(pool, _worker_scenario, config.mc_runs, workers)
+        compiled = _pool_runs(pool, run, config.mc_runs, workers)
+        scenario = _pool_runs(pool, scenario_run, config.mc_runs, workers)
     return {
         "runs": config.mc_runs,
         "workers": workers,
@@ -494,77 +663,66 @@ def run_bench(
     config = config or BenchConfig()
     say = progress or (lambda message: logger.info("%s", message))
     started = time.perf_counter()
+    settings = report_settings(config.tf)
+    plant_model = bench_plant_model()
+    if settings.model.default_start is None:  # pragma: no cover - the arms have one
+        raise ConfigError(f"model `{settings.model.name}` has no default start")
+    setup = BenchSetup(settings, plant_model, settings.model.default_start)
     say("building the modes' solvers")
-    modes, helpers = _build_modes(config)
+    runners = {mode.name: mode.build(setup) for mode in config.strategies}
     samples: dict[str, dict[str, list[Any]]] = {
-        m.name: {"steps": [], "first": [], "wall": [], "x_final": [], "extra": []} for m in modes
+        name: {"steps": [], "first": [], "wall": [], "x_final": [], "extra": []} for name in runners
     }
     for repetition in range(config.repetitions):
         say(f"repetition {repetition + 1}/{config.repetitions}")
-        for mode in modes:
-            times, x_final, wall, run_extra = mode.run()
-            record = samples[mode.name]
+        for name, runner in runners.items():
+            times, x_final, wall, run_extra = runner.run()
+            record = samples[name]
             record["steps"] += times[1:]
             record["first"].append(times[0])
             record["wall"].append(wall)
             record["x_final"].append(x_final)
             record["extra"].append(run_extra)
-    target = np.asarray(report_settings(config.tf).x_target)
-    baseline_median = float(np.median(samples["baseline"]["steps"]))
-    results = []
-    converged_error = None
-    for mode in modes:
+    target = np.asarray(settings.x_target)
+    baseline_median = float(np.median(samples[BASELINE]["steps"]))
+    results: dict[str, ModeResult] = {}
+    for mode in config.strategies:
         record = samples[mode.name]
+        runner = runners[mode.name]
         steps = np.asarray(record["steps"]) if record["steps"] else np.asarray(record["first"])
         error = float(np.max(np.abs(record["x_final"][-1] - target)))
         extra: dict[str, Any] = {
             "terminal_error_vector": (record["x_final"][-1] - target).tolist(),
             "failures": int(sum(e.get("failures", 0) for e in record["extra"])),
         }
-        if mode.name == "sqp":
-            converged_error = error
-            last = record["extra"][-1]["_result"]
-            extra["sqp_qp_solver_steps"] = int(
-                sum(bool(p.stats.get("sqp_qp_solver_calls")) for p in last.plans)
-            )
-            extra["sqp_conic_qp_steps"] = int(
-                sum(bool(p.stats.get("sqp_conic_qp_calls")) for p in last.plans)
-            )
-            extra["ipopt_fallback_steps"] = int(
-                sum(bool(p.stats.get("sqp_fallback_to_ipopt")) for p in last.plans)
-            )
-        if mode.name == "rti":
-            last = record["extra"][-1]["_result"]
-            preparation = [p.stats.get("preparation_time_s", 0.0) for p in last.plans[1:]]
-            extra["preparation_median_s"] = float(np.median(preparation)) if preparation else 0.0
-            extra["feedback_steps"] = len(last.plans) - 1
-            extra["feedback_qp_steps"] = int(sum(p.stats.get("feedback") == "qp" for p in last.plans))
-            converged = helpers.get("converged")
-            if converged is not None:
-                extra.update(_rti_accuracy(last, converged))
+        last = record["extra"][-1].get("_result")
+        if mode.extras is not None and last is not None:
+            extra.update(mode.extras(last))
+        if mode.reference is not None and mode.reference in runners and last is not None:
+            extra.update(_rti_accuracy(last, runners[mode.reference].controller))
         median = float(np.median(steps))
-        results.append(
-            ModeResult(
-                name=mode.name,
-                description=mode.description,
-                step_median_s=median,
-                step_p95_s=float(np.percentile(steps, 95)),
-                step_max_s=float(np.max(steps)),
-                first_step_s=float(np.median(record["first"])),
-                loop_wall_s=float(np.median(record["wall"])),
-                terminal_error=error,
-                ratio_vs_baseline=baseline_median / median if median > 0 else math.inf,
-                build_time_s=mode.build_time_s,
-                plant=mode.plant,
-                prepare_time_s=mode.prepare_time_s,
-                extra=extra,
-            )
+        results[mode.name] = ModeResult(
+            name=mode.name,
+            description=mode.description,
+            step_median_s=median,
+            step_p95_s=float(np.percentile(steps, 95)),
+            step_max_s=float(np.max(steps)),
+            first_step_s=float(np.median(record["first"])),
+            loop_wall_s=float(np.median(record["wall"])),
+            terminal_error=error,
+            ratio_vs_baseline=baseline_median / median if median > 0 else math.inf,
+            build_time_s=runner.build_time_s,
+            plant=mode.plant,
+            prepare_time_s=runner.prepare_time_s,
+            extra=extra,
         )
-    if converged_error is not None:
-        for i, result in enumerate(results):
-            if result.name == "rti":
-                relative = (result.terminal_error - converged_error) / converged_error
-                results[i] = replace(result, extra={**result.extra, "terminal_error_vs_converged": relative})
+    for mode in config.strategies:
+        if mode.reference is not None and mode.reference in results:
+            result, converged = results[mode.name], results[mode.reference].terminal_error
+            relative = (result.terminal_error - converged) / converged
+            results[mode.name] = replace(
+                result, extra={**result.extra, "terminal_error_vs_converged": relative}
+            )
     say("monte carlo")
     monte_carlo = _monte_carlo(config)
     machine = {
@@ -574,7 +732,7 @@ def run_bench(
         "platform": platform.platform(),
     }
     return BenchReport(
-        modes=tuple(results),
+        modes=tuple(results.values()),
         monte_carlo=monte_carlo,
         machine=machine,
         config=config,

@@ -5,24 +5,28 @@ from __future__ import annotations
 import enum
 import logging
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
-from robotmpc.control.estimators import Estimator, MeasuredState, Sensor
+from robotmpc._validation import std_vector
+from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, Controller, MpcStep, simulate_closed_loop
-from robotmpc.control.plant import Plant
+from robotmpc.control.plant import CompiledRK4, Plant, TorqueDisturbance
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.errors import ConfigError
-from robotmpc.models.two_link import N_INPUTS, N_STATES, ArmParameters
+from robotmpc.models.base import Model
+from robotmpc.models.two_link import as_model
 from robotmpc.ocp.problems import (
-    REPORT_START,
     _vector,
 )
 
 __all__ = [
+    "ESTIMATORS",
+    "PLANT_METHODS",
     "ClosedLoopScenario",
     "EstimatorKind",
     "PlantIntegrator",
@@ -54,42 +58,49 @@ class EstimatorKind(enum.Enum):
 
 @dataclass(frozen=True)
 class ClosedLoopScenario:
-    """Everything one closed-loop run needs: controller settings, the true arm, noise, seed.
+    """Everything one closed-loop run needs: controller settings, the true model, noise, seed.
 
-    ``noise_std`` (4 values, rad and rad/s) is the sensor's standard deviation; it must be
-    zero for the exact estimator. ``disturbance_std`` (2 values, N m) is additive torque noise
-    on the plant. ``seed`` drives both.
+    ``plant_model`` is the true model (default: the controller's own; ``ArmParameters`` are
+    accepted for the two-link arm); ``x0`` the true start (default the model's).
+    ``noise_std`` (a scalar or nx values, in the states' units) is the sensor's standard
+    deviation; it must be zero for the exact estimator. ``disturbance_std`` (a scalar or nu
+    values, in the inputs' units) is additive input noise on the plant. ``seed`` drives both.
     """
 
     settings: ShrinkingHorizonSettings = field(default_factory=ShrinkingHorizonSettings)
-    plant_params: ArmParameters = field(default_factory=ArmParameters.benchmark)
-    x0: tuple[float, ...] = REPORT_START
+    plant_model: Model = None  # type: ignore[assignment]
+    x0: tuple[float, ...] = None  # type: ignore[assignment]
     estimator: EstimatorKind = EstimatorKind.EXACT
-    noise_std: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    noise_std: float | tuple[float, ...] = 0.0
     ekf_process_std: float = 0.05
-    disturbance_std: tuple[float, ...] = (0.0, 0.0)
+    disturbance_std: float | tuple[float, ...] = 0.0
     seed: int | None = 0
     plant_integrator: PlantIntegrator = PlantIntegrator.RK45
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "x0", _vector(self.x0, N_STATES, "x0"))
+        if not isinstance(self.settings, ShrinkingHorizonSettings):
+            raise ConfigError(
+                f"`settings` must be ShrinkingHorizonSettings, got {type(self.settings).__name__}"
+            )
+        model = self.settings.model
+        plant_model = model if self.plant_model is None else as_model(self.plant_model, "plant_model")
+        if (plant_model.nx, plant_model.nu) != (model.nx, model.nu):
+            raise ConfigError(
+                f"`plant_model` has {plant_model.nx} states and {plant_model.nu} inputs; "
+                f"the controller's model {model.nx} and {model.nu}"
+            )
+        object.__setattr__(self, "plant_model", plant_model)
+        start = model.default_start if self.x0 is None else self.x0
+        if start is None:
+            raise ConfigError(f"`x0` is required: model `{model.name}` has no default start")
+        object.__setattr__(self, "x0", _vector(start, model.nx, "x0"))
         if not isinstance(self.plant_integrator, PlantIntegrator):
             raise ConfigError(
                 f"`plant_integrator` must be one of {', '.join(k.value for k in PlantIntegrator)}, "
                 f"got {self.plant_integrator!r}"
             )
-        noise = _vector(
-            np.broadcast_to(np.asarray(self.noise_std, dtype=float), (N_STATES,)), N_STATES, "noise_std"
-        )
-        disturbance = _vector(
-            np.broadcast_to(np.asarray(self.disturbance_std, dtype=float), (N_INPUTS,)),
-            N_INPUTS,
-            "disturbance_std",
-        )
-        if min(noise) < 0:
-            raise ConfigError(f"`noise_std` must be >= 0, got {list(noise)}")
-        if min(disturbance) < 0:
-            raise ConfigError(f"`disturbance_std` must be >= 0, got {list(disturbance)}")
+        noise = std_vector(self.noise_std, model.nx, "noise_std")
+        disturbance = std_vector(self.disturbance_std, model.nu, "disturbance_std")
         object.__setattr__(self, "noise_std", noise)
         object.__setattr__(self, "disturbance_std", disturbance)
         if not isinstance(self.estimator, EstimatorKind):
@@ -106,26 +117,41 @@ class ClosedLoopScenario:
             raise ConfigError(f"`seed` must be an integer >= 0 or None, got {self.seed!r}")
 
     def plant(self) -> Plant:
-        from robotmpc.control.plant import CompiledRK4, TorqueDisturbance
-
-        disturbance = TorqueDisturbance(self.disturbance_std) if max(self.disturbance_std) > 0 else None
-        if self.plant_integrator is PlantIntegrator.COMPILED_RK4:
-            return Plant(self.plant_params, disturbance=disturbance, method=CompiledRK4())
-        return Plant(self.plant_params, disturbance=disturbance)
+        disturbance = TorqueDisturbance(self.disturbance_std) if np.max(self.disturbance_std) > 0 else None
+        return Plant(self.plant_model, disturbance=disturbance, method=PLANT_METHODS[self.plant_integrator]())
 
     def sensor(self) -> Sensor:
         return Sensor(self.noise_std)
 
     def estimator_object(self) -> Estimator:
-        if self.estimator is EstimatorKind.EKF:
-            from robotmpc.control.estimators import ExtendedKalmanFilter
+        return ESTIMATORS[self.estimator](self)
 
-            return ExtendedKalmanFilter(
-                self.settings.params,
-                process_noise_std=self.ekf_process_std,
-                measurement_noise_std=self.noise_std,
-            )
-        return MeasuredState()
+
+def _measured_state(scenario: ClosedLoopScenario) -> Estimator:
+    return MeasuredState()
+
+
+def _extended_kalman_filter(scenario: ClosedLoopScenario) -> Estimator:
+    return ExtendedKalmanFilter(
+        scenario.settings.model,
+        process_noise_std=scenario.ekf_process_std,
+        measurement_noise_std=scenario.noise_std,
+    )
+
+
+PLANT_METHODS: Mapping[PlantIntegrator, Callable[[], str | CompiledRK4]] = MappingProxyType(
+    {PlantIntegrator.RK45: lambda: "RK45", PlantIntegrator.COMPILED_RK4: CompiledRK4}
+)
+"""The plant's integration strategy for each ``PlantIntegrator`` (parsed once from its name)."""
+
+ESTIMATORS: Mapping[EstimatorKind, Callable[[ClosedLoopScenario], Estimator]] = MappingProxyType(
+    {
+        EstimatorKind.EXACT: _measured_state,  # with a noise-free sensor: the true state
+        EstimatorKind.NOISY: _measured_state,
+        EstimatorKind.EKF: _extended_kalman_filter,
+    }
+)
+"""The estimator each ``EstimatorKind`` builds for a scenario."""
 
 
 def run_scenario(

@@ -5,7 +5,7 @@ link 1), input ``u = [u1, u2]`` (joint torques, N m). The equations of motion ar
 
     B(q) ddq + C(q, dq) dq + g(q) = u
 
-with the eight-parameter form of ``../shared/reference/benchmark.md``::
+with the eight-parameter form of the benchmark (see docs/benchmark.md)::
 
     B(q)    = [[b1 + b2 cos q2, b3 + b4 cos q2],
                [b3 + b4 cos q2, b5           ]]
@@ -20,6 +20,7 @@ the same model feeds the optimal-control transcription and the numeric plant.
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import tomllib
 from collections.abc import Mapping
@@ -32,17 +33,28 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robotmpc._validation import finite_vector
 from robotmpc.errors import ConfigError
+from robotmpc.models.base import Model, batched_call
+from robotmpc.models.bounds import Bounds
 
 __all__ = [
     "N_INPUTS",
     "N_STATES",
+    "REPORT_BOUNDS",
+    "REPORT_START",
+    "REPORT_TARGET",
     "ArmModel",
     "ArmParameters",
+    "GuidingConstraints",
+    "JointOrder",
+    "TwoLinkArm",
     "arm_model",
+    "as_model",
     "coriolis_matrix",
     "forward_dynamics",
     "gravity_vector",
+    "joint_order",
     "mass_matrix",
     "mechanical_energy",
     "potential_energy",
@@ -72,6 +84,8 @@ class ArmParameters:
     g1: float
     g2: float
     name: str = "custom"
+    lengths: tuple[float, float] | None = None
+    """Link lengths l1, l2 in m when known (``from_physical``); only drawings use them."""
 
     def __post_init__(self) -> None:
         for field in PARAMETER_NAMES:
@@ -162,6 +176,7 @@ class ArmParameters:
             g1=(m1 / 2 + m2 + m3) * l1 * g,
             g2=(m2 / 2 + m3) * l2 * g,
             name=name,
+            lengths=(float(l1), float(l2)),
         )
 
     @classmethod
@@ -229,6 +244,11 @@ class ArmParameters:
         raise ConfigError(f"parameters must be `benchmark`, `mismatched` or a FILE.toml, got `{spec}`")
 
     # -- properties ----------------------------------------------------------------------
+
+    @property
+    def link_lengths(self) -> tuple[float, float]:
+        """``lengths``, or nominal 1 m links when the parameters do not fix them."""
+        return self.lengths if self.lengths is not None else (1.0, 1.0)
 
     def as_dict(self) -> dict[str, float]:
         """The eight parameters by name."""
@@ -306,21 +326,67 @@ def state_derivative(p: ArmParameters, x: Any, u: Any) -> Any:
     return ca.vertcat(dq[0], dq[1], ddq1, ddq2)
 
 
-# -- compiled model ---------------------------------------------------------------------------
+class JointOrder(enum.Enum):
+    """Which joint's velocity peaks first, as the report's guiding constraints force it."""
+
+    JOINT2_LATER = "joint2-later"
+    JOINT2_EARLIER = "joint2-earlier"
 
 
 @dataclass(frozen=True)
-class ArmModel:
-    """CasADi functions of one parameter set, built once.
+class GuidingConstraints:
+    """The report's guiding constraints that pick one local optimum (section 2b).
+
+    ``JOINT2_LATER``: dq1 >= dq2 early and dq1 <= dq2 late; ``JOINT2_EARLIER`` the reverse.
+    Early is t < tf/6 and late t > 5 tf/6; ``windowed=True`` narrows them to
+    tf/12 < t < tf/6 and 5 tf/6 < t < 11 tf/12 so that they are inactive at the end points.
+    Times are fractions of the problem's end time, counted from 0.
+    """
+
+    order: JointOrder = JointOrder.JOINT2_LATER
+    windowed: bool = False
+
+    def windows(self) -> tuple[tuple[float, float], tuple[float, float]]:
+        """(early, late) open windows as fractions of tf."""
+        if self.windowed:
+            return (1 / 12, 1 / 6), (5 / 6, 11 / 12)
+        return (-math.inf, 1 / 6), (5 / 6, math.inf)
+
+    def sign_at(self, fraction: float) -> int:
+        """+1 where dq1 - dq2 >= 0 is imposed, -1 where <= 0, 0 where free."""
+        (early_lo, early_hi), (late_lo, late_hi) = self.windows()
+        eps = 1e-9
+        later = 1 if self.order is JointOrder.JOINT2_LATER else -1
+        if early_lo + eps < fraction < early_hi - eps:
+            return later
+        if late_lo + eps < fraction < late_hi - eps:
+            return -later
+        return 0
+
+
+# -- the model ------------------------------------------------------------------------------
+
+REPORT_START = (-5.0, -4.0, 0.0, 0.0)
+"""The report's start state [q1, q2, dq1, dq2] (rad, rad/s)."""
+REPORT_TARGET = (math.pi / 2, 0.0, 0.0, 0.0)
+"""The report's target: the arm upright at rest, where g(q) = 0."""
+REPORT_BOUNDS = Bounds.arm(u_max=(1000.0, 1000.0), dq_max=(1.5 * math.pi, 1.5 * math.pi))
+"""The report's bounds: |u_i| <= 1000 N m, |dq_i| <= 3 pi / 2 rad/s."""
+
+
+@dataclass(frozen=True, eq=False)
+class TwoLinkArm:
+    """The two-link arm of one parameter set as a ``Model``: CasADi functions, built once.
+
+    ``nq = 2``, x = [q1, q2, dq1, dq2] (rad, rad/s), u = [u1, u2] (N m). The default task
+    is the report's (start, target, bounds). Two arms are equal when their parameters are.
 
     Attributes
     ----------
-    f:
-        ``f(x[4], u[2]) -> xdot[4]``, the state derivative.
-    inverse:
-        ``inverse(x[4], ddq[2]) -> u[2]``, the torques that give the accelerations ddq.
-    energy:
-        ``energy(x[4]) -> E``, the mechanical energy in J.
+    f (= ode): ``f(x[4], u[2]) -> xdot[4]``, the state derivative.
+    inverse: ``inverse(x[4], ddq[2]) -> u[2]``, the torques that give the accelerations ddq.
+    energy: ``energy(x[4]) -> E``, the mechanical energy in J.
+    mass, coriolis, gravity: B(q), C(q, dq) and g(q) as functions of x.
     """
 
     params: ArmParameters
@@ -330,9 +396,21 @@ class ArmModel:
     mass: ca.Function
     coriolis: ca.Function
     gravity: ca.Function
+    nq: int = 2
+    x_names: tuple[str, ...] = ("q1", "q2", "dq1", "dq2")
+    u_names: tuple[str, ...] = ("u1", "u2")
+    x_units: tuple[str, ...] = ("rad", "rad", "rad/s", "rad/s")
+    u_units: tuple[str, ...] = ("N m", "N m")
+    bounds: Bounds = REPORT_BOUNDS
+    default_start: tuple[float, ...] | None = REPORT_START
+    default_target: tuple[float, ...] | None = REPORT_TARGET
+    link_lengths: tuple[float, float] = (1.0, 1.0)
+    """Lengths used to draw the arm, m (nominal 1 m: the eight parameters do not fix them)."""
 
     @classmethod
-    def build(cls, params: ArmParameters) -> ArmModel:
+    def build(cls, params: ArmParameters) -> TwoLinkArm:
+        if not isinstance(params, ArmParameters):
+            raise ConfigError(f"`params` must be ArmParameters, got {type(params).__name__}")
         x = ca.SX.sym("x", N_STATES)
         u = ca.SX.sym("u", N_INPUTS)
         ddq = ca.SX.sym("ddq", 2)
@@ -350,43 +428,86 @@ class ArmModel:
             mass=ca.Function("B", [x], [mass_matrix(params, q)], ["x"], ["B"]),
             coriolis=ca.Function("C", [x], [coriolis_matrix(params, q, dq)], ["x"], ["C"]),
             gravity=ca.Function("g", [x], [gravity_vector(params, q)], ["x"], ["g"]),
+            link_lengths=params.link_lengths,
         )
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, TwoLinkArm) and other.params == self.params
+
+    def __hash__(self) -> int:
+        return hash(("TwoLinkArm", self.params))
+
+    def __reduce__(self) -> tuple[Any, tuple[ArmParameters]]:
+        return (arm_model, (self.params,))  # pickled as its parameters, rebuilt on load
+
+    @property
+    def name(self) -> str:
+        return self.params.name
+
+    @property
+    def nx(self) -> int:
+        return N_STATES
+
+    @property
+    def nu(self) -> int:
+        return N_INPUTS
+
+    @property
+    def ode(self) -> ca.Function:
+        return self.f
 
     def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
         """Numeric dx/dt for x of shape (4,) or (n, 4) and u of shape (2,) or (n, 2)."""
-        return _batched(self.f, x, u)
+        return batched_call(self.f, x, u)
+
+    def equilibrium_input(self, x: ArrayLike) -> NDArray[np.float64]:
+        """u_s = g(q) for a state at rest (dq = 0); ConfigError for a moving state."""
+        state = np.asarray(finite_vector(x, N_STATES, "x"))
+        if np.any(state[2:] != 0.0):
+            raise ConfigError(f"the arm is at rest only with dq = 0, got dq = {state[2:].tolist()}")
+        return np.asarray(self.gravity(state), dtype=float).ravel()
+
+    def guide_expression(self, x: Any) -> Any:
+        """dq1 - dq2: the report's guiding constraints bound its sign (``GuidingConstraints``)."""
+        return x[2] - x[3]
+
+    def link_points(self, q: ArrayLike) -> NDArray[np.float64]:
+        """Base, elbow and tip in the arm's plane, shape (3, 2), m (q1 from the horizontal)."""
+        q1, q2 = np.asarray(q, dtype=float)[:2]
+        l1, l2 = self.link_lengths
+        elbow = np.array([l1 * np.cos(q1), l1 * np.sin(q1)])
+        tip = elbow + np.array([l2 * np.cos(q1 + q2), l2 * np.sin(q1 + q2)])
+        return np.vstack([np.zeros(2), elbow, tip])
 
 
-def _as_batch(value: ArrayLike, width: int, name: str) -> tuple[NDArray[np.float64], bool]:
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"`{name}` must be an array of numbers, got {value!r}") from None
-    if array.ndim == 1 and array.shape[0] == width:
-        return array[None, :], False
-    if array.ndim == 2 and array.shape[1] == width:
-        return array, True
-    raise ConfigError(f"`{name}` must have shape ({width},) or (n, {width}), got {array.shape}")
+def joint_order(result: Any) -> str:
+    """Which local optimum a two-link solution is, by the criterion of the report's guiding
+    constraints: ``"joint2-later"`` when joint 1 is the faster one early on (the mean of
+    dq1 - dq2 over t < tf/6 is >= 0), else ``"joint2-earlier"``. ``result`` has t, x, tf."""
+    early = result.t < result.t[0] + (result.tf - result.t[0]) / 6
+    lead = float(np.mean(result.x[early, 2] - result.x[early, 3]))
+    return "joint2-later" if lead >= 0 else "joint2-earlier"
 
 
-def _batched(function: ca.Function, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-    xs, x_batched = _as_batch(x, N_STATES, "x")
-    us, u_batched = _as_batch(u, N_INPUTS, "u")
-    if x_batched and u_batched and xs.shape[0] != us.shape[0]:
-        raise ConfigError(f"`x` and `u` batches differ in length: {xs.shape[0]} and {us.shape[0]}")
-    n = xs.shape[0] if x_batched else us.shape[0]
-    if n == 0:
-        return np.zeros((0, N_STATES))
-    xs = np.broadcast_to(xs, (n, N_STATES))
-    us = np.broadcast_to(us, (n, N_INPUTS))
-    out = np.asarray(function.map(n)(xs.T, us.T)).T if n > 1 else np.asarray(function(xs[0], us[0])).T
-    return out if (x_batched or u_batched) else out[0]
+ArmModel = TwoLinkArm
+"""The former name of ``TwoLinkArm`` (kept for scripts written against robotmpc 0.1)."""
 
 
 @lru_cache(maxsize=64)
-def arm_model(params: ArmParameters) -> ArmModel:
+def arm_model(params: ArmParameters) -> TwoLinkArm:
     """The compiled model of a parameter set (memoised: parameters are immutable)."""
-    return ArmModel.build(params)
+    return TwoLinkArm.build(params)
+
+
+def as_model(value: Any, name: str = "model") -> Any:
+    """A ``Model`` from a model or ``ArmParameters`` (the two-link arm of that set)."""
+    if isinstance(value, ArmParameters):
+        return arm_model(value)
+    if not isinstance(value, Model):
+        raise ConfigError(
+            f"`{name}` must be a model (TwoLinkArm, OdeModel, ...) or ArmParameters, got {type(value).__name__}"
+        )
+    return value
 
 
 def forward_dynamics(params: ArmParameters, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:

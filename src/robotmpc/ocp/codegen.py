@@ -30,7 +30,19 @@ __all__ = ["CompiledFunction", "cache_directory", "compile_function", "compiler_
 
 logger = logging.getLogger(__name__)
 
-_FLAGS = ("-O2", "-fPIC", "-shared")
+_FLAGS = ("-fPIC", "-shared")
+LARGE_SOURCE_CHARS = 1_000_000
+"""Generated C above this size compiles at -O0 unless told otherwise: measured on this kind of
+machine for a three-link arm's SQP stage function (2.1 MB of C), -O0 builds in 2.6 s against
+38 s at -O2 (30 s at -O1) and runs 3.3 times slower (179 against 55 us per call). The
+two-link arm's functions are far below it and always get -O2."""
+
+
+def optimization_flag(source: str, optimize: bool | None = None) -> str:
+    """-O2 or -O0: ``optimize`` True or False forces one, None picks by the source's size."""
+    if optimize is None:
+        optimize = len(source) <= LARGE_SOURCE_CHARS
+    return "-O2" if optimize else "-O0"
 
 
 def cache_directory() -> Path:
@@ -72,10 +84,13 @@ class CompiledFunction:
     path: Path | None
 
 
-def compile_function(function: ca.Function, *, enabled: bool = True) -> CompiledFunction:
+def compile_function(
+    function: ca.Function, *, enabled: bool = True, optimize: bool | None = None
+) -> CompiledFunction:
     """``function`` compiled to C and loaded back (cached on disk by a hash of its source).
 
-    ``enabled=False`` returns the function uncompiled (for comparisons and tests).
+    ``enabled=False`` returns the function uncompiled (for comparisons and tests);
+    ``optimize`` chooses -O2 (True) or -O0 (False), None by size (``LARGE_SOURCE_CHARS``).
     """
     if not enabled:
         return CompiledFunction(function, False, 0.0, None)
@@ -88,8 +103,9 @@ def compile_function(function: ca.Function, *, enabled: bool = True) -> Compiled
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     generator.add(function)
     source = generator.dump()
+    flags = (optimization_flag(source, optimize), *_FLAGS)
     key = hashlib.sha256(
-        "\n".join([source, " ".join(_FLAGS), compiler, ca.CasadiMeta.version()]).encode("utf-8")
+        "\n".join([source, " ".join(flags), compiler, ca.CasadiMeta.version()]).encode("utf-8")
     ).hexdigest()[:20]
     directory = cache_directory()
     library = directory / f"{name}_{key}.so"
@@ -102,7 +118,7 @@ def compile_function(function: ca.Function, *, enabled: bool = True) -> Compiled
                 c_file.write_text(source, encoding="utf-8")
                 built = Path(scratch) / library.name
                 subprocess.run(
-                    [compiler, *_FLAGS, str(c_file), "-o", str(built), "-lm"],
+                    [compiler, *flags, str(c_file), "-o", str(built), "-lm"],
                     check=True,
                     capture_output=True,
                     text=True,
@@ -113,5 +129,5 @@ def compile_function(function: ca.Function, *, enabled: bool = True) -> Compiled
             logger.warning("compiling %s failed, using CasADi's virtual machine: %s", name, detail[:200])
             return CompiledFunction(function, False, 0.0, None)
         compile_time = time.perf_counter() - started
-        logger.info("compiled %s in %.2f s into %s", name, compile_time, library)
+        logger.info("compiled %s (%s) in %.2f s into %s", name, flags[0], compile_time, library)
     return CompiledFunction(ca.external(name, str(library)), True, compile_time, library)

@@ -1,23 +1,33 @@
-"""Optimal-control problems of the rest-to-rest task, as frozen records.
+"""Optimal-control problems as frozen records, of any model.
 
-A problem says *what* is to be solved: the arm, start and target, horizon, cost, bounds
-and guiding constraints. How it is discretised is a ``MultipleShooting`` transcription;
+A problem says *what* is to be solved: the model, start and target, horizon, cost, bounds
+and (where the model offers them) guiding constraints. How it is discretised is a ``MultipleShooting`` transcription;
 the ``OcpSolver`` built from both solves it any number of times.
 """
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import positive_number as _positive
 from robotmpc.errors import ConfigError
-from robotmpc.models.two_link import ArmParameters
+from robotmpc.models.base import Model
+from robotmpc.models.bounds import Bounds
+from robotmpc.models.two_link import (
+    REPORT_START,
+    REPORT_TARGET,
+    ArmParameters,
+    GuidingConstraints,
+    JointOrder,
+    arm_model,
+    as_model,
+)
 
 __all__ = [
     "GRID_TOL",
@@ -35,10 +45,6 @@ __all__ = [
     "grid_count",
     "whole_multiple",
 ]
-
-REPORT_START = (-5.0, -4.0, 0.0, 0.0)
-REPORT_TARGET = (math.pi / 2, 0.0, 0.0, 0.0)
-
 
 GRID_TOL = 1e-9
 """Relative tolerance within which a time is a whole multiple of a grid step."""
@@ -59,25 +65,14 @@ def grid_count(value: float, unit: float) -> int:
     return count
 
 
+def _benchmark_model() -> Model:
+    return arm_model(ArmParameters.benchmark())
+
+
 def _interval_count(value: Any, name: str = "N") -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise ConfigError(f"`{name}` must be an integer >= 1, got {value!r}")
     return int(value)
-
-
-@dataclass(frozen=True)
-class Bounds:
-    """Box bounds: |u_i| <= u_max[i] (N m), |dq_i| <= dq_max[i] (rad/s)."""
-
-    u_max: tuple[float, float] = (1000.0, 1000.0)
-    dq_max: tuple[float, float] = (1.5 * math.pi, 1.5 * math.pi)
-
-    def __post_init__(self) -> None:
-        for name in ("u_max", "dq_max"):
-            values = _vector(getattr(self, name), 2, name)
-            if min(values) <= 0:
-                raise ConfigError(f"`{name}` must be > 0, got {list(values)}")
-            object.__setattr__(self, name, values)
 
 
 @dataclass(frozen=True)
@@ -89,7 +84,8 @@ class ExactTerminal:
 class SoftTerminal:
     """The terminal error is penalised: weight * (x(tf) - x_target)' P (x(tf) - x_target).
 
-    ``P`` is 4x4 symmetric positive semidefinite (identity when omitted).
+    ``P`` is (nx, nx) symmetric positive semidefinite (the identity when omitted); the
+    problem checks its size against the model.
     """
 
     weight: float = 1e7
@@ -102,19 +98,14 @@ class SoftTerminal:
             raise ConfigError(f"terminal `weight` must be a finite number >= 0, got {self.weight}")
         object.__setattr__(self, "weight", float(self.weight))
         if self.P is not None:
-            p = np.asarray(self.P, dtype=float)
-            if p.shape != (4, 4) or not np.all(np.isfinite(p)):
-                raise ConfigError(f"terminal `P` must be a finite 4x4 matrix, got shape {p.shape}")
-            if not np.allclose(p, p.T, rtol=1e-10, atol=1e-12):
-                raise ConfigError("terminal `P` must be symmetric")
+            p = _square_matrix(self.P, "terminal `P`")
             if np.linalg.eigvalsh(p).min() < -1e-10 * max(1.0, float(np.abs(p).max())):
                 raise ConfigError("terminal `P` must be positive semidefinite")
-            object.__setattr__(self, "P", tuple(tuple(float(v) for v in row) for row in p))
+            object.__setattr__(self, "P", _as_rows(p))
 
-    @property
-    def P_matrix(self) -> np.ndarray:
-        """P as a (4, 4) array."""
-        return np.eye(4) if self.P is None else np.asarray(self.P, dtype=float)
+    def matrix(self, nx: int) -> np.ndarray:
+        """P as an (nx, nx) array (the identity when omitted)."""
+        return np.eye(nx) if self.P is None else np.asarray(self.P, dtype=float)
 
 
 TerminalCondition = ExactTerminal | SoftTerminal
@@ -139,59 +130,84 @@ class EllipsoidalTerminalSet:
 
     @property
     def P_matrix(self) -> np.ndarray:
+        """P as an (nx, nx) array."""
         return np.asarray(self.P, dtype=float)
 
 
-def _square_matrix(value: Any, name: str) -> np.ndarray:
-    p = np.asarray(value, dtype=float)
-    if p.shape != (4, 4) or not np.all(np.isfinite(p)):
-        raise ConfigError(f"{name} must be a finite 4x4 matrix, got shape {p.shape}")
+def _square_matrix(value: Any, name: str, size: int | None = None) -> np.ndarray:
+    """A finite, symmetric square matrix (of ``size`` rows when given)."""
+    try:
+        p = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a square matrix of numbers, got {value!r}") from None
+    if p.ndim != 2 or p.shape[0] != p.shape[1] or p.shape[0] == 0 or not np.all(np.isfinite(p)):
+        raise ConfigError(f"{name} must be a finite square matrix, got shape {p.shape}")
+    if size is not None and p.shape[0] != size:
+        raise ConfigError(f"{name} must be {size}x{size} (the model's nx), got {p.shape}")
     if not np.allclose(p, p.T, rtol=1e-10, atol=1e-12):
         raise ConfigError(f"{name} must be symmetric")
     return p
 
 
-class JointOrder(enum.Enum):
-    """Which joint's velocity peaks first, as the report's guiding constraints force it."""
-
-    JOINT2_LATER = "joint2-later"
-    JOINT2_EARLIER = "joint2-earlier"
+def _as_rows(matrix: np.ndarray) -> tuple[tuple[float, ...], ...]:
+    return tuple(tuple(float(v) for v in row) for row in matrix)
 
 
-@dataclass(frozen=True)
-class GuidingConstraints:
-    """The report's guiding constraints that pick one local optimum (section 2b).
+def _input_weight(value: Any, nu: int) -> tuple[float, ...]:
+    """R's diagonal: a scalar (every input) or nu values, each finite >= 0."""
+    array = np.asarray(value, dtype=float) if not isinstance(value, bool) else np.asarray(None)
+    if array.dtype != float:
+        raise ConfigError(f"`R` must be a number or {nu} numbers, got {value!r}")
+    r = _vector(np.broadcast_to(array, (nu,)) if array.ndim == 0 else array, nu, "R")
+    if min(r) < 0:
+        raise ConfigError(f"`R` must be >= 0 (the diagonal of the input weight), got {list(r)}")
+    return r
 
-    ``JOINT2_LATER``: dq1 >= dq2 early and dq1 <= dq2 late; ``JOINT2_EARLIER`` the reverse.
-    Early is t < tf/6 and late t > 5 tf/6; ``windowed=True`` narrows them to
-    tf/12 < t < tf/6 and 5 tf/6 < t < 11 tf/12 so that they are inactive at the end points.
-    Times are fractions of the problem's end time, counted from 0.
-    """
 
-    order: JointOrder = JointOrder.JOINT2_LATER
-    windowed: bool = False
+def _task_state(
+    value: Any, default: tuple[float, ...] | None, nx: int, name: str, model: Model
+) -> tuple[float, ...]:
+    if value is None:
+        if default is None:
+            raise ConfigError(f"`{name}` is required: model `{model.name}` has no default")
+        value = default
+    return _vector(value, nx, name)
 
-    def windows(self) -> tuple[tuple[float, float], tuple[float, float]]:
-        """(early, late) open windows as fractions of tf."""
-        if self.windowed:
-            return (1 / 12, 1 / 6), (5 / 6, 11 / 12)
-        return (-math.inf, 1 / 6), (5 / 6, math.inf)
 
-    def sign_at(self, fraction: float) -> int:
-        """+1 where dq1 - dq2 >= 0 is imposed, -1 where <= 0, 0 where free."""
-        (early_lo, early_hi), (late_lo, late_hi) = self.windows()
-        eps = 1e-9
-        later = 1 if self.order is JointOrder.JOINT2_LATER else -1
-        if early_lo + eps < fraction < early_hi - eps:
-            return later
-        if late_lo + eps < fraction < late_hi - eps:
-            return -later
-        return 0
+def _common_checks(problem: FixedTimeProblem | MinimumTimeProblem) -> Model:
+    """Validate the fields both problem kinds share; returns the model."""
+    model = as_model(problem.model)
+    object.__setattr__(problem, "model", model)
+    nx, nu = model.nx, model.nu
+    object.__setattr__(problem, "x0", _task_state(problem.x0, model.default_start, nx, "x0", model))
+    target = _task_state(problem.x_target, model.default_target, nx, "x_target", model)
+    object.__setattr__(problem, "x_target", target)
+    object.__setattr__(problem, "N", _interval_count(problem.N))
+    object.__setattr__(problem, "R", _input_weight(problem.R, nu))
+    if not isinstance(problem.terminal, (ExactTerminal, SoftTerminal)):
+        raise ConfigError("`terminal` must be ExactTerminal() or SoftTerminal(weight, P)")
+    if isinstance(problem.terminal, SoftTerminal) and problem.terminal.P is not None:
+        _square_matrix(problem.terminal.P, "terminal `P`", nx)
+    bounds = model.bounds if problem.bounds is None else problem.bounds
+    if not isinstance(bounds, Bounds):
+        raise ConfigError(f"`bounds` must be Bounds or None, got {type(bounds).__name__}")
+    object.__setattr__(problem, "bounds", bounds.check_dimensions(nx, nu))
+    if problem.guide is not None:
+        if not isinstance(problem.guide, GuidingConstraints):
+            raise ConfigError("`guide` must be GuidingConstraints or None")
+        if model.guide_expression(ca.SX.sym("x", nx)) is None:
+            raise ConfigError(f"`guide`: model `{model.name}` offers no guiding constraints")
+    return model
 
 
 @dataclass(frozen=True)
 class FixedTimeProblem:
-    """Rest-to-rest with fixed end time: min integral u'Ru dt (+ terminal penalty).
+    """A transfer with fixed end time: min integral u'Ru dt (+ terminal penalty).
+
+    ``model`` gives the dimensions, the default bounds and, where it has them, the default
+    start and target (the two-link arm's are the report's); ``ArmParameters`` are accepted
+    for the two-link arm of that set. ``R`` is the input weight's diagonal, one value per
+    input or one for all.
 
     With ``Q`` the stage cost also weights the state error, integral (x - x_target)' Q
     (x - x_target) dt by the trapezoidal rule on the grid (for regulation, Chen-Allgower);
@@ -202,46 +218,38 @@ class FixedTimeProblem:
     windows stay fractions of tf counted from 0.
     """
 
-    params: ArmParameters = field(default_factory=ArmParameters.benchmark)
-    x0: tuple[float, ...] = REPORT_START
-    x_target: tuple[float, ...] = REPORT_TARGET
+    model: Model = field(default_factory=_benchmark_model)
+    x0: tuple[float, ...] = None  # type: ignore[assignment]
+    x_target: tuple[float, ...] = None  # type: ignore[assignment]
     tf: float = 3.0
     N: int = 30
-    R: tuple[float, float] = (10.0, 10.0)
+    R: float | tuple[float, ...] = 10.0
     terminal: TerminalCondition = field(default_factory=ExactTerminal)
-    bounds: Bounds = field(default_factory=Bounds)
+    bounds: Bounds = None  # type: ignore[assignment]
     guide: GuidingConstraints | None = None
     t0: float = 0.0
     Q: tuple[tuple[float, ...], ...] | None = None
     terminal_set: EllipsoidalTerminalSet | None = None
 
     def __post_init__(self) -> None:
-        if not isinstance(self.params, ArmParameters):
-            raise ConfigError(f"`params` must be ArmParameters, got {type(self.params).__name__}")
-        object.__setattr__(self, "x0", _vector(self.x0, 4, "x0"))
-        object.__setattr__(self, "x_target", _vector(self.x_target, 4, "x_target"))
+        model = _common_checks(self)
         object.__setattr__(self, "tf", _positive(self.tf, "tf"))
-        object.__setattr__(self, "N", _interval_count(self.N))
-        r = _vector(self.R, 2, "R")
-        if min(r) < 0:
-            raise ConfigError(f"`R` must be >= 0 (the diagonal of the input weight), got {list(r)}")
-        object.__setattr__(self, "R", r)
-        if not isinstance(self.terminal, (ExactTerminal, SoftTerminal)):
-            raise ConfigError("`terminal` must be ExactTerminal() or SoftTerminal(weight, P)")
         if not (isinstance(self.t0, (int, float)) and math.isfinite(self.t0) and 0 <= self.t0 < self.tf):
             raise ConfigError(f"`t0` must satisfy 0 <= t0 < tf = {self.tf}, got {self.t0}")
         object.__setattr__(self, "t0", float(self.t0))
         if self.Q is not None:
-            q = _square_matrix(self.Q, "`Q`")
+            q = _square_matrix(self.Q, "`Q`", model.nx)
             if np.linalg.eigvalsh(q).min() < -1e-12 * max(1.0, float(np.abs(q).max())):
                 raise ConfigError("`Q` must be positive semidefinite")
-            object.__setattr__(self, "Q", tuple(tuple(float(v) for v in row) for row in q))
-        if self.terminal_set is not None and not isinstance(self.terminal_set, EllipsoidalTerminalSet):
-            raise ConfigError("`terminal_set` must be an EllipsoidalTerminalSet or None")
+            object.__setattr__(self, "Q", _as_rows(q))
+        if self.terminal_set is not None:
+            if not isinstance(self.terminal_set, EllipsoidalTerminalSet):
+                raise ConfigError("`terminal_set` must be an EllipsoidalTerminalSet or None")
+            _square_matrix(self.terminal_set.P, "terminal set `P`", model.nx)
 
     @property
     def Q_matrix(self) -> np.ndarray | None:
-        """The state weight of the stage cost, (4, 4), or None."""
+        """The state weight of the stage cost, (nx, nx), or None."""
         return None if self.Q is None else np.asarray(self.Q, dtype=float)
 
     @property
@@ -252,36 +260,28 @@ class FixedTimeProblem:
 
 @dataclass(frozen=True)
 class MinimumTimeProblem:
-    """Rest-to-rest in minimum time through t = tau tf: min tf + integral_0^1 u'Ru dtau.
+    """A transfer in minimum time through t = tau tf: min tf + integral_0^1 u'Ru dtau.
+
+    ``model``, ``x0``, ``x_target``, ``R`` and ``bounds`` as in ``FixedTimeProblem``.
 
     The end time is a decision variable within [tf_min, tf_max] s; ``tf_guess`` starts
     the solver. R = 0 is the pure minimum-time problem.
     """
 
-    params: ArmParameters = field(default_factory=ArmParameters.benchmark)
-    x0: tuple[float, ...] = REPORT_START
-    x_target: tuple[float, ...] = REPORT_TARGET
+    model: Model = field(default_factory=_benchmark_model)
+    x0: tuple[float, ...] = None  # type: ignore[assignment]
+    x_target: tuple[float, ...] = None  # type: ignore[assignment]
     N: int = 30
-    R: tuple[float, float] = (0.0, 0.0)
+    R: float | tuple[float, ...] = 0.0
     terminal: TerminalCondition = field(default_factory=ExactTerminal)
-    bounds: Bounds = field(default_factory=Bounds)
+    bounds: Bounds = None  # type: ignore[assignment]
     guide: GuidingConstraints | None = None
     tf_guess: float = 3.0
     tf_min: float = 0.1
     tf_max: float = 20.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.params, ArmParameters):
-            raise ConfigError(f"`params` must be ArmParameters, got {type(self.params).__name__}")
-        object.__setattr__(self, "x0", _vector(self.x0, 4, "x0"))
-        object.__setattr__(self, "x_target", _vector(self.x_target, 4, "x_target"))
-        object.__setattr__(self, "N", _interval_count(self.N))
-        r = _vector(self.R, 2, "R")
-        if min(r) < 0:
-            raise ConfigError(f"`R` must be >= 0 (the diagonal of the input weight), got {list(r)}")
-        object.__setattr__(self, "R", r)
-        if not isinstance(self.terminal, (ExactTerminal, SoftTerminal)):
-            raise ConfigError("`terminal` must be ExactTerminal() or SoftTerminal(weight, P)")
+        _common_checks(self)
         for name in ("tf_guess", "tf_min", "tf_max"):
             object.__setattr__(self, name, _positive(getattr(self, name), name))
         if not self.tf_min <= self.tf_guess <= self.tf_max:

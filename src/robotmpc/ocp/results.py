@@ -11,8 +11,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotmpc.errors import InfeasibleProblemError, SolveFailedError
+from robotmpc.models.base import Variables
 
-__all__ = ["OcpResult", "SolveStatus", "WarmStart"]
+__all__ = ["InitialGuess", "OcpResult", "SolveStatus", "WarmStart"]
 
 
 class SolveStatus(enum.Enum):
@@ -40,6 +41,15 @@ class WarmStart:
 
 
 @dataclass(frozen=True)
+class InitialGuess:
+    """A guess for the solver: states (N+1, nx), inputs (N, nu), end time (minimum time only)."""
+
+    x: NDArray[np.float64]
+    u: NDArray[np.float64]
+    tf: float | None = None
+
+
+@dataclass(frozen=True)
 class OcpResult:
     """The solution of one optimal-control problem.
 
@@ -51,12 +61,14 @@ class OcpResult:
     terminal_cost: weight * e' P e for a soft terminal, else 0.
     tf: end time in s.
     t: time grid, shape (N+1,), s.
-    x: states at the grid points, shape (N+1, 4).
-    u: piecewise-constant inputs, shape (N, 2), N m; u[k] acts on [t[k], t[k+1]).
+    x: states at the grid points, shape (N+1, nx).
+    u: piecewise-constant inputs, shape (N, nu); u[k] acts on [t[k], t[k+1]).
     iterations: solver iterations.
     solve_time_s: wall time of the solve call.
-    terminal_error: x(tf) - x_target, signed, shape (4,).
+    terminal_error: x(tf) - x_target, signed, shape (nx,).
     stats: the solver's statistics (timings, return status, iteration count).
+    variables: the model's state and input names and units (``names`` gives generic ones
+        when this is None).
     """
 
     status: SolveStatus
@@ -74,6 +86,14 @@ class OcpResult:
     terminal_error: NDArray[np.float64]
     stats: Mapping[str, Any] = field(default_factory=dict)
     warm_start: WarmStart | None = field(default=None, repr=False)
+    variables: Variables | None = field(default=None, repr=False)
+
+    @property
+    def names(self) -> Variables:
+        """Names and units of the states and inputs (generic x1.., u1.. when not known)."""
+        if self.variables is not None:
+            return self.variables
+        return Variables.generic(self.x.shape[1], self.u.shape[1])
 
     @property
     def success(self) -> bool:
@@ -81,7 +101,7 @@ class OcpResult:
 
     @property
     def x_final(self) -> NDArray[np.float64]:
-        """The state at tf, shape (4,)."""
+        """The state at tf, shape (nx,)."""
         return self.x[-1]
 
     def raise_for_status(self) -> OcpResult:
@@ -110,16 +130,10 @@ class OcpResult:
             "u": self.u.tolist(),
         }
 
-    def peak_times(self) -> tuple[float, float]:
-        """Times (s) at which |dq1| and |dq2| peak on the grid."""
-        return float(self.t[np.argmax(np.abs(self.x[:, 2]))]), float(self.t[np.argmax(np.abs(self.x[:, 3]))])
-
-    def joint_order(self) -> str:
-        """Which local optimum this is, by the criterion of the report's guiding constraints.
-
-        ``"joint2-later"`` when joint 1 is the faster one early on (mean of dq1 - dq2 over
-        t < tf/6 is >= 0), else ``"joint2-earlier"``.
-        """
-        early = self.t < self.t[0] + (self.tf - self.t[0]) / 6
-        lead = float(np.mean(self.x[early, 2] - self.x[early, 3]))
-        return "joint2-later" if lead >= 0 else "joint2-earlier"
+    def peak_times(self) -> tuple[float, ...]:
+        """Times (s) at which each joint speed |dq_i| peaks on the grid, for an arm (x = [q, dq]);
+        () when the result does not know its model to be an arm."""
+        nq = self.names.nq
+        if nq is None:
+            return ()
+        return tuple(float(self.t[np.argmax(np.abs(self.x[:, nq + i]))]) for i in range(nq))

@@ -3,8 +3,19 @@
 The decision vector is in stage order, ``w = [x_0, u_0, z_0, x_1, u_1, z_1, ..., x_N (, T)]``,
 with ``z_k`` an integrator's extra variables on interval k (collocation states) and ``T`` the
 end time of a minimum-time problem. ``DecisionLayout`` owns that order: nothing else slices
-``w`` by hand. The NLP's parameters are ``p = [x0 (4), x_target (4), terminal weight]``,
+``w`` by hand. The NLP's parameters are ``p = [x0 (nx), x_target (nx), terminal weight]``,
 so one built NLP serves any start, target and weight.
+
+One builder has one variant, ``MultipleShooting(pinned=True)``: the fixed-size NLP of a
+shrinking horizon (``PinnedNlp``). It appends an activity mask ``a`` (N values, 1 or 0) to
+``p``; an elapsed interval (a_i = 0) has the dynamics x_{i+1} = x_i, so the states of all
+elapsed nodes equal the start state and its input only carries its cost u'Ru and settles
+at u = 0. The solution on the active intervals is then the tail problem's solution, and the
+same built solver serves every step of a run and every run of a study: the previous step's
+primal and dual solution is the next step's warm start without any shifting (stages keep
+their absolute index). Its rows are in stage order (x_0 - x0, then per node its guiding
+constraint and the gap x_{i+1} - F(x_i, u_i)) so that fatrop's structure detection accepts
+it; it needs an explicit integrator and supports neither a state weight nor a terminal set.
 """
 
 from __future__ import annotations
@@ -16,8 +27,8 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
+from robotmpc.errors import ConfigError
 from robotmpc.models.integrators import RK4, Integrator
-from robotmpc.models.two_link import N_INPUTS, N_STATES, arm_model
 from robotmpc.ocp.problems import (
     ExactTerminal,
     FixedTimeProblem,
@@ -25,45 +36,50 @@ from robotmpc.ocp.problems import (
     OcpProblem,
     SoftTerminal,
 )
+from robotmpc.ocp.results import InitialGuess
 
-__all__ = ["DecisionLayout", "MultipleShooting", "ParametricNlp", "transcribe"]
-
-N_PARAMETERS = 2 * N_STATES + 1
+__all__ = ["DecisionLayout", "MultipleShooting", "ParametricNlp", "PinnedNlp", "transcribe"]
 
 
 @dataclass(frozen=True)
 class MultipleShooting:
-    """Direct multiple shooting with piecewise-constant input and the given integrator."""
+    """Direct multiple shooting with piecewise-constant input and the given integrator.
+
+    ``pinned``: build the fixed-size shrinking-horizon variant (``PinnedNlp``).
+    """
 
     integrator: Integrator = field(default_factory=RK4)
+    pinned: bool = False
 
 
 @dataclass(frozen=True)
 class DecisionLayout:
-    """Where each piece of the decision vector lives."""
+    """Where each piece of the decision vector lives (nx states, nu inputs per stage)."""
 
     N: int
     n_extra: int
     free_time: bool
+    nx: int
+    nu: int
 
     @property
     def stage_size(self) -> int:
-        return N_STATES + N_INPUTS + self.n_extra
+        return self.nx + self.nu + self.n_extra
 
     @property
     def size(self) -> int:
-        return self.N * self.stage_size + N_STATES + (1 if self.free_time else 0)
+        return self.N * self.stage_size + self.nx + (1 if self.free_time else 0)
 
     def x_index(self, k: int) -> slice:
         start = k * self.stage_size
-        return slice(start, start + N_STATES)
+        return slice(start, start + self.nx)
 
     def u_index(self, k: int) -> slice:
-        start = k * self.stage_size + N_STATES
-        return slice(start, start + N_INPUTS)
+        start = k * self.stage_size + self.nx
+        return slice(start, start + self.nu)
 
     def z_index(self, k: int) -> slice:
-        start = k * self.stage_size + N_STATES + N_INPUTS
+        start = k * self.stage_size + self.nx + self.nu
         return slice(start, start + self.n_extra)
 
     @property
@@ -73,7 +89,7 @@ class DecisionLayout:
         return self.size - 1
 
     def unpack(self, w: NDArray[np.float64]) -> tuple[NDArray, NDArray, NDArray, float | None]:
-        """(x (N+1, 4), u (N, 2), z (N, n_extra), tf or None) from a numeric w."""
+        """(x (N+1, nx), u (N, nu), z (N, n_extra), tf or None) from a numeric w."""
         w = np.asarray(w, dtype=float).ravel()
         x = np.array([w[self.x_index(k)] for k in range(self.N + 1)])
         u = np.array([w[self.u_index(k)] for k in range(self.N)])
@@ -103,8 +119,10 @@ class DecisionLayout:
 class ParametricNlp:
     """A transcribed problem: symbolic NLP plus numeric bounds and helper functions.
 
-    ``guide_rows`` are the indices in g of the constraints dq1 - dq2 at the nodes, in node
-    order; their bounds encode the guiding constraints.
+    ``gap_rows`` are the rows of g holding x_{k+1} - F(x_k, u_k) (nx per interval, in
+    interval order) and ``guide_rows`` those of the guiding constraints (the model's guide
+    expression at the nodes 0..N); ``equality`` marks the equality rows. The first nx rows
+    are x_0 - x0. ``step`` is the one-interval map F of a pinned NLP (None otherwise).
     """
 
     problem: OcpProblem
@@ -119,20 +137,147 @@ class ParametricNlp:
     ubg: NDArray[np.float64]
     cost_parts: ca.Function
     extra_guess: ca.Function | None
+    gap_rows: NDArray[np.intp]
+    guide_rows: NDArray[np.intp]
+    equality: tuple[bool, ...]
+    step: ca.Function | None = None
+
+
+@dataclass(frozen=True)
+class PinnedNlp(ParametricNlp):
+    """The fixed-size NLP with pinned elapsed stages (``MultipleShooting(pinned=True)``), and
+    its numeric bound templates per tail. ``problem`` is the full problem (N intervals from
+    t = 0); a tail starts at interval ``first``."""
+
+    problem: FixedTimeProblem
+
+    @property
+    def N(self) -> int:
+        return self.problem.N
+
+    @property
+    def nx(self) -> int:
+        return self.layout.nx
+
+    @property
+    def nu(self) -> int:
+        return self.layout.nu
+
+    def parameters(
+        self, x0: NDArray[np.float64], x_target: NDArray[np.float64], weight: float, first: int
+    ) -> NDArray[np.float64]:
+        """p for a tail that starts at interval ``first`` (0 <= first < N)."""
+        active = (np.arange(self.N) >= first).astype(float)
+        return np.concatenate([x0, x_target, [weight], active])
+
+    def bounds(self, first: int) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """(lbw, ubw, lbg, ubg) for a tail from interval ``first``.
+
+        The nodes 0..first hold the measured state: unbounded, as the start state of an
+        ordinary transcription is, and their guiding constraints are dropped except at
+        node ``first`` itself.
+        """
+        lbw, ubw = self.lbw.copy(), self.ubw.copy()
+        for k in range(first + 1):
+            index = self.layout.x_index(k)
+            lbw[index] = -np.inf
+            ubw[index] = np.inf
+        lbg, ubg = self.lbg.copy(), self.ubg.copy()
+        lbg[self.guide_rows[:first]] = -np.inf
+        ubg[self.guide_rows[:first]] = np.inf
+        return lbw, ubw, lbg, ubg
+
+    def full_guess(self, x0: NDArray[np.float64], first: int, guess: InitialGuess) -> NDArray[np.float64]:
+        """The full decision vector from a guess of the tail (elapsed nodes at x0, inputs 0)."""
+        tail = self.N - first
+        x = np.asarray(guess.x, dtype=float)
+        u = np.asarray(guess.u, dtype=float)
+        nx, nu = self.nx, self.nu
+        if x.shape != (tail + 1, nx):
+            raise ConfigError(f"initial guess `x` must have shape ({tail + 1}, {nx}), got {x.shape}")
+        if u.shape != (tail, nu):
+            raise ConfigError(f"initial guess `u` must have shape ({tail}, {nu}), got {u.shape}")
+        xs = np.vstack([np.tile(x0, (first, 1)), x])
+        us = np.vstack([np.zeros((first, nu)), u])
+        return self.layout.pack(xs, us)
+
+    def default_guess(
+        self, x0: NDArray[np.float64], x_target: NDArray[np.float64], first: int
+    ) -> NDArray[np.float64]:
+        """States interpolated linearly from x0 to the target over the tail, zero input."""
+        tail = self.N - first
+        fraction = np.linspace(0.0, 1.0, tail + 1)[:, None]
+        x = x0[None, :] + fraction * (x_target - x0)[None, :]
+        return self.full_guess(x0, first, InitialGuess(x=x, u=np.zeros((tail, self.nu))))
+
+
+class _Rows:
+    """The constraint rows g with their bounds, equality flags and named row groups."""
+
+    def __init__(self) -> None:
+        self.parts: list[Any] = []
+        self.lower: list[float] = []
+        self.upper: list[float] = []
+        self.equality: list[bool] = []
+        self.gaps: list[int] = []
+        self.guides: list[int] = []
+
+    def add(
+        self, expression: Any, lower: float, upper: float, size: int, group: list[int] | None = None
+    ) -> None:
+        if group is not None:
+            group += list(range(len(self.lower), len(self.lower) + size))
+        self.parts.append(expression)
+        self.lower += [lower] * size
+        self.upper += [upper] * size
+        self.equality += [lower == upper] * size
+
+    def guide(self, expression: Any, sign: int) -> None:
+        """A guiding-constraint row: >= 0 for sign > 0, <= 0 for sign < 0, free for 0."""
+        self.add(expression, 0.0 if sign > 0 else -np.inf, 0.0 if sign < 0 else np.inf, 1, self.guides)
+
+
+def _check_pinnable(problem: OcpProblem, integrator: Integrator) -> FixedTimeProblem:
+    if not isinstance(problem, FixedTimeProblem):
+        raise ConfigError("the pinned transcription needs a FixedTimeProblem")
+    if problem.t0 != 0.0:
+        raise ConfigError(f"the pinned transcription starts at t0 = 0, got t0 = {problem.t0}")
+    if problem.Q is not None or problem.terminal_set is not None:
+        raise ConfigError("the pinned transcription supports neither a state weight `Q` nor a terminal set")
+    if not integrator.is_explicit:
+        raise ConfigError(
+            f"the pinned transcription needs an explicit integrator, got `{integrator.name}` "
+            "(use the per-horizon IPOPT backend for collocation)"
+        )
+    return problem
+
+
+def _node_fraction(problem: OcpProblem, k: int) -> float:
+    """Node k's place in the horizon as a fraction of the end time counted from 0."""
+    if isinstance(problem, MinimumTimeProblem):
+        return k / problem.N
+    return (problem.t0 + k * problem.h) / problem.tf
 
 
 def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = None) -> ParametricNlp:
-    """Build the parametric NLP of a problem by direct multiple shooting."""
+    """Build the parametric NLP of a problem by direct multiple shooting (a ``PinnedNlp``
+    for ``MultipleShooting(pinned=True)``)."""
     transcription = transcription or MultipleShooting()
     integrator = transcription.integrator
-    model = arm_model(problem.params)
+    pinned = transcription.pinned
+    if pinned:
+        problem = _check_pinnable(problem, integrator)
+    model = problem.model
+    nx, nu = model.nx, model.nu
     N = problem.N
     free_time = isinstance(problem, MinimumTimeProblem)
+    inf = np.inf
 
-    p_x0 = ca.SX.sym("x0", N_STATES)
-    p_target = ca.SX.sym("x_target", N_STATES)
+    p_x0 = ca.SX.sym("x0", nx)
+    p_target = ca.SX.sym("x_target", nx)
     p_weight = ca.SX.sym("terminal_weight")
-    p = ca.vertcat(p_x0, p_target, p_weight)
+    p_active = ca.SX.sym("active", N if pinned else 0)
+    p = ca.vertcat(p_x0, p_target, p_weight, p_active)
 
     end_time = ca.SX.sym("tf") if free_time else None
     if end_time is not None:
@@ -142,46 +287,58 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
         assert isinstance(problem, FixedTimeProblem)
         h = problem.h
         stage_scale = h
+    step = integrator.step_function(model.ode, h) if pinned else None
+    # The guide rows: interleaved in stage order and only when guided in the pinned variant
+    # (fatrop's structure detection trips over free state-only rows); after the terminal
+    # rows, at every node, wherever the model offers a guide expression otherwise (unguided
+    # nodes free), so that guided and unguided problems share one structure.
+    guided_rows = (
+        problem.guide is not None if pinned else model.guide_expression(ca.SX.sym("x", nx)) is not None
+    )
 
-    xs = [ca.SX.sym(f"x_{k}", N_STATES) for k in range(N + 1)]
-    us = [ca.SX.sym(f"u_{k}", N_INPUTS) for k in range(N)]
+    xs = [ca.SX.sym(f"x_{k}", nx) for k in range(N + 1)]
+    us = [ca.SX.sym(f"u_{k}", nu) for k in range(N)]
     r_weight = ca.diag(ca.DM(problem.R))
+    u_min, u_max = problem.bounds.u_arrays()
+    x_min, x_max = problem.bounds.x_arrays()
 
+    def guide_sign(k: int) -> int:
+        return 0 if problem.guide is None else problem.guide.sign_at(_node_fraction(problem, k))
+
+    rows = _Rows()
+    rows.add(xs[0] - p_x0, 0.0, 0.0, nx)
     w_parts: list[Any] = []
-    g_parts: list[Any] = [xs[0] - p_x0]
-    lbg: list[float] = [0.0] * N_STATES
-    ubg: list[float] = [0.0] * N_STATES
     lbw: list[float] = []
     ubw: list[float] = []
-    u_max = np.asarray(problem.bounds.u_max)
-    dq_max = np.asarray(problem.bounds.dq_max)
     stage_cost: Any = 0
     n_extra = 0
     extra_guess = None
-    inf = np.inf
-
     for k in range(N):
-        piece = integrator.interval(model.f, xs[k], us[k], h, tag=str(k))
-        n_extra = int(piece.variables.numel())
-        extra_guess = piece.variable_guess
-        w_parts += [xs[k], us[k], piece.variables]
+        if step is not None:
+            x_end: Any = p_active[k] * step(xs[k], us[k]) + (1 - p_active[k]) * xs[k]
+            variables: Any = ca.SX(0, 1)
+        else:
+            piece = integrator.interval(model.ode, xs[k], us[k], h, tag=str(k))
+            x_end, variables = piece.x_end, piece.variables
+            n_extra = int(piece.variables.numel())
+            extra_guess = piece.variable_guess
+        w_parts += [xs[k], us[k], variables]
         # x_0 is pinned by its equality; it is left unbounded so that a measured state
-        # slightly outside the velocity bounds does not make the problem infeasible.
-        x_bound = [inf, inf, inf, inf] if k == 0 else [inf, inf, *dq_max]
-        lbw += [-b for b in x_bound] + list(-u_max) + [-inf] * n_extra
-        ubw += x_bound + list(u_max) + [inf] * n_extra
+        # slightly outside the state bounds does not make the problem infeasible.
+        lbw += ([-inf] * nx if k == 0 else list(x_min)) + list(u_min) + [-inf] * n_extra
+        ubw += ([inf] * nx if k == 0 else list(x_max)) + list(u_max) + [inf] * n_extra
+        if pinned and guided_rows:
+            rows.guide(model.guide_expression(xs[k]), guide_sign(k))
         if n_extra:
-            g_parts.append(piece.equalities)
-            lbg += [0.0] * n_extra
-            ubg += [0.0] * n_extra
-        g_parts.append(xs[k + 1] - piece.x_end)
-        lbg += [0.0] * N_STATES
-        ubg += [0.0] * N_STATES
+            rows.add(piece.equalities, 0.0, 0.0, n_extra)
+        rows.add(xs[k + 1] - x_end, 0.0, 0.0, nx, rows.gaps)
         stage_cost += stage_scale * ca.bilin(r_weight, us[k], us[k])
 
     w_parts.append(xs[N])
-    lbw += [-inf, -inf, *(-dq_max)]
-    ubw += [inf, inf, *dq_max]
+    lbw += list(x_min)
+    ubw += list(x_max)
+    if pinned and guided_rows:
+        rows.guide(model.guide_expression(xs[N]), guide_sign(N))
     if end_time is not None:
         assert isinstance(problem, MinimumTimeProblem)
         w_parts.append(end_time)
@@ -197,52 +354,49 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
 
     error = xs[N] - p_target
     if isinstance(problem.terminal, ExactTerminal):
-        g_parts.append(error)
-        lbg += [0.0] * N_STATES
-        ubg += [0.0] * N_STATES
+        rows.add(error, 0.0, 0.0, nx)
         terminal_cost: Any = ca.SX(0)
     else:
         assert isinstance(problem.terminal, SoftTerminal)
-        terminal_cost = p_weight * ca.bilin(ca.DM(problem.terminal.P_matrix), error, error)
+        terminal_cost = p_weight * ca.bilin(ca.DM(problem.terminal.matrix(nx)), error, error)
 
     if isinstance(problem, FixedTimeProblem) and problem.terminal_set is not None:
-        g_parts.append(ca.bilin(ca.DM(problem.terminal_set.P_matrix), error, error))
-        lbg.append(-inf)
-        ubg.append(problem.terminal_set.alpha)
+        rows.add(
+            ca.bilin(ca.DM(problem.terminal_set.P_matrix), error, error), -inf, problem.terminal_set.alpha, 1
+        )
 
-    # Guiding constraints dq1 - dq2 at every node; unguided nodes get infinite bounds.
-    # Node k lies at the fraction (t0 + k h) / tf of the end time (k / N for free time).
-    for k in range(N + 1):
-        g_parts.append(xs[k][2] - xs[k][3])
-        sign = 0
-        if problem.guide is not None:
-            if free_time:
-                fraction = k / N
-            else:
-                assert isinstance(problem, FixedTimeProblem)
-                fraction = (problem.t0 + k * problem.h) / problem.tf
-            sign = problem.guide.sign_at(fraction)
-        lbg.append(0.0 if sign > 0 else -inf)
-        ubg.append(0.0 if sign < 0 else inf)
+    if not pinned and guided_rows:
+        for k in range(N + 1):
+            rows.guide(model.guide_expression(xs[k]), guide_sign(k))
 
     time_cost = end_time if end_time is not None else ca.SX(0)
     w = ca.vertcat(*w_parts)
-    objective = stage_cost + terminal_cost + time_cost
-    layout = DecisionLayout(N=N, n_extra=n_extra, free_time=free_time)
     cost_parts = ca.Function(
         "cost_parts", [w, p], [stage_cost, terminal_cost], ["w", "p"], ["stage", "terminal"]
     )
-    return ParametricNlp(
-        problem=problem,
-        layout=layout,
+    nlp_type = PinnedNlp if pinned else ParametricNlp
+    return nlp_type(
+        problem=problem,  # type: ignore[arg-type]
+        layout=DecisionLayout(N=N, n_extra=n_extra, free_time=free_time, nx=nx, nu=nu),
         w=w,
         p=p,
-        objective=objective,
-        g=ca.vertcat(*g_parts),
+        objective=stage_cost + terminal_cost + time_cost,
+        g=ca.vertcat(*rows.parts),
         lbw=np.asarray(lbw, dtype=float),
         ubw=np.asarray(ubw, dtype=float),
-        lbg=np.asarray(lbg, dtype=float),
-        ubg=np.asarray(ubg, dtype=float),
+        lbg=np.asarray(rows.lower, dtype=float),
+        ubg=np.asarray(rows.upper, dtype=float),
         cost_parts=cost_parts,
         extra_guess=extra_guess if n_extra else None,
+        gap_rows=np.asarray(rows.gaps, dtype=np.intp),
+        guide_rows=np.asarray(rows.guides, dtype=np.intp),
+        equality=tuple(rows.equality),
+        step=step,
     )
+
+
+def transcribe_pinned(problem: FixedTimeProblem, integrator: Integrator) -> PinnedNlp:
+    """The pinned variant of ``transcribe``: the fixed-size NLP of the full problem."""
+    nlp = transcribe(problem, MultipleShooting(integrator, pinned=True))
+    assert isinstance(nlp, PinnedNlp)
+    return nlp

@@ -3,15 +3,22 @@
 Every function builds and returns a fresh ``matplotlib.figure.Figure`` with an Agg canvas;
 nothing touches pyplot's global state, so the functions are safe in scripts, tests and
 worker processes alike. ``save_figure`` writes a figure to a PNG file.
+
+The figures work for any model: the states are drawn in one row per unit (in order of first
+appearance: for the two-link arm angles in rad, then velocities in rad/s), the inputs in one
+row per unit (torques in N m); names, units and counts come from the results' ``names``
+(``robotmpc.models.Variables``) or the controller's model.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from matplotlib.axes import Axes
@@ -19,9 +26,12 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.legend import Legend
 from matplotlib.lines import Line2D
+from numpy.typing import NDArray
 
 from robotmpc.errors import ConfigError
-from robotmpc.ocp.problems import Bounds
+from robotmpc.models.base import Model, Variables
+from robotmpc.models.bounds import Bounds
+from robotmpc.models.two_link import ArmParameters, arm_model, as_model
 from robotmpc.ocp.results import OcpResult
 
 if TYPE_CHECKING:
@@ -29,20 +39,351 @@ if TYPE_CHECKING:
 
 __all__ = ["plot_closed_loop", "plot_series", "plot_trajectories", "save_figure"]
 
-_LineStyle = Literal["-", "--", "-.", ":"]
+_LineStyle = Literal["-", "--", "-.", ":"] | tuple[float, tuple[float, ...]]
 _BOUND_COLOUR = "0.35"
-_BOUND_STYLES: tuple[_LineStyle, _LineStyle] = ("--", ":")
+# Bounds that differ between the variables of a row, with several results (colour marks the result).
+_BOUND_GREYS = ("0.35", "0.6", "0.15", "0.75")
 _TARGET_COLOUR = "0.2"
-# With one result the joints are told apart by colour; with several, colour marks the result
-# and the line style the joint.
-_JOINT_COLOURS = ("C0", "C1")
-_JOINT_STYLES: tuple[_LineStyle, _LineStyle] = ("-", "-.")
+# With one result the variables of a row are told apart by colour; with several, colour marks
+# the result and the line style the variable.
+_VARIABLE_STYLES: tuple[_LineStyle, ...] = ("-", "-.", (0, (3, 1, 1, 1, 1, 1)), (0, (8, 2)))
+
+_QUANTITIES: Mapping[str, str] = {
+    "": "value",
+    "rad": "angle",
+    "deg": "angle",
+    "rad/s": "velocity",
+    "deg/s": "velocity",
+    "rad/s^2": "acceleration",
+    "m": "position",
+    "m/s": "velocity",
+    "m/s^2": "acceleration",
+    "N": "force",
+    "N m": "torque",
+    "Nm": "torque",
+    "kg": "mass",
+    "s": "time",
+    "J": "energy",
+    "W": "power",
+    "V": "voltage",
+    "A": "current",
+    "K": "temperature",
+}
+"""The quantity a unit measures, for the rows' y labels."""
+
+_GREEK = frozenset(
+    [
+        "alpha",
+        "beta",
+        "gamma",
+        "delta",
+        "epsilon",
+        "zeta",
+        "eta",
+        "theta",
+        "iota",
+        "kappa",
+        "lambda",
+        "mu",
+        "nu",
+        "xi",
+        "pi",
+        "rho",
+        "sigma",
+        "tau",
+        "upsilon",
+        "phi",
+        "chi",
+        "psi",
+        "omega",
+        "Gamma",
+        "Delta",
+        "Theta",
+        "Lambda",
+        "Xi",
+        "Pi",
+        "Sigma",
+        "Upsilon",
+        "Phi",
+        "Psi",
+        "Omega",
+    ]
+)
+_ACCENTS = (r"\dot", r"\ddot")
 
 
 def _new_figure(figsize: tuple[float, float]) -> Figure:
     fig = Figure(figsize=figsize, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
+
+
+def _row_axes(fig: Figure, rows: int) -> list[Axes]:
+    """``rows`` axes stacked over a shared time axis."""
+    grid = fig.subplots(rows, 1, sharex=True, squeeze=False)
+    return [grid[r, 0] for r in range(rows)]
+
+
+def _figure_height(rows: int) -> float:
+    """8 in for three rows, 10 in for four (the two-link arm's figures), 2 in more per row."""
+    return 2.0 + 2.0 * rows
+
+
+# -- names, units and rows ---------------------------------------------------------------------
+
+
+def quantity_label(unit: str, *, prefix: str = "", fallback: str = "value") -> str:
+    """A row's y label: the quantity a unit measures and the unit, e.g. ``"angle (rad)"``.
+
+    ``prefix`` goes before the quantity (``"applied "``); units not in the table are called
+    ``fallback``; a dimensionless row is ``"value"``.
+    """
+    quantity = _QUANTITIES.get(unit, fallback)
+    return f"{prefix}{quantity} ({unit})" if unit else f"{prefix}{quantity}"
+
+
+@dataclass(frozen=True)
+class _Symbol:
+    """A name in mathtext: ``tex`` with subscript ``sub`` (``"dq1"`` -> ``\\dot q`` and ``1``)."""
+
+    tex: str
+    sub: str
+
+    def label(self) -> str:
+        if not self.sub:
+            return f"${self.tex}$"
+        return f"${self.tex}_{self.sub}$" if len(self.sub) == 1 else f"${self.tex}_{{{self.sub}}}$"
+
+    def limit(self, which: str, *, plus_minus: bool, indexed: bool) -> str:
+        """``$\\pm u_{\\max,1}$`` and the like; ``indexed`` adds the subscript after the kind."""
+        sub = "\\" + which + (f",{self.sub}" if indexed and self.sub else "")
+        sign = "\\pm " if plus_minus else ""
+        return f"${sign}{self.tex}_{{{sub}}}$"
+
+
+def _symbol(name: str, names: frozenset[str]) -> _Symbol | None:
+    """The mathtext of a name when it is easy: letters with a numeric or ``_`` subscript, Greek
+    letters spelled out, and ``d`` (``dd``) before another name as its (second) derivative."""
+    order, base = 0, name
+    while order < len(_ACCENTS) and base.startswith("d") and base[1:] in names:
+        base, order = base[1:], order + 1
+    match = (
+        re.fullmatch(r"([A-Za-z]+?)_?(\d+)", base)
+        or re.fullmatch(r"([A-Za-z]+)_([A-Za-z0-9]+)", base)
+        or re.fullmatch(r"([A-Za-z]+)()", base)
+    )
+    if match is None:
+        return None
+    letters, sub = match.groups()
+    if letters in _GREEK:
+        tex = "\\" + letters
+    elif len(letters) == 1:
+        tex = letters
+    else:
+        tex = rf"\mathrm{{{letters}}}"
+    if order:
+        accent = _ACCENTS[order - 1]
+        tex = f"{accent} {tex}" if len(letters) == 1 else f"{accent}{{{tex}}}"
+    return _Symbol(tex, sub)
+
+
+def _plain(name: str) -> str:
+    return name.replace("$", r"\$")
+
+
+@dataclass(frozen=True)
+class _Row:
+    """One row of a figure: the states or inputs (``indices``) of one unit."""
+
+    unit: str
+    indices: tuple[int, ...]
+
+
+def _rows(units: Sequence[str]) -> list[_Row]:
+    """The variables grouped by unit, in order of first appearance."""
+    groups: dict[str, list[int]] = {}
+    for i, unit in enumerate(units):
+        groups.setdefault(unit, []).append(i)
+    return [_Row(unit, tuple(indices)) for unit, indices in groups.items()]
+
+
+@dataclass(frozen=True)
+class _Names:
+    """Legend labels and symbols of a model's states and inputs."""
+
+    variables: Variables
+    x_symbols: tuple[_Symbol | None, ...]
+    u_symbols: tuple[_Symbol | None, ...]
+
+    @classmethod
+    def of(cls, variables: Variables) -> _Names:
+        x_set = frozenset(variables.x_names)
+        return cls(
+            variables,
+            tuple(_symbol(name, x_set) for name in variables.x_names),
+            tuple(_symbol(name, frozenset(variables.u_names)) for name in variables.u_names),
+        )
+
+    @property
+    def x_rows(self) -> list[_Row]:
+        return _rows(self.variables.x_units)
+
+    @property
+    def u_rows(self) -> list[_Row]:
+        return _rows(self.variables.u_units)
+
+    def x_label(self, i: int) -> str:
+        symbol = self.x_symbols[i]
+        return symbol.label() if symbol is not None else _plain(self.variables.x_names[i])
+
+    def u_label(self, i: int) -> str:
+        symbol = self.u_symbols[i]
+        return symbol.label() if symbol is not None else _plain(self.variables.u_names[i])
+
+
+def _variables(value: Variables | None, nx: int, nu: int) -> Variables:
+    """``value`` if it matches the arrays' dimensions, else generic names."""
+    if value is not None and (value.nx, value.nu) == (nx, nu):
+        return value
+    return Variables.generic(nx, nu)
+
+
+def _model_variables(model: Any, nx: int, nu: int) -> Variables:
+    return _variables(Variables.of(model) if isinstance(model, Model) else None, nx, nu)
+
+
+# -- bounds and targets ------------------------------------------------------------------------
+
+
+def _limit_lines(
+    low: float, high: float, symbol: _Symbol | None, name: str, *, indexed: bool
+) -> list[tuple[float, str]]:
+    """(value, legend label) of a variable's finite limits: one +- label when symmetric."""
+    if math.isfinite(high) and math.isclose(low, -high):
+        label = symbol.limit("max", plus_minus=True, indexed=indexed) if symbol else f"±{name} max"
+        return [(high, label), (low, "_nolegend_")]
+    lines = []
+    for value, which in ((low, "min"), (high, "max")):
+        if math.isfinite(value):
+            lines.append(
+                (
+                    value,
+                    symbol.limit(which, plus_minus=False, indexed=indexed) if symbol else f"{name} {which}",
+                )
+            )
+    return lines
+
+
+def _draw_bounds(
+    ax: Axes,
+    indices: Sequence[int],
+    lower: Sequence[float],
+    upper: Sequence[float],
+    symbols: Sequence[_Symbol | None],
+    names: Sequence[str],
+    colours: Sequence[str] | None,
+) -> None:
+    """Dashed lines at the finite bounds of the variables ``indices`` of one row.
+
+    When every variable of the row has the same bounds, one set of lines is drawn (labelled
+    ``$\\pm \\dot q_{\\max}$`` for the arm's velocities); else each variable's own, in its
+    colour (``colours``, one per variable of the row) or in shades of grey.
+    """
+    if not any(math.isfinite(lower[i]) or math.isfinite(upper[i]) for i in indices):
+        return
+    row_symbols = [symbols[i] for i in indices]
+    shared = len({lower[i] for i in indices}) == 1 and len({upper[i] for i in indices}) == 1
+    lines: list[tuple[float, str, str]]
+    if shared:
+        first = row_symbols[0]
+        common = (
+            _Symbol(first.tex, "")
+            if first is not None and all(s is not None and s.tex == first.tex for s in row_symbols)
+            else None
+        )
+        i = indices[0]
+        found = _limit_lines(lower[i], upper[i], common, "", indexed=False)
+        if common is None:  # names without a common symbol: one "bounds" entry
+            found = [(value, "bounds" if k == 0 else "_nolegend_") for k, (value, _) in enumerate(found)]
+        lines = [(value, label, _BOUND_COLOUR) for value, label in found]
+    else:
+        lines = []
+        for k, i in enumerate(indices):
+            colour = colours[k] if colours is not None else _BOUND_GREYS[k % len(_BOUND_GREYS)]
+            lines.extend(
+                (value, label, colour)
+                for value, label in _limit_lines(
+                    lower[i], upper[i], symbols[i], _plain(names[i]), indexed=True
+                )
+            )
+    for value, label, colour in lines:
+        ax.axhline(value, color=colour, linestyle="--", linewidth=1.0, label=label)
+
+
+def _draw_x_bounds(ax: Axes, row: _Row, names: _Names, bounds: Bounds, colours: Sequence[str] | None) -> None:
+    _draw_bounds(
+        ax, row.indices, bounds.x_min, bounds.x_max, names.x_symbols, names.variables.x_names, colours
+    )
+
+
+def _draw_u_bounds(ax: Axes, row: _Row, names: _Names, bounds: Bounds, colours: Sequence[str] | None) -> None:
+    _draw_bounds(
+        ax, row.indices, bounds.u_min, bounds.u_max, names.u_symbols, names.variables.u_names, colours
+    )
+
+
+def _draw_targets(
+    ax: Axes,
+    row: _Row,
+    target: NDArray[np.float64],
+    *,
+    colours: Sequence[str] | None = None,
+    linewidth: float = 1.4,
+    label: str = "target",
+) -> None:
+    """Dotted lines at the target of every state of the row (one legend entry ``label``)."""
+    for k, i in enumerate(row.indices):
+        ax.axhline(
+            float(target[i]),
+            color=_TARGET_COLOUR if colours is None else colours[k],
+            linestyle=":",
+            linewidth=linewidth,
+            label=label if k == 0 else "_nolegend_",
+        )
+
+
+def _row_colours(row: _Row) -> list[str]:
+    return [f"C{k % 10}" for k in range(len(row.indices))]
+
+
+def _check_bounds(bounds: Any, nx: int, nu: int) -> Bounds | None:
+    if bounds is None:
+        return None
+    if not isinstance(bounds, Bounds):
+        raise ConfigError(f"`bounds` must be Bounds or None, got {type(bounds).__name__}")
+    return bounds.check_dimensions(nx, nu)
+
+
+def _check_target(x_target: Any, nx: int) -> NDArray[np.float64] | None:
+    if x_target is None:
+        return None
+    try:
+        target = np.asarray(x_target, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"`x_target` must be a sequence of numbers, got {x_target!r}") from None
+    if target.shape != (nx,):
+        raise ConfigError(f"`x_target` must have shape ({nx},), got {target.shape}")
+    return target
+
+
+def _finish_rows(axes: Sequence[Axes], labels: Sequence[str], *, fontsize: str | None = None) -> None:
+    for ax, label in zip(axes, labels, strict=True):
+        ax.set_ylabel(label)
+        ax.grid(True, alpha=0.4)
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=fontsize)
+
+
+# -- open-loop solutions -----------------------------------------------------------------------
 
 
 def _check_results(results: Sequence[OcpResult]) -> list[OcpResult]:
@@ -54,14 +395,28 @@ def _check_results(results: Sequence[OcpResult]) -> list[OcpResult]:
     for i, result in enumerate(checked):
         if not isinstance(result, OcpResult):
             raise ConfigError(f"`results[{i}]` must be an OcpResult, got {type(result).__name__}")
+    first = checked[0]
+    if first.x.ndim != 2 or first.u.ndim != 2:
+        raise ConfigError(
+            f"`results[0].x` and `.u` must be 2-D, got shapes {first.x.shape} and {first.u.shape}"
+        )
+    nx, nu = first.x.shape[1], first.u.shape[1]
+    for i, result in enumerate(checked):
         n = result.t.shape[0] - 1
         if result.t.ndim != 1 or n < 1:
             raise ConfigError(f"`results[{i}].t` must have shape (N+1,) with N >= 1, got {result.t.shape}")
-        if result.x.shape != (n + 1, 4):
-            raise ConfigError(f"`results[{i}].x` must have shape ({n + 1}, 4), got {result.x.shape}")
-        if result.u.shape != (n, 2):
-            raise ConfigError(f"`results[{i}].u` must have shape ({n}, 2), got {result.u.shape}")
+        if result.x.shape != (n + 1, nx):
+            raise ConfigError(f"`results[{i}].x` must have shape ({n + 1}, {nx}), got {result.x.shape}")
+        if result.u.shape != (n, nu):
+            raise ConfigError(f"`results[{i}].u` must have shape ({n}, {nu}), got {result.u.shape}")
     return checked
+
+
+def _results_variables(results: Sequence[OcpResult]) -> Variables:
+    """The first result's names that know their model, else generic ones."""
+    nx, nu = results[0].x.shape[1], results[0].u.shape[1]
+    known = next((r.variables for r in results if r.variables is not None), None)
+    return _variables(known, nx, nu)
 
 
 def _default_labels(results: Sequence[OcpResult]) -> list[str]:
@@ -85,23 +440,6 @@ def _check_labels(labels: Sequence[str] | None, results: Sequence[OcpResult]) ->
     return checked
 
 
-def _draw_bound_pairs(ax: Axes, limits: tuple[float, float], symbol: str) -> None:
-    """Lines at +-limit: one dashed pair if both joints share the limit, else dashed for joint 1
-    and dotted for joint 2."""
-    pairs: list[tuple[float, str, _LineStyle]]
-    if math.isclose(limits[0], limits[1]):
-        pairs = [(limits[0], rf"$\pm {symbol}_{{\max}}$", "--")]
-    else:
-        pairs = [
-            (limit, rf"$\pm {symbol}_{{\max,{j + 1}}}$", style)
-            for j, (limit, style) in enumerate(zip(limits, _BOUND_STYLES, strict=True))
-        ]
-    for limit, label, style in pairs:
-        for value in (limit, -limit):
-            ax.axhline(value, color=_BOUND_COLOUR, linestyle=style, linewidth=1.0, label=label)
-            label = "_nolegend_"
-
-
 def plot_trajectories(
     results: Sequence[OcpResult],
     *,
@@ -110,98 +448,105 @@ def plot_trajectories(
     x_target: Sequence[float] | None = None,
     title: str | None = None,
 ) -> Figure:
-    """Joint angles, velocities and input torques of open-loop solutions over time.
+    """States and inputs of open-loop solutions over time, one row per unit.
 
-    Three rows share the time axis (s): angles q1, q2 (rad); velocities dq1, dq2 (rad/s);
-    torques u1, u2 (N m) as stairs, u[k] held on [t[k], t[k+1]) up to tf. With one result
-    the joints are told apart by colour; with several, each result has its colour and
-    joint 2 is drawn dash-dotted.
+    The rows share the time axis (s): the states grouped by unit in order of first
+    appearance, then the inputs grouped by unit, drawn as stairs (u[k] held on
+    [t[k], t[k+1]) up to tf). For the two-link arm: angles q1, q2 (rad); velocities dq1,
+    dq2 (rad/s); torques u1, u2 (N m). Names and units are the results' ``names``. With one
+    result the variables of a row are told apart by colour; with several, each result has
+    its colour and the variables their line styles (solid, dash-dotted, ...).
 
     Parameters
     ----------
     results:
-        One or more solutions, overlaid; each needs t (N+1,), x (N+1, 4), u (N, 2).
+        One or more solutions of the same model, overlaid; each needs t (N+1,),
+        x (N+1, nx), u (N, nu).
     labels:
         One legend entry per result. Default: ``"cost ..."``, or ``"tf ... s"`` when the
         end times differ; a failed solve's default label names its status.
     bounds:
-        When given, +-dq_max (rad/s) and +-u_max (N m) are drawn as dashed lines.
+        When given, its finite limits (u_min, u_max, x_min, x_max) are drawn as dashed lines.
     x_target:
-        The results' common target state, shape (4,) (rad, rad/s); its angles are drawn as
-        dotted lines on the angle plot.
+        The results' common target state, shape (nx,); drawn as dotted lines on every state row.
     title:
         Figure title.
 
     Returns
     -------
     matplotlib.figure.Figure
-        With three axes (angles, velocities, torques), top to bottom.
+        With one axes per row, top to bottom (states, then inputs).
 
     Raises
     ------
     ConfigError
-        If ``results`` is empty or malformed, ``labels`` does not match it in length, or
-        ``x_target`` does not have shape (4,).
+        If ``results`` is empty or malformed, ``labels`` does not match it in length,
+        ``bounds`` does not fit the model or ``x_target`` does not have shape (nx,).
     """
     checked = _check_results(results)
-    names = _check_labels(labels, checked)
-    if bounds is not None and not isinstance(bounds, Bounds):
-        raise ConfigError(f"`bounds` must be Bounds or None, got {type(bounds).__name__}")
-    target: np.ndarray | None = None
-    if x_target is not None:
-        target = np.asarray(x_target, dtype=float)
-        if target.shape != (4,):
-            raise ConfigError(f"`x_target` must have shape (4,), got {target.shape}")
+    legend_names = _check_labels(labels, checked)
+    names = _Names.of(_results_variables(checked))
+    nx, nu = names.variables.nx, names.variables.nu
+    limits = _check_bounds(bounds, nx, nu)
+    target = _check_target(x_target, nx)
 
-    fig = _new_figure((8.0, 8.0))
-    axes = fig.subplots(3, 1, sharex=True)
-    ax_q, ax_dq, ax_u = axes
+    x_rows, u_rows = names.x_rows, names.u_rows
+    rows = [*x_rows, *u_rows]
+    fig = _new_figure((8.0, _figure_height(len(rows))))
+    axes = _row_axes(fig, len(rows))
+    x_axes, u_axes = axes[: len(x_rows)], axes[len(x_rows) :]
     single = len(checked) == 1
 
+    def look(i: int, k: int) -> tuple[str, _LineStyle]:
+        """Colour and line style of variable k of a row in result i."""
+        if single:
+            return f"C{k % 10}", "-"
+        return f"C{i % 10}", _VARIABLE_STYLES[k % len(_VARIABLE_STYLES)]
+
     for i, result in enumerate(checked):
-        for j in range(2):
-            colour = _JOINT_COLOURS[j] if single else f"C{i % 10}"
-            style: _LineStyle = "-" if single else _JOINT_STYLES[j]
-            ax_q.plot(
-                result.t,
-                result.x[:, j],
-                color=colour,
-                linestyle=style,
-                linewidth=1.6,
-                label=f"$q_{j + 1}$" if single else "_nolegend_",
-            )
-            ax_dq.plot(
-                result.t,
-                result.x[:, 2 + j],
-                color=colour,
-                linestyle=style,
-                linewidth=1.6,
-                label=rf"$\dot q_{j + 1}$" if single else "_nolegend_",
-            )
-            ax_u.stairs(
-                result.u[:, j],
-                result.t,
-                baseline=None,
-                color=colour,
-                linestyle=style,
-                linewidth=1.6,
-                label=f"$u_{j + 1}$" if single else "_nolegend_",
-            )
+        for ax, row in zip(x_axes, x_rows, strict=True):
+            for k, j in enumerate(row.indices):
+                colour, style = look(i, k)
+                ax.plot(
+                    result.t,
+                    result.x[:, j],
+                    color=colour,
+                    linestyle=style,
+                    linewidth=1.6,
+                    label=names.x_label(j) if single else "_nolegend_",
+                )
+        for ax, row in zip(u_axes, u_rows, strict=True):
+            for k, j in enumerate(row.indices):
+                colour, style = look(i, k)
+                ax.stairs(
+                    result.u[:, j],
+                    result.t,
+                    baseline=None,
+                    color=colour,
+                    linestyle=style,
+                    linewidth=1.6,
+                    label=names.u_label(j) if single else "_nolegend_",
+                )
 
     if target is not None:
-        for j, label in enumerate(("target", "_nolegend_")):
-            ax_q.axhline(target[j], color=_TARGET_COLOUR, linestyle=":", linewidth=1.4, label=label)
-    if bounds is not None:
-        _draw_bound_pairs(ax_dq, bounds.dq_max, r"\dot q")
-        _draw_bound_pairs(ax_u, bounds.u_max, "u")
+        for ax, row in zip(x_axes, x_rows, strict=True):
+            _draw_targets(ax, row, target)
+    if limits is not None:
+        for ax, row in zip(x_axes, x_rows, strict=True):
+            _draw_x_bounds(ax, row, names, limits, _row_colours(row) if single else None)
+        for ax, row in zip(u_axes, u_rows, strict=True):
+            _draw_u_bounds(ax, row, names, limits, _row_colours(row) if single else None)
 
     if not single:
-        # Joint entries as black proxies of the line styles, ahead of the bound/target entries.
-        symbols = ("q_{}", r"\dot q_{}", "u_{}")
-        for ax, symbol in zip(axes, symbols, strict=True):
+        # The variables' entries as black proxies of the line styles, ahead of the bound/target entries.
+        row_labels = [
+            *([names.x_label(j) for j in row.indices] for row in x_rows),
+            *([names.u_label(j) for j in row.indices] for row in u_rows),
+        ]
+        for ax, entries in zip(axes, row_labels, strict=True):
             proxies = [
-                Line2D([], [], color="k", linestyle=_JOINT_STYLES[j], label=f"${symbol.format(j + 1)}$")
-                for j in range(2)
+                Line2D([], [], color="k", linestyle=_VARIABLE_STYLES[k % len(_VARIABLE_STYLES)], label=label)
+                for k, label in enumerate(entries)
             ]
             handles, _ = ax.get_legend_handles_labels()
             ax.legend(handles=[*proxies, *handles], loc="center left", bbox_to_anchor=(1.01, 0.5))
@@ -213,27 +558,29 @@ def plot_trajectories(
         result_handles = [Line2D([], [], linestyle="none")]
     else:
         result_handles = [Line2D([], [], color=f"C{i % 10}", linewidth=2.0) for i in range(len(checked))]
-    # The results' legend sits above the angle plot, beside the joints' legend of that axes.
+    # The results' legend sits above the first row, beside that row's legend of the variables.
+    top = axes[0]
     results_legend = Legend(
-        ax_q,
+        top,
         result_handles,
-        names,
+        legend_names,
         loc="lower center",
         bbox_to_anchor=(0.5, 1.0),
-        ncols=min(len(names), 4),
+        ncols=min(len(legend_names), 4),
         handlelength=0.0 if single else 2.0,
         frameon=False,
     )
-    ax_q.add_artist(results_legend)
+    top.add_artist(results_legend)
     results_legend.set_clip_on(False)  # else the layout takes it for clipped and leaves no room
 
-    ax_q.set_ylabel("angle (rad)")
-    ax_dq.set_ylabel("velocity (rad/s)")
-    ax_u.set_ylabel("torque (N m)")
-    ax_u.set_xlabel("time t (s)")
+    for ax, row in zip(x_axes, x_rows, strict=True):
+        ax.set_ylabel(quantity_label(row.unit, fallback="state"))
+    for ax, row in zip(u_axes, u_rows, strict=True):
+        ax.set_ylabel(quantity_label(row.unit, fallback="input"))
+    axes[-1].set_xlabel("time t (s)")
     t_start = min(float(r.t[0]) for r in checked)
     t_end = max(float(r.t[-1]) for r in checked)
-    ax_u.set_xlim(t_start, t_end)
+    axes[-1].set_xlim(t_start, t_end)
     for ax in axes:
         ax.grid(True, alpha=0.4)
     if title is not None:
@@ -327,6 +674,17 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 120) ->
     return target
 
 
+# -- closed loops ------------------------------------------------------------------------------
+
+
+def _plans_label(names: _Names, j: int) -> str:
+    """The legend entry of input j's plans: ``"plans, joint 1"`` for an arm's joint torques."""
+    variables = names.variables
+    if variables.nq is not None and variables.nq == variables.nu:
+        return f"plans, joint {j + 1}"
+    return f"plans, {names.u_label(j)}"
+
+
 def plot_closed_loop(
     result: ClosedLoopResult,
     *,
@@ -334,51 +692,79 @@ def plot_closed_loop(
     x_target: Sequence[float] | None = None,
     title: str | None = None,
 ) -> Figure:
-    """The report's closed-loop layout (figures 10 to 12) in four rows.
+    """The report's closed-loop layout (figures 10 to 12), one row per unit.
 
-    Angles (rad) with the estimates at the sampling times as markers; velocities (rad/s)
-    with their bounds; the applied inputs (N m) as stairs; and every step's planned inputs
-    overlaid as thin stairs (they coincide without noise or mismatch, figure 10).
+    The states by unit (for the arm: angles in rad, velocities in rad/s) with the estimates
+    at the sampling times as markers, their bounds and the target; the applied inputs by
+    unit as stairs; and every step's planned inputs overlaid as thin stairs (they coincide
+    without noise or mismatch, figure 10). Names and units come from the controller's model
+    (``result.settings.model``).
+
+    Parameters
+    ----------
+    result: the closed loop (``robotmpc.control.loop.simulate_closed_loop``).
+    bounds: the bounds to draw (default the controller's, ``result.settings.bounds``).
+    x_target: the target state, shape (nx,) (default the controller's, ``settings.x_target``).
+    title: figure title.
     """
     from robotmpc.control.loop import ClosedLoopResult as _ClosedLoopResult
 
     if not isinstance(result, _ClosedLoopResult):
         raise ConfigError(f"`result` must be a ClosedLoopResult, got {type(result).__name__}")
-    bounds = bounds or result.settings.bounds
-    fig = _new_figure((8.0, 10.0))
-    axes = fig.subplots(4, 1, sharex=True)
-    for j in range(2):
-        colour = _JOINT_COLOURS[j]
-        axes[0].plot(result.t_dense, result.x_dense[:, j], color=colour, label=f"$q_{j + 1}$")
-        axes[0].plot(result.t_samples, result.x_hat[:, j], "o", ms=3, color=colour, alpha=0.6)
-        axes[1].plot(result.t_dense, result.x_dense[:, 2 + j], color=colour, label=rf"$\dot q_{j + 1}$")
-        axes[1].plot(result.t_samples, result.x_hat[:, 2 + j], "o", ms=3, color=colour, alpha=0.6)
-        if result.u.shape[0]:
-            axes[2].stairs(
-                result.u[:, j],
-                result.t[: result.u.shape[0] + 1],
-                baseline=None,
-                color=colour,
-                label=f"$u_{j + 1}$",
-            )
-        for plan in result.plans:
-            axes[3].stairs(plan.u[:, j], plan.t, baseline=None, color=colour, alpha=0.35, linewidth=0.8)
-    axes[0].plot([], [], "o", ms=3, color="0.4", label="estimate")
-    if x_target is not None:
-        for value in list(x_target)[:2]:
-            axes[0].axhline(value, color=_TARGET_COLOUR, linestyle=":", linewidth=1.0)
-    _draw_bound_pairs(axes[1], bounds.dq_max, r"\dot q")
-    for ax in axes[2:]:
-        _draw_bound_pairs(ax, bounds.u_max, "u")
-    axes[3].plot([], [], color="C0", alpha=0.5, label="plans, joint 1")
-    axes[3].plot([], [], color="C1", alpha=0.5, label="plans, joint 2")
-    labels = ("angle (rad)", "velocity (rad/s)", "applied torque (N m)", "planned torque (N m)")
-    for ax, label in zip(axes, labels, strict=True):
-        ax.set_ylabel(label)
-        ax.grid(True, alpha=0.4)
-        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
+    settings = result.settings
+    nx, nu = result.x.shape[1], result.u.shape[1]
+    names = _Names.of(_model_variables(settings.model, nx, nu))
+    limits = _check_bounds(bounds if bounds is not None else settings.bounds, nx, nu)
+    target = _check_target(x_target if x_target is not None else settings.x_target, nx)
+
+    x_rows, u_rows = names.x_rows, names.u_rows
+    fig = _new_figure((8.0, _figure_height(len(x_rows) + 2 * len(u_rows))))
+    axes = _row_axes(fig, len(x_rows) + 2 * len(u_rows))
+    x_axes = axes[: len(x_rows)]
+    applied_axes = axes[len(x_rows) : len(x_rows) + len(u_rows)]
+    planned_axes = axes[len(x_rows) + len(u_rows) :]
+    for ax, row in zip(x_axes, x_rows, strict=True):
+        for k, j in enumerate(row.indices):
+            colour = f"C{k % 10}"
+            ax.plot(result.t_dense, result.x_dense[:, j], color=colour, label=names.x_label(j))
+            ax.plot(result.t_samples, result.x_hat[:, j], "o", ms=3, color=colour, alpha=0.6)
+    if x_axes:
+        x_axes[0].plot([], [], "o", ms=3, color="0.4", label="estimate")
+    for ax, row in zip(applied_axes, u_rows, strict=True):
+        for k, j in enumerate(row.indices):
+            if result.u.shape[0]:
+                ax.stairs(
+                    result.u[:, j],
+                    result.t[: result.u.shape[0] + 1],
+                    baseline=None,
+                    color=f"C{k % 10}",
+                    label=names.u_label(j),
+                )
+    for ax, row in zip(planned_axes, u_rows, strict=True):
+        for k, j in enumerate(row.indices):
+            colour = f"C{k % 10}"
+            for plan in result.plans:
+                ax.stairs(plan.u[:, j], plan.t, baseline=None, color=colour, alpha=0.35, linewidth=0.8)
+    if target is not None:
+        for ax, row in zip(x_axes, x_rows, strict=True):
+            _draw_targets(ax, row, target, linewidth=1.0)
+    if limits is not None:
+        for ax, row in zip(x_axes, x_rows, strict=True):
+            _draw_x_bounds(ax, row, names, limits, _row_colours(row))
+        for row_axes in (applied_axes, planned_axes):
+            for ax, row in zip(row_axes, u_rows, strict=True):
+                _draw_u_bounds(ax, row, names, limits, _row_colours(row))
+    for ax, row in zip(planned_axes, u_rows, strict=True):
+        for k, j in enumerate(row.indices):
+            ax.plot([], [], color=f"C{k % 10}", alpha=0.5, label=_plans_label(names, j))
+    labels = [
+        *(quantity_label(row.unit, fallback="state") for row in x_rows),
+        *(quantity_label(row.unit, prefix="applied ", fallback="input") for row in u_rows),
+        *(quantity_label(row.unit, prefix="planned ", fallback="input") for row in u_rows),
+    ]
+    _finish_rows(axes, labels, fontsize="small")
     axes[-1].set_xlabel("time t (s)")
-    axes[-1].set_xlim(0.0, float(result.settings.tf))
+    axes[-1].set_xlim(0.0, float(settings.tf))
     if title:
         fig.suptitle(title)
     return fig
@@ -389,7 +775,38 @@ def plot_closed_loop(
 if TYPE_CHECKING:
     from robotmpc.control.receding import RecedingHorizonResult, RegionOfAttraction
 
-__all__ += ["plot_receding_horizon", "plot_region_of_attraction"]
+__all__ += ["plot_receding_horizon", "plot_region_of_attraction", "quantity_label"]
+
+
+def _benchmark_arm() -> Model:
+    return arm_model(ArmParameters.benchmark())
+
+
+def _controller_model(settings: Any) -> Model:
+    """The model of receding-horizon settings: ``settings.model``, or the terminal design's
+    model (or the arm of its ``params``)."""
+    for source in (settings, getattr(getattr(settings, "terminal", None), "design", None)):
+        model = getattr(source, "model", None)
+        if model is not None:
+            return as_model(model)
+        params = getattr(source, "params", None)
+        if params is not None:
+            return as_model(params)
+    return _benchmark_arm()
+
+
+def _controller_bounds(settings: Any) -> Bounds | None:
+    bounds = getattr(settings, "bounds", None)
+    if bounds is None:
+        bounds = getattr(getattr(getattr(settings, "terminal", None), "design", None), "bounds", None)
+    return bounds if isinstance(bounds, Bounds) else None
+
+
+def _controller_target(settings: Any) -> Any:
+    target = getattr(settings, "x_target", None)
+    if target is None:
+        target = getattr(getattr(settings, "terminal", None), "x_target", None)
+    return target
 
 
 def plot_region_of_attraction(
@@ -401,16 +818,17 @@ def plot_region_of_attraction(
 ) -> Figure:
     """The region-of-attraction map of the receding-horizon controller over rest states.
 
-    One square per grid point (q1, q2) in rad: feasible (the controller's problem with
-    horizon T reaches Omega_alpha), infeasible (IPOPT declared it), or undecided (the solver
-    stopped without a verdict). The target and, when given, the start state (the report's
-    x0) are marked.
+    One square per grid point of the two swept states (for the arm: q1, q2 in rad):
+    feasible (the controller's problem with horizon T reaches Omega_alpha), infeasible
+    (IPOPT declared it), or undecided (the solver stopped without a verdict). The target
+    and, when given, the start state (the report's x0) are marked. The axes' names and units
+    are the region's model's (``region.model`` when it has one, else the benchmark arm's).
 
     Parameters
     ----------
     region: the map (``robotmpc.control.receding.region_of_attraction``).
-    x_target: the target state, shape (4,); its angles are marked with a star.
-    start: a start state to mark (its first two entries, rad), e.g. the report's x0.
+    x_target: the target state, shape (nx,); its swept entries are marked with a star.
+    start: a start state to mark (its swept entries), e.g. the report's x0.
     title: figure title (default: the horizon and the count of feasible points).
     """
     from matplotlib.colors import ListedColormap
@@ -420,9 +838,15 @@ def plot_region_of_attraction(
 
     if not isinstance(region, _Region):
         raise ConfigError(f"`region` must be a RegionOfAttraction, got {type(region).__name__}")
+    model = getattr(region, "model", None)
+    model = as_model(model) if model is not None else _benchmark_arm()
+    variables = Variables.of(model)
+    grids = (np.asarray(region.q1, dtype=float), np.asarray(region.q2, dtype=float))
+    swept = tuple(getattr(region, "indices", None) or range(len(grids)))
+    names = _Names.of(variables)
     codes = np.where(region.feasible, 0, np.where(region.status == "infeasible", 1, 2))
     colours = ("#4daf4a", "#e41a1c", "#bdbdbd")
-    names = ("feasible: reaches $\\Omega_\\alpha$", "infeasible (IPOPT)", "undecided (solver stopped)")
+    legend_names = ("feasible: reaches $\\Omega_\\alpha$", "infeasible (IPOPT)", "undecided (solver stopped)")
 
     def edges(centres: np.ndarray) -> np.ndarray:
         if centres.size == 1:
@@ -430,11 +854,14 @@ def plot_region_of_attraction(
         mids = 0.5 * (centres[1:] + centres[:-1])
         return np.concatenate([[2 * centres[0] - mids[0]], mids, [2 * centres[-1] - mids[-1]]])
 
+    def point(state: Sequence[float]) -> list[float]:
+        values = np.asarray(state, dtype=float).ravel()
+        return [float(values[i]) for i in swept]
+
     fig = _new_figure((7.0, 7.4))
     ax = fig.subplots()
     ax.pcolormesh(
-        edges(region.q1),
-        edges(region.q2),
+        *(edges(grid) for grid in grids),
         codes,
         cmap=ListedColormap(colours),
         vmin=-0.5,
@@ -444,18 +871,17 @@ def plot_region_of_attraction(
     )
     handles: list[Patch | Line2D] = [
         Patch(facecolor=colour, label=name)
-        for code, (colour, name) in enumerate(zip(colours, names, strict=True))
+        for code, (colour, name) in enumerate(zip(colours, legend_names, strict=True))
         if np.any(codes == code)
     ]
     if x_target is not None:
-        target = np.asarray(x_target, dtype=float)
-        ax.plot(target[0], target[1], marker="*", ms=16, color="gold", mec="black", linestyle="none")
+        ax.plot(*point(x_target), marker="*", ms=16, color="gold", mec="black", linestyle="none")
         handles.append(
             Line2D([], [], marker="*", ms=12, color="gold", mec="black", linestyle="none", label="target")
         )
     if start is not None:
-        x0 = np.asarray(start, dtype=float)
-        ax.plot(x0[0], x0[1], marker="X", ms=13, color="black", mec="white", linestyle="none")
+        x0 = point(start)
+        ax.plot(*x0, marker="X", ms=13, color="black", mec="white", linestyle="none")
         handles.append(
             Line2D(
                 [],
@@ -465,17 +891,23 @@ def plot_region_of_attraction(
                 color="black",
                 mec="white",
                 linestyle="none",
-                label=f"report's start ({x0[0]:g}, {x0[1]:g})",
+                label=f"report's start ({', '.join(f'{v:g}' for v in x0)})",
             )
         )
-    ax.set_xlabel("$q_1$ (rad)")
-    ax.set_ylabel("$q_2$ (rad)")
-    ax.set_aspect("equal")
+    x_label, y_label = (
+        f"{names.x_label(i)} ({variables.x_units[i]})" if variables.x_units[i] else names.x_label(i)
+        for i in swept
+    )
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(y_label)
+    if len({variables.x_units[i] for i in swept}) == 1:
+        ax.set_aspect("equal")
     fig.legend(handles=handles, loc="outside lower center", ncols=2, fontsize="small")
+    rest = ", ".join(variables.x_names[i] if i in swept else "0" for i in range(variables.nx))
     ax.set_title(
         title
         or (
-            f"rest states (q1, q2, 0, 0) from which the NMPC with T = {region.horizon:g} s "
+            f"rest states ({rest}) from which the NMPC with T = {region.horizon:g} s "
             f"reaches $\\Omega_\\alpha$\n{region.count} of {region.size} grid points feasible"
         ),
         fontsize="medium",
@@ -484,38 +916,48 @@ def plot_region_of_attraction(
 
 
 def plot_receding_horizon(result: RecedingHorizonResult, *, title: str | None = None) -> Figure:
-    """A receding-horizon closed loop: angles, velocities, inputs, and the Lyapunov view.
+    """A receding-horizon closed loop: states, inputs, and the Lyapunov view.
 
-    Rows: angles (rad) with the target, velocities (rad/s) with their bounds, applied
-    torques (N m) with their bounds, and on a log scale the optimal value V_k, the stage
-    cost accrued per sample l_k and the level (x - x_f)'P(x - x_f) against alpha (the
-    entry into Omega_alpha marked).
+    Rows: the states by unit (for the arm: angles in rad, velocities in rad/s) with the
+    target and their bounds, the applied inputs by unit (torques in N m) with their bounds,
+    and on a log scale the optimal value V_k, the stage cost accrued per sample l_k and the
+    level (x - x_f)'P(x - x_f) against alpha (the entry into Omega_alpha marked).
     """
     from robotmpc.control.receding import RecedingHorizonResult as _Result
 
     if not isinstance(result, _Result):
         raise ConfigError(f"`result` must be a RecedingHorizonResult, got {type(result).__name__}")
     settings = result.settings
-    bounds = settings.terminal.design.bounds
-    target = settings.terminal.x_target
-    fig = _new_figure((8.0, 10.0))
-    axes = fig.subplots(4, 1, sharex=True)
-    for j in range(2):
-        colour = _JOINT_COLOURS[j]
-        axes[0].plot(result.t, result.x[:, j], color=colour, label=f"$q_{j + 1}$")
-        axes[0].axhline(target[j], color=colour, linestyle=":", linewidth=1.0)
-        axes[1].plot(result.t, result.x[:, 2 + j], color=colour, label=rf"$\dot q_{j + 1}$")
-        if result.u.shape[0]:
-            axes[2].stairs(
-                result.u[:, j],
-                result.t[: result.u.shape[0] + 1],
-                baseline=None,
-                color=colour,
-                label=f"$u_{j + 1}$",
-            )
-    _draw_bound_pairs(axes[1], bounds.dq_max, r"\dot q")
-    _draw_bound_pairs(axes[2], bounds.u_max, "u")
-    ax = axes[3]
+    nx, nu = result.x.shape[1], result.u.shape[1]
+    names = _Names.of(_model_variables(_controller_model(settings), nx, nu))
+    limits = _check_bounds(_controller_bounds(settings), nx, nu)
+    target = _check_target(_controller_target(settings), nx)
+    x_rows, u_rows = names.x_rows, names.u_rows
+    fig = _new_figure((8.0, _figure_height(len(x_rows) + len(u_rows) + 1)))
+    axes = _row_axes(fig, len(x_rows) + len(u_rows) + 1)
+    x_axes, u_axes = axes[: len(x_rows)], axes[len(x_rows) : -1]
+    for ax, row in zip(x_axes, x_rows, strict=True):
+        colours = _row_colours(row)
+        for k, j in enumerate(row.indices):
+            ax.plot(result.t, result.x[:, j], color=colours[k], label=names.x_label(j))
+        if target is not None:
+            _draw_targets(ax, row, target, colours=colours, linewidth=1.0, label="_nolegend_")
+        if limits is not None:
+            _draw_x_bounds(ax, row, names, limits, colours)
+    for ax, row in zip(u_axes, u_rows, strict=True):
+        colours = _row_colours(row)
+        for k, j in enumerate(row.indices):
+            if result.u.shape[0]:
+                ax.stairs(
+                    result.u[:, j],
+                    result.t[: result.u.shape[0] + 1],
+                    baseline=None,
+                    color=colours[k],
+                    label=names.u_label(j),
+                )
+        if limits is not None:
+            _draw_u_bounds(ax, row, names, limits, colours)
+    ax = axes[-1]
     positive = np.isfinite(result.values) & (result.values > 0)
     ax.semilogy(result.t_samples[positive], result.values[positive], "o-", ms=3, label="value $V_k$")
     ax.semilogy(
@@ -527,11 +969,12 @@ def plot_receding_horizon(result: RecedingHorizonResult, *, title: str | None = 
         for a in axes:
             a.axvline(result.entered_time, color="0.5", linestyle="-.", linewidth=0.9)
         ax.plot([], [], color="0.5", linestyle="-.", label=r"enters $\Omega_\alpha$")
-    labels = ("angle (rad)", "velocity (rad/s)", "torque (N m)", "value, cost, level")
-    for a, label in zip(axes, labels, strict=True):
-        a.set_ylabel(label)
-        a.grid(True, alpha=0.4)
-        a.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
+    labels = [
+        *(quantity_label(row.unit, fallback="state") for row in x_rows),
+        *(quantity_label(row.unit, fallback="input") for row in u_rows),
+        "value, cost, level",
+    ]
+    _finish_rows(axes, labels, fontsize="small")
     axes[-1].set_xlabel("time t (s)")
     axes[-1].set_xlim(0.0, float(result.t[-1]))
     fig.suptitle(

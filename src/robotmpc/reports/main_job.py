@@ -27,7 +27,7 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from robotmpc.errors import ConfigError
-from robotmpc.models.two_link import ArmParameters
+from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import REPORT_TARGET
 
 __all__ = ["MainJobResult", "MainScenario", "load_scenario", "run_main_job", "write_json_atomic"]
@@ -270,7 +270,7 @@ def stability_part(
     settings = RecedingHorizonSettings(ingredients, horizon=scenario.horizon, h=0.1, delta=0.2)
     progress(f"receding-horizon closed loop from the report's start, T = {scenario.horizon:g} s")
     receding = run_receding_horizon(
-        RecedingHorizonMpc(settings), Plant(ArmParameters.benchmark()), duration=6.0
+        RecedingHorizonMpc(settings), Plant(arm_model(ArmParameters.benchmark())), duration=6.0
     )
     record["receding_horizon"] = {
         "horizon_s": scenario.horizon,

@@ -11,7 +11,8 @@ from matplotlib.figure import Figure
 
 from robotmpc.experiments.reproduction.closed_loop import ClosedLoopReproduction
 from robotmpc.experiments.reproduction.open_loop import OpenLoopReproduction
-from robotmpc.ocp.problems import REPORT_TARGET, Bounds
+from robotmpc.models.two_link import REPORT_BOUNDS, ArmParameters, arm_model
+from robotmpc.ocp.problems import REPORT_TARGET
 from robotmpc.reports.figures import plot_closed_loop, plot_series, plot_trajectories, save_figure
 
 __all__ = ["write_closed_loop_figures", "write_open_loop_figures"]
@@ -21,7 +22,7 @@ def write_open_loop_figures(reproduction: OpenLoopReproduction, folder: Path) ->
     """Write figures 2 to 7 as PNG files into ``folder``; returns their paths."""
     folder = Path(folder)
     solutions = reproduction.solutions
-    bounds = Bounds()
+    bounds = REPORT_BOUNDS
     written: list[Path] = []
 
     def overlay(name: str, keys: Sequence[str], labels: Sequence[str], title: str) -> None:
@@ -137,24 +138,24 @@ def write_closed_loop_figures(reproduction: ClosedLoopReproduction, folder: Path
 def _figure9() -> Figure:
     """The open-loop optimum applied to the plant with zero-order hold and with linear interpolation."""
     from robotmpc.control.plant import InputHold, Plant
-    from robotmpc.models.two_link import ArmParameters
     from robotmpc.ocp.problems import FixedTimeProblem
     from robotmpc.ocp.solver import OcpSolver
 
     ocp = OcpSolver(FixedTimeProblem()).solve()
     h = float(ocp.t[1] - ocp.t[0])
     runs = {
-        "plant, zero-order hold": Plant(ArmParameters.benchmark()).simulate(ocp.x[0], ocp.u, h),
-        "plant, linear interpolation": Plant(ArmParameters.benchmark(), hold=InputHold.LINEAR).simulate(
-            ocp.x[0], ocp.u, h
-        ),
+        "plant, zero-order hold": Plant(arm_model(ArmParameters.benchmark())).simulate(ocp.x[0], ocp.u, h),
+        "plant, linear interpolation": Plant(
+            arm_model(ArmParameters.benchmark()), hold=InputHold.LINEAR
+        ).simulate(ocp.x[0], ocp.u, h),
     }
     fig = Figure(figsize=(8.0, 6.5), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, 1, sharex=True)
+    nq = ocp.names.nq or 0
     for i, (ax, unit) in enumerate(zip(axes, ("angle (rad)", "velocity (rad/s)"), strict=True)):
-        for j in range(2):
-            column = 2 * i + j
+        for j in range(nq):
+            column = nq * i + j
             ax.plot(ocp.t, ocp.x[:, column], "o", ms=4, color=f"C{j}", label=f"OCP (RK4), state {column + 1}")
             for (label, run), style in zip(runs.items(), ("-", "--"), strict=True):
                 error = float(np.max(np.abs(run.x - ocp.x)))
@@ -196,7 +197,7 @@ def _figure12_summary(reproduction: ClosedLoopReproduction) -> Figure:
     ax_error.set_xticks(positions, labels, fontsize="small")
     ax_error.legend(fontsize="small", ncols=5, loc="lower center", bbox_to_anchor=(0.5, 1.0))
     ax_error.grid(True, axis="y", alpha=0.4)
-    for j in range(2):
+    for j in range(len(reproduction.noisy[0].median_variation)):
         values = [stats.median_variation[j] for stats in reproduction.noisy]
         ax_variation.bar(positions + (j - 0.5) * 0.35, values, 0.35, color=f"C{j}", label=f"u{j + 1}")
     ax_variation.set_ylabel("input total variation,\nlast 1 s (N m), median")

@@ -2,7 +2,8 @@
 
 ``write_study_figures`` writes
 
-- ``boxplot_terminal_error.png``: |terminal error| per state, one horizontal box per configuration;
+- ``boxplot_terminal_error.png``: |terminal error| per state of the study's model, one
+  horizontal box per configuration;
 - ``boxplot_energy_trembling.png``: energy and the trembling of each input (total variation
   over the last second);
 - ``histogram_<metric>.png`` for every metric: the distribution per configuration, when the
@@ -22,21 +23,33 @@ from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from robotmpc.experiments.studies.statistics import METRIC_UNITS, METRICS, metric_columns
+from robotmpc.experiments.studies.statistics import metric_columns, metric_units, metrics_of
+from robotmpc.experiments.studies.storage import manifest_variables
+from robotmpc.models.base import Variables
 
 __all__ = ["MIN_HISTOGRAM_RUNS", "write_study_figures"]
 
 MIN_HISTOGRAM_RUNS = 5
 _MAX_HISTOGRAM_CONFIGURATIONS = 12
-_TITLES = {
-    "abs_err_q1": "|q1(tf) - q1*|",
-    "abs_err_q2": "|q2(tf) - q2*|",
-    "abs_err_dq1": "|dq1(tf)|",
-    "abs_err_dq2": "|dq2(tf)|",
-    "energy": "energy  ∫ u'Ru dt",
-    "tv_u1": "trembling of u1 (last 1 s)",
-    "tv_u2": "trembling of u2 (last 1 s)",
-}
+
+
+def _titles(variables: Variables) -> dict[str, str]:
+    """Each metric's title: |x_i(tf) - x_i*| per state, the energy, the trembling per input."""
+    titles = {f"abs_err_{name}": f"|{name}(tf) - {name}*|" for name in variables.x_names}
+    titles["energy"] = "energy  ∫ u'Ru dt"
+    titles.update({f"tv_{name}": f"trembling of {name} (last 1 s)" for name in variables.u_names})
+    return titles
+
+
+class _Metrics:
+    """A study's metrics with their titles and units (from its manifest's model variables)."""
+
+    def __init__(self, variables: Variables) -> None:
+        self.names = metrics_of(variables)
+        self.errors = self.names[: variables.nx]
+        self.others = self.names[variables.nx :]
+        self.titles = _titles(variables)
+        self.units = metric_units(variables)
 
 
 def _figure(width: float, height: float) -> Figure:
@@ -46,10 +59,10 @@ def _figure(width: float, height: float) -> Figure:
 
 
 def _groups(
-    table: pa.Table, configurations: Sequence[Mapping[str, Any]]
+    table: pa.Table, configurations: Sequence[Mapping[str, Any]], variables: Variables
 ) -> tuple[list[str], list[dict[str, np.ndarray]]]:
     config_ids = np.asarray(table.column("config_id"))
-    metrics = metric_columns(table)
+    metrics = metric_columns(table, variables)
     labels, groups = [], []
     for configuration in configurations:
         mask = config_ids == int(configuration["config_id"])
@@ -61,7 +74,11 @@ def _groups(
 
 
 def _boxes(
-    axes: Axes, metric: str, labels: Sequence[str], groups: Sequence[Mapping[str, np.ndarray]]
+    axes: Axes,
+    metric: str,
+    labels: Sequence[str],
+    groups: Sequence[Mapping[str, np.ndarray]],
+    info: _Metrics,
 ) -> None:
     data = [group[metric] if group[metric].size else np.array([np.nan]) for group in groups]
     positions = np.arange(len(data))[::-1]  # the first configuration on top
@@ -71,8 +88,8 @@ def _boxes(
     else:
         _draw_boxes(axes, data, positions)
     axes.set_yticks(positions, labels)
-    axes.set_title(_TITLES[metric], fontsize=10)
-    axes.set_xlabel(METRIC_UNITS[metric])
+    axes.set_title(info.titles[metric], fontsize=10)
+    axes.set_xlabel(info.units[metric])
     axes.grid(axis="x", alpha=0.3)
     values = np.concatenate([d for d in data if np.isfinite(d).any()]) if data else np.array([])
     positive = values[np.isfinite(values) & (values > 0)]
@@ -100,6 +117,7 @@ def _box_figure(
     labels: Sequence[str],
     groups: Sequence[Mapping[str, np.ndarray]],
     title: str,
+    info: _Metrics,
 ) -> Figure:
     rows = -(-len(metrics) // columns)
     height = max(2.4, 0.32 * len(labels) + 1.4) * rows
@@ -108,7 +126,7 @@ def _box_figure(
     figure = _figure(width, height)
     grid = figure.subplots(rows, columns, squeeze=False, sharey=True)
     for index, metric in enumerate(metrics):
-        _boxes(grid[index // columns][index % columns], metric, labels, groups)
+        _boxes(grid[index // columns][index % columns], metric, labels, groups, info)
     for index in range(len(metrics), rows * columns):
         grid[index // columns][index % columns].set_visible(False)
     single = max(len(group[metrics[0]]) for group in groups) == 1
@@ -118,7 +136,7 @@ def _box_figure(
 
 
 def _histogram(
-    metric: str, labels: Sequence[str], groups: Sequence[Mapping[str, np.ndarray]], title: str
+    metric: str, labels: Sequence[str], groups: Sequence[Mapping[str, np.ndarray]], title: str, info: _Metrics
 ) -> Figure:
     figure = _figure(8.0, 4.6)
     axes = figure.subplots()
@@ -127,11 +145,11 @@ def _histogram(
     for index, (label, group) in enumerate(zip(labels, groups, strict=True)):
         style = "-" if index < 10 else "--"
         axes.hist(group[metric], bins=bins, histtype="step", linewidth=1.4, linestyle=style, label=label)
-    axes.set_xlabel(f"{_TITLES[metric]}  ({METRIC_UNITS[metric]})")
+    axes.set_xlabel(f"{info.titles[metric]}  ({info.units[metric]})")
     axes.set_ylabel("runs")
     axes.grid(alpha=0.3)
     axes.legend(fontsize=7, loc="upper right", framealpha=0.85)
-    axes.set_title(f"{title}: {_TITLES[metric]}", fontsize=10)
+    axes.set_title(f"{title}: {info.titles[metric]}", fontsize=10)
     return figure
 
 
@@ -143,22 +161,24 @@ def write_study_figures(
     out.mkdir(parents=True, exist_ok=True)
     if table.num_rows == 0:
         return []
-    labels, groups = _groups(table, manifest["configurations"])
+    variables = manifest_variables(manifest)
+    info = _Metrics(variables)
+    labels, groups = _groups(table, manifest["configurations"], variables)
     title = f"study {manifest['name']}"
     written: list[Path] = []
     columns = 4 if len(labels) > 16 else 2  # many configurations: one tall row
     figures = {
         "boxplot_terminal_error.png": _box_figure(
-            METRICS[:4], columns, labels, groups, f"{title}: terminal error"
+            info.errors, columns, labels, groups, f"{title}: terminal error", info
         ),
         "boxplot_energy_trembling.png": _box_figure(
-            METRICS[4:], 3, labels, groups, f"{title}: energy and trembling"
+            info.others, 3, labels, groups, f"{title}: energy and trembling", info
         ),
     }
-    enough = min(len(group[METRICS[0]]) for group in groups) >= MIN_HISTOGRAM_RUNS
+    enough = min(len(group[info.names[0]]) for group in groups) >= MIN_HISTOGRAM_RUNS
     if enough and len(groups) <= _MAX_HISTOGRAM_CONFIGURATIONS:
-        for metric in METRICS:
-            figures[f"histogram_{metric}.png"] = _histogram(metric, labels, groups, title)
+        for metric in info.names:
+            figures[f"histogram_{metric}.png"] = _histogram(metric, labels, groups, title, info)
     for name, figure in figures.items():
         path = out / name
         figure.savefig(path, format="png", dpi=dpi)

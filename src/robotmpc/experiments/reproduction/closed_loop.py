@@ -25,7 +25,8 @@ from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSc
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.experiments.reproduction.table import ComparisonRow
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
-from robotmpc.models.two_link import ArmParameters
+from robotmpc.models.base import Model
+from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
 __all__ = [
@@ -38,7 +39,14 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-STATE_LABELS = ("q1 (rad)", "q2 (rad)", "dq1 (rad/s)", "dq2 (rad/s)")
+
+def state_labels(model: Model) -> tuple[str, ...]:
+    """``q1 (rad)``, ...: each state's name and unit."""
+    return tuple(f"{name} ({unit})" for name, unit in zip(model.x_names, model.x_units, strict=True))
+
+
+STATE_LABELS = state_labels(arm_model(ArmParameters.benchmark()))
+"""The benchmark arm's state labels, as the report's tables have them."""
 
 
 @dataclass(frozen=True)
@@ -48,7 +56,7 @@ class Table3Column:
     name: str
     mismatched: bool
     delta: float | None
-    report: tuple[float, float, float, float]
+    report: tuple[float, ...]
 
 
 TABLE3_COLUMNS = (
@@ -67,7 +75,7 @@ class NoisyConfiguration:
     delta: float
     noise_std: float
     schedule: TerminalWeightSchedule
-    report: tuple[float, float, float, float] | None = None
+    report: tuple[float, ...] | None = None
 
     @property
     def label(self) -> str:
@@ -92,7 +100,7 @@ FIGURE12 = (
 class NoisyStatistics:
     """Terminal errors and trembling of one configuration over many seeds.
 
-    ``errors`` is (seeds, 4) of |x(tf) - x_target|; ``variation`` (seeds, 2) the total variation
+    ``errors`` is (seeds, nx) of |x(tf) - x_target|; ``variation`` (seeds, nu) the total variation
     of each input over the last second (N m); ``failures`` the failed solves over all runs.
     """
 
@@ -143,7 +151,8 @@ def reproduce_closed_loop(
 ) -> ClosedLoopReproduction:
     """Run Table 3 (both settings), the figure-10 check and ``seeds`` draws of each noisy case."""
     say = progress or (lambda message: logger.info("%s", message))
-    benchmark, mismatched = ArmParameters.benchmark(), ArmParameters.mismatched()
+    benchmark, mismatched = arm_model(ArmParameters.benchmark()), arm_model(ArmParameters.mismatched())
+    states = tuple(zip(benchmark.x_names, benchmark.x_units, strict=True))
     rows: list[ComparisonRow] = []
     table3: dict[str, dict[str, ClosedLoopResult]] = {}
     controllers: dict[ShrinkingHorizonSettings, ShrinkingHorizonMpc] = {}
@@ -162,20 +171,20 @@ def reproduce_closed_loop(
         for column in TABLE3_COLUMNS:
             say(f"Table 3, {label}: {column.name}")
             settings = make(
-                params=mismatched if column.mismatched else benchmark,
+                model=mismatched if column.mismatched else benchmark,
                 delta=column.delta if column.delta is not None else 3.0,
             )
-            result = run(ClosedLoopScenario(settings=settings, plant_params=benchmark))
+            result = run(ClosedLoopScenario(settings=settings, plant_model=benchmark))
             table3[label][column.name] = result
-            for i, state in enumerate(STATE_LABELS):
+            for i, (name, unit) in enumerate(states):
                 note = f"{result.failures} failed steps" if result.failures else ""
                 rows.append(
                     ComparisonRow(
                         f"Table 3, {column.name}; {label}",
-                        f"|error {state.split()[0]}|",
+                        f"|error {name}|",
                         float(abs(result.terminal_error[i])),
                         column.report[i],
-                        state.split()[1].strip("()"),
+                        unit,
                         note,
                     )
                 )
@@ -199,13 +208,16 @@ def reproduce_closed_loop(
     noisy: list[NoisyStatistics] = []
     for configuration in configurations:
         say(f"figure 12: {configuration.label}, {seeds} seeds")
-        settings = report_settings(delta=configuration.delta, schedule=configuration.schedule)
+        settings = report_settings(
+            model=benchmark, delta=configuration.delta, schedule=configuration.schedule
+        )
         results = [
             run(
                 ClosedLoopScenario(
                     settings=settings,
+                    plant_model=benchmark,
                     estimator=EstimatorKind.NOISY,
-                    noise_std=(configuration.noise_std,) * 4,
+                    noise_std=(configuration.noise_std,) * benchmark.nx,
                     seed=seed,
                 )
             )
@@ -219,8 +231,7 @@ def reproduce_closed_loop(
             failures=sum(r.failures for r in results),
         )
         noisy.append(stats)
-        for i, state in enumerate(STATE_LABELS):
-            name, unit = state.split()
+        for i, (name, unit) in enumerate(states):
             report = None if configuration.report is None else abs(configuration.report[i])
             rows.append(
                 ComparisonRow(
@@ -228,7 +239,7 @@ def reproduce_closed_loop(
                     f"median |error {name}| over {seeds} seeds",
                     float(stats.median_error[i]),
                     report,
-                    unit.strip("()"),
+                    unit,
                     f"worst {stats.worst_error[i]:.4f}; report: one draw",
                 )
             )

@@ -17,7 +17,7 @@ import numpy as np
 from robotmpc.experiments.reproduction.table import ComparisonRow
 from robotmpc.experiments.studies.multistart import multistart
 from robotmpc.models.integrators import RK4, Collocation, ExplicitEuler, Heun, Integrator
-from robotmpc.models.two_link import ArmParameters
+from robotmpc.models.two_link import ArmParameters, arm_model, joint_order
 from robotmpc.ocp.problems import (
     FixedTimeProblem,
     GuidingConstraints,
@@ -78,7 +78,7 @@ def _integrator_label(integrator: Integrator) -> str:
 
 
 def _optimum_note(result: OcpResult) -> str:
-    relation = ">=" if result.joint_order() == "joint2-later" else "<="
+    relation = ">=" if joint_order(result) == "joint2-later" else "<="
     peak1, peak2 = result.peak_times()
     return (
         f"{result.status.value}; dq1 {relation} dq2 early; speed peaks at {peak1:.1f} s (joint 1),"
@@ -100,6 +100,8 @@ def reproduce_open_loop(
     (a multi-start search: the report's numbers came from one guess).
     """
     params = params or ArmParameters.benchmark()
+    model = arm_model(params)
+    nq = model.nq  # x = [q, dq]: angle errors first, rate errors after
     say = progress or (lambda message: logger.info("%s", message))
     rows: list[ComparisonRow] = []
     solutions: dict[str, OcpResult] = {}
@@ -115,7 +117,7 @@ def reproduce_open_loop(
         return result
 
     # -- exact terminal state, N = 30: the default guess, then a multi-start search ----------
-    base = FixedTimeProblem(params=params)
+    base = FixedTimeProblem(model=model)
     exact = solve("exact terminal", base)
     error = float(np.max(np.abs(exact.terminal_error)))
     rows += [
@@ -125,7 +127,7 @@ def reproduce_open_loop(
             exact.cost,
             REPORT_EXACT_COST,
             "N^2 m^2 s",
-            f"{exact.status.value}; optimum type {exact.joint_order()}",
+            f"{exact.status.value}; optimum type {joint_order(exact)}",
         ),
         ComparisonRow(
             "exact terminal, N=30, linear guess", "iterations", exact.iterations, REPORT_EXACT_ITERATIONS
@@ -147,7 +149,7 @@ def reproduce_open_loop(
                 best.cost,
                 REPORT_EXACT_COST,
                 "N^2 m^2 s",
-                f"optimum type {best.joint_order()}; local optima found: {optima}",
+                f"optimum type {joint_order(best)}; local optima found: {optima}",
             ),
             ComparisonRow(
                 f"exact terminal, N=30, best of {starts} starts",
@@ -168,7 +170,7 @@ def reproduce_open_loop(
             label = f"guide {order.value}" + (" windowed" if windowed else "")
             say(f"{label}: multi-start search from {starts} guesses")
             guided = multistart(
-                FixedTimeProblem(params=params, guide=GuidingConstraints(order, windowed)), starts, seed=0
+                FixedTimeProblem(model=model, guide=GuidingConstraints(order, windowed)), starts, seed=0
             )
             result = guided.best
             if result is None:
@@ -185,7 +187,7 @@ def reproduce_open_loop(
                 )
             )
     trapped = solve(
-        "guide joint2-later, linear guess", FixedTimeProblem(params=params, guide=GuidingConstraints())
+        "guide joint2-later, linear guess", FixedTimeProblem(model=model, guide=GuidingConstraints())
     )
     rows.append(
         ComparisonRow(
@@ -202,7 +204,7 @@ def reproduce_open_loop(
     # -- soft terminal state (figure 3) ---------------------------------------------------
     for weight, (report_cost, report_iterations) in REPORT_SOFT.items():
         result = solve(
-            f"soft terminal w={weight:g}", FixedTimeProblem(params=params, terminal=SoftTerminal(weight))
+            f"soft terminal w={weight:g}", FixedTimeProblem(model=model, terminal=SoftTerminal(weight))
         )
         experiment = f"soft terminal, w={weight:.0e}"
         rows += [
@@ -211,14 +213,14 @@ def reproduce_open_loop(
             ComparisonRow(
                 experiment,
                 "|terminal angle error|",
-                float(np.linalg.norm(result.terminal_error[:2])),
+                float(np.linalg.norm(result.terminal_error[:nq])),
                 None,
                 "rad",
             ),
             ComparisonRow(
                 experiment,
                 "|terminal rate error|",
-                float(np.linalg.norm(result.terminal_error[2:])),
+                float(np.linalg.norm(result.terminal_error[nq:])),
                 None,
                 "rad/s",
             ),
@@ -227,7 +229,7 @@ def reproduce_open_loop(
     # -- cost over N (figure 4) and over integrators (figure 5) ---------------------------
     cost_over_N: dict[int, OcpResult] = {}
     for N in n_sweep:
-        result = solve(f"exact terminal N={N}", FixedTimeProblem(params=params, N=N))
+        result = solve(f"exact terminal N={N}", FixedTimeProblem(model=model, N=N))
         cost_over_N[N] = result
         rows.append(
             ComparisonRow(
@@ -257,7 +259,7 @@ def reproduce_open_loop(
     # -- minimum time (figures 6 and 7) ---------------------------------------------------
     min_time: dict[tuple[float, float], OcpResult] = {}
     for R, report_tf in REPORT_MIN_TIME.items():
-        result = solve(f"minimum time R=diag{R}", MinimumTimeProblem(params=params, R=R))
+        result = solve(f"minimum time R=diag{R}", MinimumTimeProblem(model=model, R=R))
         min_time[R] = result
         note = result.status.value
         if R != (0.0, 0.0):
@@ -274,7 +276,7 @@ def reproduce_open_loop(
         result = (
             min_time[(0.0, 0.0)]
             if N == 30
-            else solve(f"minimum time N={N}", MinimumTimeProblem(params=params, N=N))
+            else solve(f"minimum time N={N}", MinimumTimeProblem(model=model, N=N))
         )
         min_time_over_N[N] = result
         rows.append(

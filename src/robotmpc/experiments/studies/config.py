@@ -21,6 +21,15 @@ Every key of ``[base]`` can be an axis (see ``BaseScenario``). The file is valid
 pydantic models with unknown keys forbidden and value ranges checked; any problem is a
 ``ConfigError`` of one line naming the key, e.g. ``study.toml: base.delta: must be > 0``.
 
+The controller's model is the two-link arm of ``controller_params`` (scaled by the
+``*_scale`` factors), or any model that ``model`` names (the specs of
+``robotmpc.models.load``: ``benchmark``, ``mismatched``, ``FILE.toml``, ``module:callable`` or
+``path/to/file.py:callable``; files relative to the study file). Vectors (``x0``,
+``noise_std``, ``R``, ...) have one value per state or input of that model, or one value for
+all; the resolved study (``Study.resolved``, which the fingerprint hashes) spells out every
+value that the model implies, so that a study reads the same before and after models had a
+dimension of their own.
+
 Seeds: ``numpy.random.SeedSequence(seed).spawn(seeds)`` gives one integer seed per replicate
 index; replicate j of every configuration uses the same seed (common random numbers, so
 configurations are compared on the same noise draws as far as they consume it alike).
@@ -38,10 +47,10 @@ import math
 import tomllib
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, cast
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, create_model
@@ -49,11 +58,12 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator
+from robotmpc.models.base import Model, Variables
+from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import integrator_from_name
-from robotmpc.models.two_link import PARAMETER_NAMES, ArmParameters
+from robotmpc.models.loading import load
+from robotmpc.models.two_link import PARAMETER_NAMES, ArmParameters, TwoLinkArm, arm_model
 from robotmpc.ocp.problems import (
-    REPORT_START,
-    Bounds,
     ExactTerminal,
     GuidingConstraints,
     JointOrder,
@@ -62,6 +72,7 @@ from robotmpc.ocp.problems import (
 
 __all__ = [
     "AXIS_NAMES",
+    "RESERVED_COLUMNS",
     "BaseScenario",
     "Configuration",
     "RunSpec",
@@ -75,15 +86,11 @@ __all__ = [
 _MODEL_CONFIG = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
 
-def _broadcast(count: int) -> BeforeValidator:
-    """Accept one number for ``count`` equal ones."""
-
-    def expand(value: Any) -> Any:
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            return (value,) * count
-        return value
-
-    return BeforeValidator(expand)
+def _one_or_list(value: Any) -> Any:
+    """One number as a one-value tuple (for every component), a list as a tuple."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return (value,)
+    return _as_tuple(value)
 
 
 def _as_tuple(value: Any) -> Any:
@@ -95,11 +102,14 @@ NonNegative = Annotated[float, Field(ge=0, le=1e15)]
 Std = Annotated[float, Field(ge=0, le=100)]
 Scale = Annotated[float, Field(gt=0, le=10)]
 Finite = Annotated[float, Field(ge=-1e6, le=1e6)]
-NoiseStd = Annotated[tuple[Std, Std, Std, Std], _broadcast(4), BeforeValidator(_as_tuple)]
-DisturbanceStd = Annotated[tuple[NonNegative, NonNegative], _broadcast(2), BeforeValidator(_as_tuple)]
-State = Annotated[tuple[Finite, Finite, Finite, Finite], BeforeValidator(_as_tuple)]
-Diagonal = Annotated[tuple[NonNegative, NonNegative], BeforeValidator(_as_tuple)]
+# Vectors of the model's dimension: checked against the model when the study is resolved.
+# A number (or a one-value list) stands for every component.
+NoiseStd = Annotated[tuple[Std, ...], Field(min_length=1), BeforeValidator(_one_or_list)]
+DisturbanceStd = Annotated[tuple[NonNegative, ...], Field(min_length=1), BeforeValidator(_one_or_list)]
+State = Annotated[tuple[Finite, ...], Field(min_length=1), BeforeValidator(_as_tuple)]
+Diagonal = Annotated[tuple[NonNegative, ...], Field(min_length=1), BeforeValidator(_one_or_list)]
 Substeps = Annotated[int, Field(ge=1, le=100)]
+ModelSpec = Annotated[str, Field(min_length=1)]
 
 
 class StudySection(BaseModel):
@@ -118,12 +128,21 @@ class StudySection(BaseModel):
 class BaseScenario(BaseModel):
     """The ``[base]`` table: one closed-loop scenario (the ``robotmpc mpc`` options).
 
-    Times in s, weights dimensionless, noise in rad and rad/s, torques in N m. The
-    controller's model is ``controller_params`` with its parameters multiplied by the
-    ``*_scale`` factors (the report's b1 = 180, b2 = 45 is ``b1_scale = b2_scale = 0.9``);
-    the plant is ``plant_params``. ``open_loop = true`` applies the whole first plan
-    (delta = tf; any delta axis then does not apply). ``estimator`` defaults to ``exact``
-    without noise and ``noisy`` with it.
+    Times in s, weights dimensionless, noise and start in the states' units, disturbance in
+    the inputs' units (rad, rad/s and N m for the arms).
+
+    Models: the controller's is ``model`` (any spec of ``robotmpc.models.load``), or else
+    the two-link arm of ``controller_params`` (default ``benchmark``); a two-link
+    controller's parameters are multiplied by the ``*_scale`` factors (the report's
+    b1 = 180, b2 = 45 is ``b1_scale = b2_scale = 0.9``). The plant is ``plant_model`` or the
+    two-link arm of ``plant_params``; by default the controller's unscaled ``model``, or the
+    benchmark arm when the controller comes from ``controller_params``.
+
+    ``x0`` defaults to the model's start; ``R``, ``noise_std``, ``disturbance_std`` take one
+    value per input (state, input) or one for all. ``u_max``, ``dq_max`` (arms only) replace
+    the model's bounds by |u_i| <= u_max and |dq_i| <= dq_max. ``open_loop = true`` applies
+    the whole first plan (delta = tf; any delta axis then does not apply). ``estimator``
+    defaults to ``exact`` without noise and ``noisy`` with it.
     """
 
     model_config = _MODEL_CONFIG
@@ -136,14 +155,16 @@ class BaseScenario(BaseModel):
     weight: NonNegative = 1e7
     schedule: Literal["fixed", "shrinking"] = "fixed"
     fallback_weight: NonNegative = 1e10
-    R: Diagonal = (10.0, 10.0)
+    R: Diagonal = (10.0,)
     integrator: Literal["euler", "heun", "rk4", "collocation"] = "rk4"
     substeps: Substeps = 1
     guide: Literal["none", "joint2-later", "joint2-earlier"] = "none"
-    u_max: Annotated[float, Field(gt=0, le=1e6)] = 1000.0
-    dq_max: Annotated[float, Field(gt=0, le=1e3)] = 1.5 * math.pi
-    controller_params: Annotated[str, Field(min_length=1)] = "benchmark"
-    plant_params: Annotated[str, Field(min_length=1)] = "benchmark"
+    u_max: Annotated[float, Field(gt=0, le=1e6)] | None = None
+    dq_max: Annotated[float, Field(gt=0, le=1e3)] | None = None
+    model: ModelSpec | None = None
+    plant_model: ModelSpec | None = None
+    controller_params: ModelSpec | None = None
+    plant_params: ModelSpec | None = None
     b1_scale: Scale = 1.0
     b2_scale: Scale = 1.0
     b3_scale: Scale = 1.0
@@ -152,11 +173,11 @@ class BaseScenario(BaseModel):
     c1_scale: Scale = 1.0
     g1_scale: Scale = 1.0
     g2_scale: Scale = 1.0
-    x0: State = REPORT_START
+    x0: State | None = None
     estimator: Literal["exact", "noisy", "ekf"] | None = None
-    noise_std: NoiseStd = (0.0, 0.0, 0.0, 0.0)
+    noise_std: NoiseStd = (0.0,)
     ekf_process_std: Std = 0.05
-    disturbance_std: DisturbanceStd = (0.0, 0.0)
+    disturbance_std: DisturbanceStd = (0.0,)
     plant_integrator: Literal["rk45", "compiled-rk4"] = "rk45"
 
 
@@ -234,6 +255,11 @@ class Study:
         return tuple(self.configurations[0].settings) if self.configurations else ()
 
     @property
+    def variables(self) -> Variables:
+        """Names and units of the states and inputs (the same in every configuration)."""
+        return Variables.of(self.configurations[0].scenario.settings.model)
+
+    @property
     def n_runs(self) -> int:
         return len(self.configurations) * len(self.replicate_seeds)
 
@@ -295,23 +321,205 @@ def study_from_mapping(
     except ValidationError as exc:
         raise ConfigError(f"{source}: {_first_error(exc, data)}") from None
     axis_order = [key for key in dict(data.get("axes", {})) if getattr(spec.axes, key, None) is not None]
-    configurations = _configurations(spec, axis_order, source=source, base_dir=Path(base_dir))
+    configurations, resolved = _configurations(spec, axis_order, source=source, base_dir=Path(base_dir))
     return Study(
-        spec=spec,
+        spec=resolved,
         source=source,
         configurations=configurations,
         replicate_seeds=replicate_seeds(spec.study.seed, spec.study.seeds),
     )
 
 
+# -- resolving: the models, and every value that they imply ------------------------------------
+
+RESERVED_COLUMNS = ("run_id", "k", "t")
+"""Columns of a study's trajectory table beside the states and inputs: no state or input
+may be named so."""
+_IMPLIED = ("R", "u_max", "dq_max", "controller_params", "plant_params", "x0", "noise_std", "disturbance_std")
+"""Keys whose resolved value depends on the configuration's model."""
+
+
+class _Models:
+    """The models a study's specs name, each loaded once (files relative to the study file)."""
+
+    def __init__(self, base_dir: Path) -> None:
+        self.base_dir = base_dir
+        self._models: dict[str, Model] = {}
+        self._arms: dict[str, TwoLinkArm] = {}
+
+    def path(self, spec: str) -> str:
+        """``spec`` with a relative file (``FILE.toml``, ``file.py:callable``) made relative to the study."""
+        if spec.endswith(".toml"):
+            return spec if Path(spec).is_absolute() else str(self.base_dir / spec)
+        where, colon, attribute = spec.rpartition(":")
+        if colon and where.endswith(".py") and not Path(where).is_absolute():
+            return f"{self.base_dir / where}:{attribute}"
+        return spec
+
+    def model(self, spec: str) -> Model:
+        """The model of a ``model`` or ``plant_model`` spec (``robotmpc.models.load``)."""
+        if spec not in self._models:
+            self._models[spec] = load(self.path(spec))
+        return self._models[spec]
+
+    def arm(self, spec: str) -> TwoLinkArm:
+        """The two-link arm of a ``controller_params`` or ``plant_params`` spec."""
+        if spec not in self._arms:
+            self._arms[spec] = arm_model(ArmParameters.named(self.path(spec)))
+        return self._arms[spec]
+
+
+@dataclass(frozen=True)
+class _Resolved:
+    """One configuration's ``[base]`` with every implied value spelled out, and its models."""
+
+    base: BaseScenario
+    controller: Model
+    plant: Model
+
+
+def _key(name: str, axis_order: Sequence[str]) -> str:
+    return f"axes.{name}" if name in axis_order else f"base.{name}"
+
+
+def _length(
+    values: tuple[float, ...], count: int, key: str, what: str, model: Model, *, broadcast: bool
+) -> tuple[float, ...]:
+    """``values`` as ``count`` values (one value for all when ``broadcast``)."""
+    if broadcast and len(values) == 1:
+        return values * count
+    if len(values) != count:
+        allowed = f"1 or {count}" if broadcast and count != 1 else str(count)
+        raise ConfigError(
+            f"{key}: must have {allowed} value(s), one per {what} of model `{model.name}`, got {len(values)}"
+        )
+    return values
+
+
+def _uniform_arm_limits(model: Model) -> tuple[float, float] | None:
+    """(u_max, dq_max) when the model's bounds are |u_i| <= u_max, |dq_i| <= dq_max for all i
+    (angles free), as the ``u_max``, ``dq_max`` keys would set them; else None."""
+    nq, bounds = model.nq, model.bounds
+    if nq is None or not bounds.u_max or not bounds.x_max[nq:]:
+        return None
+    u, dq = bounds.u_max[0], bounds.x_max[nq]
+    if not (math.isfinite(u) and math.isfinite(dq)):
+        return None
+    try:
+        implied = _arm_bounds(model, u, dq)
+    except ConfigError:
+        return None
+    return (u, dq) if implied == bounds else None
+
+
+def _arm_bounds(model: Model, u_max: float | None, dq_max: float | None) -> Bounds:
+    """|u_i| <= u_max and |dq_i| <= dq_max (the model's own limits where None), angles free."""
+    nq = model.nq
+    assert nq is not None
+    u = model.bounds.u_max if u_max is None else (u_max,) * model.nu
+    dq = model.bounds.x_max[nq:] if dq_max is None else (dq_max,) * nq
+    if model.nu == nq:
+        return Bounds.arm(u, dq)
+    return Bounds.symmetric(u, (math.inf,) * nq + tuple(dq))
+
+
+def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> _Resolved:
+    """The models of one configuration and its ``[base]`` with the values they imply."""
+
+    def key(name: str) -> str:
+        return _key(name, axis_order)
+
+    def conflict(first: str, second: str, what: str) -> ConfigError:
+        return ConfigError(f"{key(second)}: {what} is given by `{first}` already; give one of the two")
+
+    def loaded(name: str, spec: str, make: Callable[[str], Model]) -> Model:
+        try:
+            return make(spec)
+        except ConfigError as exc:
+            raise ConfigError(f"{key(name)}: {exc}") from None
+
+    update: dict[str, Any] = {}
+    if base.model is not None:
+        if base.controller_params is not None:
+            raise conflict("model", "controller_params", "the controller's model")
+        named: Model = loaded("model", base.model, models.model)
+    else:
+        update["controller_params"] = base.controller_params or "benchmark"
+        named = loaded("controller_params", update["controller_params"], models.arm)
+    factors = {name: getattr(base, f"{name}_scale") for name in PARAMETER_NAMES}
+    changed = {k: v for k, v in factors.items() if v != 1.0}
+    controller = named
+    if changed:
+        if not isinstance(named, TwoLinkArm):
+            first = next(iter(changed))
+            raise ConfigError(
+                f"{key(f'{first}_scale')}: scales a parameter of the two-link arm; "
+                f"model `{named.name}` is no two-link arm"
+            )
+        controller = arm_model(named.params.scaled(**changed))
+    if base.plant_model is not None:
+        if base.plant_params is not None:
+            raise conflict("plant_model", "plant_params", "the plant's model")
+        plant = loaded("plant_model", base.plant_model, models.model)
+    elif base.plant_params is not None or base.model is None:
+        update["plant_params"] = base.plant_params or "benchmark"
+        plant = loaded("plant_params", update["plant_params"], models.arm)
+    else:
+        plant = named  # the controller's model as loaded, unscaled
+    if (plant.nx, plant.nu) != (controller.nx, controller.nu):
+        name = "plant_model" if base.plant_model is not None else "plant_params"
+        raise ConfigError(
+            f"{key(name)}: the plant has {plant.nx} states and {plant.nu} inputs, "
+            f"the controller's model `{controller.name}` {controller.nx} and {controller.nu}"
+        )
+    nx, nu = controller.nx, controller.nu
+    update["R"] = _length(base.R, nu, key("R"), "input", controller, broadcast=True)
+    update["noise_std"] = _length(base.noise_std, nx, key("noise_std"), "state", controller, broadcast=True)
+    update["disturbance_std"] = _length(
+        base.disturbance_std, nu, key("disturbance_std"), "input", controller, broadcast=True
+    )
+    if base.x0 is not None:
+        update["x0"] = _length(base.x0, nx, key("x0"), "state", controller, broadcast=False)
+    elif controller.default_start is not None:
+        update["x0"] = tuple(controller.default_start)
+    else:
+        raise ConfigError(f"{key('x0')}: missing: model `{controller.name}` has no default start")
+    if base.u_max is None and base.dq_max is None:
+        implied = _uniform_arm_limits(controller)
+        if implied is not None:
+            update["u_max"], update["dq_max"] = implied
+    elif controller.nq is None:
+        name = "u_max" if base.u_max is not None else "dq_max"
+        raise ConfigError(
+            f"{key(name)}: bounds the joint torques and speeds of an arm; model `{controller.name}` "
+            "has no joints (give its bounds in the model)"
+        )
+    return _Resolved(base.model_copy(update=update), controller, plant)
+
+
 def _configurations(
     spec: StudyFile, axis_order: Sequence[str], *, source: str, base_dir: Path
-) -> tuple[Configuration, ...]:
+) -> tuple[tuple[Configuration, ...], StudyFile]:
+    """The configurations of the axes' product, and the study file with the implied values
+    that every configuration shares spelled out (what ``Study.resolved`` shows)."""
     values = [getattr(spec.axes, name) for name in axis_order]
+    models = _Models(base_dir)
     seen: dict[str, int] = {}
     configurations: list[Configuration] = []
-    for point in itertools.product(*values):
+    points: list[tuple[tuple[int, ...], BaseScenario]] = []
+    for indices in itertools.product(*(range(len(v)) for v in values)):
+        point = tuple(v[i] for v, i in zip(values, indices, strict=True))
         base = spec.base.model_copy(update=dict(zip(axis_order, point, strict=True)))
+        try:
+            resolved = _resolve(base, models, axis_order)
+        except ConfigError as exc:
+            where = " ".join(
+                f"{k}={_format_value(_plain(k, v))}" for k, v in zip(axis_order, point, strict=True)
+            )
+            prefix = f"{source}: configuration {where}: " if where else f"{source}: "
+            raise ConfigError(prefix + str(exc)) from None
+        base = resolved.base
+        points.append((indices, base))
         settings = {name: _plain(name, getattr(base, name)) for name in axis_order}
         if base.open_loop and "delta" in settings:
             settings["delta"] = base.tf  # open loop: one plan, delta = tf
@@ -320,23 +528,85 @@ def _configurations(
             continue
         seen[key] = len(configurations)
         try:
-            scenario = scenario_from_base(base, base_dir=base_dir)
+            scenario = _scenario_of(resolved)
         except ConfigError as exc:
             where = " ".join(f"{k}={_format_value(v)}" for k, v in settings.items()) or "base"
             raise ConfigError(f"{source}: configuration {where}: {exc}") from None
         configurations.append(Configuration(len(configurations), settings, scenario))
-    return tuple(configurations)
+    variables = {Variables.of(c.scenario.settings.model) for c in configurations}
+    which = "model" if "model" in axis_order or spec.base.model is not None else "controller_params"
+    if len({(v.x_names, v.u_names) for v in variables}) > 1:
+        raise ConfigError(
+            f"{source}: axes.{which}: every configuration's model must have the same states and inputs"
+        )
+    first = next(iter(variables))
+    clash = sorted(set(first.x_names + first.u_names) & set(RESERVED_COLUMNS))
+    if clash:
+        raise ConfigError(
+            f"{source}: {_key(which, axis_order)}: a state or input named `{clash[0]}` clashes with "
+            f"a column of the study tables ({', '.join(RESERVED_COLUMNS)})"
+        )
+    return tuple(configurations), _spelled_out(spec, axis_order, points, models)
+
+
+def _spelled_out(
+    spec: StudyFile,
+    axis_order: Sequence[str],
+    points: Sequence[tuple[tuple[int, ...], BaseScenario]],
+    models: _Models,
+) -> StudyFile:
+    """``spec`` with each implied value written in where every configuration resolved it
+    alike (a ``[base]`` key under an axis: as ``[base]`` alone resolves it, if it does)."""
+
+    def common(items: Sequence[Any]) -> tuple[bool, Any]:
+        first = items[0]
+        return all(item == first for item in items), first
+
+    try:
+        alone: BaseScenario | None = _resolve(spec.base, models, ()).base
+    except ConfigError:
+        alone = None
+    base_update: dict[str, Any] = {}
+    for name in _IMPLIED:
+        if name in axis_order:
+            same, value = alone is not None, getattr(alone, name, None)
+        else:
+            same, value = common([getattr(b, name) for _, b in points])
+        if same and value is not None:
+            base_update[name] = value
+    axes_update: dict[str, Any] = {}
+    for position, name in enumerate(axis_order):
+        if name not in _IMPLIED:
+            continue
+        items = list(getattr(spec.axes, name))
+        for index in range(len(items)):
+            same, value = common([getattr(b, name) for i, b in points if i[position] == index])
+            if same and value is not None:
+                items[index] = value
+        axes_update[name] = items
+    return spec.model_copy(
+        update={
+            "base": spec.base.model_copy(update=base_update),
+            "axes": cast(BaseModel, spec.axes).model_copy(update=axes_update),
+        }
+    )
 
 
 def scenario_from_base(base: BaseScenario, *, base_dir: Path = Path(".")) -> ClosedLoopScenario:
     """The closed-loop scenario a ``[base]`` table (with axis values applied) describes."""
-    controller = _parameters(base.controller_params, base_dir)
-    factors = {name: getattr(base, f"{name}_scale") for name in PARAMETER_NAMES}
-    if any(value != 1.0 for value in factors.values()):
-        controller = controller.scaled(**{k: v for k, v in factors.items() if v != 1.0})
+    return _scenario_of(_resolve(base, _Models(base_dir), ()))
+
+
+def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
+    """The closed-loop scenario of one resolved configuration."""
+    base = resolved.base
+    controller = resolved.controller
     terminal = ExactTerminal() if base.terminal == "hard" else SoftTerminal(base.weight)
+    bounds = None
+    if base.u_max is not None or base.dq_max is not None:
+        bounds = _arm_bounds(controller, base.u_max, base.dq_max)
     settings = ShrinkingHorizonSettings(
-        params=controller,
+        model=controller,
         tf=base.tf,
         h=base.h,
         delta=base.tf if base.open_loop else base.delta,
@@ -344,7 +614,7 @@ def scenario_from_base(base: BaseScenario, *, base_dir: Path = Path(".")) -> Clo
         terminal=terminal,
         schedule=TerminalWeightSchedule(base.schedule),
         fallback_weight=base.fallback_weight if base.terminal == "hard" else None,
-        bounds=Bounds(u_max=(base.u_max, base.u_max), dq_max=(base.dq_max, base.dq_max)),
+        bounds=bounds,  # type: ignore[arg-type]
         guide=None if base.guide == "none" else GuidingConstraints(JointOrder(base.guide)),
         integrator=integrator_from_name(base.integrator, substeps=base.substeps),
     )
@@ -352,8 +622,8 @@ def scenario_from_base(base: BaseScenario, *, base_dir: Path = Path(".")) -> Clo
     estimator = base.estimator or ("noisy" if noisy else "exact")
     return ClosedLoopScenario(
         settings=settings,
-        plant_params=_parameters(base.plant_params, base_dir),
-        x0=base.x0,
+        plant_model=resolved.plant,
+        x0=base.x0,  # type: ignore[arg-type]
         estimator=EstimatorKind(estimator),
         noise_std=base.noise_std,
         ekf_process_std=base.ekf_process_std,
@@ -361,12 +631,6 @@ def scenario_from_base(base: BaseScenario, *, base_dir: Path = Path(".")) -> Clo
         seed=None,
         plant_integrator=PlantIntegrator(base.plant_integrator),
     )
-
-
-def _parameters(spec: str, base_dir: Path) -> ArmParameters:
-    if spec.endswith(".toml") and not Path(spec).is_absolute():
-        spec = str(base_dir / spec)
-    return ArmParameters.named(spec)
 
 
 def _plain(name: str, value: Any) -> Any:

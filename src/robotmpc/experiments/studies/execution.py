@@ -20,9 +20,7 @@ import dataclasses
 import logging
 import multiprocessing
 import os
-import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +29,7 @@ from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
+from robotmpc._cache import worker_cache
 from robotmpc.control.loop import ClosedLoopResult
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
@@ -241,29 +240,26 @@ class ChunkResult:
     build_time_s: float
 
 
-_MEMO = threading.local()
-_MEMO_SIZE = 8
+CONTROLLER_CACHE = "study-controllers"
+CONTROLLER_CACHE_SIZE = 8
 
 
 def _controller(settings: ShrinkingHorizonSettings) -> tuple[ShrinkingHorizonMpc, float]:
     """The controller of ``settings``, built once per worker process and thread.
 
-    A per-process memo (thread-local because an OcpSolver is not re-entrant): building the
-    solvers of one configuration costs several runs' time, and a worker gets many chunks of
-    the same configuration. Keeps the last few configurations. Returns (controller, build s).
+    A per-process cache (``robotmpc._cache``; per thread because an OcpSolver is not
+    re-entrant): building the solvers of one configuration costs several runs' time, and a
+    worker gets many chunks of the same configuration. Keeps the last few configurations.
+    Returns (controller, build s; 0 when it was cached).
     """
-    cache: OrderedDict[ShrinkingHorizonSettings, ShrinkingHorizonMpc] | None = getattr(_MEMO, "cache", None)
-    if cache is None:
-        cache = _MEMO.cache = OrderedDict()
-    if settings in cache:
-        cache.move_to_end(settings)
-        return cache[settings], 0.0
-    controller = ShrinkingHorizonMpc(settings)
-    controller.prebuild()
-    cache[settings] = controller
-    while len(cache) > _MEMO_SIZE:
-        cache.popitem(last=False)
-    return controller, controller.build_time_s
+
+    def build() -> ShrinkingHorizonMpc:
+        controller = ShrinkingHorizonMpc(settings)
+        controller.prebuild()
+        return controller
+
+    controller, built = worker_cache(CONTROLLER_CACHE, CONTROLLER_CACHE_SIZE).get(settings, build)
+    return controller, controller.build_time_s if built else 0.0
 
 
 def _record(run: RunSpec, result: ClosedLoopResult, wall: float) -> RunRecord:
@@ -280,8 +276,8 @@ def _record(run: RunSpec, result: ClosedLoopResult, wall: float) -> RunRecord:
         )
     else:
         status, error = "ok", ""
-    e = result.terminal_error
-    v = result.input_variation(1.0)
+    e = np.asarray(result.terminal_error, dtype=float)
+    v = np.asarray(result.input_variation(1.0), dtype=float)
     return RunRecord(
         run_id=run.run_id,
         config_id=run.config_id,
@@ -289,9 +285,9 @@ def _record(run: RunSpec, result: ClosedLoopResult, wall: float) -> RunRecord:
         seed=run.seed,
         status=status,
         error=error,
-        terminal_error=(float(e[0]), float(e[1]), float(e[2]), float(e[3])),
+        terminal_error=tuple(float(value) for value in e),
         energy=float(result.energy),
-        input_variation=(float(v[0]), float(v[1])),
+        input_variation=tuple(float(value) for value in v),
         steps=len(result.steps),
         step_failures=len(failed),
         solve_time_total_s=float(np.sum(times)) if len(times) else 0.0,
@@ -300,8 +296,10 @@ def _record(run: RunSpec, result: ClosedLoopResult, wall: float) -> RunRecord:
     )
 
 
-def _error_record(run: RunSpec, message: str, wall: float = 0.0) -> RunRecord:
+def _error_record(run: RunSpec, message: str, scenario: ClosedLoopScenario, wall: float = 0.0) -> RunRecord:
+    """The record of a run that raised: NaN for every number (nx errors, nu variations)."""
     nan = float("nan")
+    model = scenario.settings.model
     return RunRecord(
         run_id=run.run_id,
         config_id=run.config_id,
@@ -309,9 +307,9 @@ def _error_record(run: RunSpec, message: str, wall: float = 0.0) -> RunRecord:
         seed=run.seed,
         status="error",
         error=message,
-        terminal_error=(nan, nan, nan, nan),
+        terminal_error=(nan,) * model.nx,
         energy=nan,
-        input_variation=(nan, nan),
+        input_variation=(nan,) * model.nu,
         steps=0,
         step_failures=0,
         solve_time_total_s=0.0,
@@ -332,7 +330,9 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         controller, build = _controller(task.scenario.settings)
     except Exception as exc:
         message = f"controller could not be built: {_describe(exc)}"
-        return ChunkResult(task.config_id, tuple(_error_record(r, message) for r in task.runs), (), 0.0)
+        return ChunkResult(
+            task.config_id, tuple(_error_record(r, message, task.scenario) for r in task.runs), (), 0.0
+        )
     records: list[RunRecord] = []
     trajectories: list[RunTrajectory] = []
     for run in task.runs:
@@ -340,7 +340,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
         try:
             result = run_scenario(dataclasses.replace(task.scenario, seed=run.seed), controller)
         except Exception as exc:  # recorded, and the study goes on
-            records.append(_error_record(run, _describe(exc), time.perf_counter() - started))
+            records.append(_error_record(run, _describe(exc), task.scenario, time.perf_counter() - started))
             continue
         records.append(_record(run, result, time.perf_counter() - started))
         if task.trajectories:
@@ -481,7 +481,7 @@ def run_study(
                 logger.warning("chunk of configuration %d: %s", tasks[index].config_id, message)
                 outcome = ChunkResult(
                     tasks[index].config_id,
-                    tuple(_error_record(r, message) for r in tasks[index].runs),
+                    tuple(_error_record(r, message, tasks[index].scenario) for r in tasks[index].runs),
                     (),
                     0.0,
                 )

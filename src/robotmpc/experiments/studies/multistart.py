@@ -4,22 +4,29 @@ The report found two local optima of the fixed-end-time problem, from guiding co
 that force one or the other. Here IPOPT starts from ``starts`` diverse guesses:
 
 - ``linear``: the solver's default (states linear from x0 to the target, zero input);
-- ``random-inputs``: a smooth random input sequence (knots uniform in +-60 % of the bound)
-  and the states it produces on the controller's model (RK4 rollout, velocities clipped);
-- ``waypoint``: a smooth path through a random intermediate pose (within +-pi of the
-  straight line) at a random time, with its velocities and inverse-dynamics torques;
-- ``perturbed``: the straight line bent by random half- and full-sine bumps, likewise.
+- ``random-inputs``: a smooth random input sequence (knots uniform in +-60 % of the input
+  range around its middle) and the states it produces on the problem's model (RK4 rollout
+  with ``model.state_derivative``, states clipped to their bounds);
+- ``waypoint``: a smooth path through a random intermediate point at a random time;
+- ``perturbed``: the straight line bent by random half- and full-sine bumps.
+
+Paths: for an arm (``model.nq`` joints, x = [q, dq]) the path is in the joint angles (the
+waypoint within +-pi rad of the straight line), the velocities are its derivative and the
+inputs the model's inverse dynamics (``model.inverse(x, ddq) -> u``, as ``TwoLinkArm`` has)
+clipped to the bounds; for other models, and arms without ``inverse``, the path is in the
+whole state (waypoint within +-max(|x_target - x0|, 1) per state) and the input is the one
+that holds the model at the target (``model.equilibrium_input``; zero if there is none).
 
 The converged solutions are grouped into distinct local optima by cost (relative tolerance
-``rtol``) and by which joint leads (``OcpResult.joint_order()``). Every start's seed comes
-from ``SeedSequence(seed).spawn(starts)``, so the outcome does not depend on the executor.
+``rtol``) and, for models that offer guiding constraints, by which joint leads
+(``robotmpc.models.two_link.joint_order``; "none" for other models). Every start's seed comes from
+``SeedSequence(seed).spawn(starts)``, so the outcome does not depend on the executor.
 """
 
 from __future__ import annotations
 
 import enum
-import threading
-from collections import Counter, OrderedDict
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -29,9 +36,11 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
+from robotmpc._cache import worker_cache
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies.execution import Executor, LocalExecutor
-from robotmpc.models.two_link import coriolis_matrix, forward_dynamics, gravity_vector, mass_matrix
+from robotmpc.models.base import Model
+from robotmpc.models.two_link import joint_order
 from robotmpc.ocp.problems import FixedTimeProblem
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
@@ -67,68 +76,132 @@ class StartGuess:
     guess: InitialGuess
 
 
-def _inverse_dynamics(
-    problem: FixedTimeProblem, x: NDArray[np.float64], ddq: NDArray[np.float64]
+NO_ORDER = "none"
+"""The joint order of optima of models without guiding constraints."""
+
+
+def _inverse_function(model: Model) -> ca.Function | None:
+    """The model's inverse dynamics ``inverse(x, ddq) -> u`` when it is an arm that has one."""
+    inverse = getattr(model, "inverse", None)
+    nq = model.nq
+    if nq is None or not isinstance(inverse, ca.Function) or inverse.n_in() != 2:
+        return None
+    if (inverse.size1_in(0), inverse.size1_in(1), inverse.size1_out(0)) != (model.nx, nq, model.nu):
+        return None
+    return inverse
+
+
+def _holding_input(problem: FixedTimeProblem) -> NDArray[np.float64]:
+    """The input that holds the model at the target, or zero where the target is no equilibrium."""
+    try:
+        return np.asarray(problem.model.equilibrium_input(problem.x_target), dtype=float).ravel()
+    except ConfigError:
+        return np.zeros(problem.model.nu)
+
+
+def _clip_inputs(problem: FixedTimeProblem, u: NDArray[np.float64]) -> NDArray[np.float64]:
+    u_min, u_max = problem.bounds.u_arrays()
+    return np.clip(u, u_min, u_max)
+
+
+def _path_inputs(
+    problem: FixedTimeProblem, x: NDArray[np.float64], ddq: NDArray[np.float64] | None
 ) -> NDArray[np.float64]:
-    """u = B(q) ddq + C(q, dq) dq + g(q) at the first N grid points, clipped to the bounds, (N, 2)."""
-    p = problem.params
-    u = np.empty((problem.N, 2))
+    """The inputs at the first N grid points of a path, clipped to the bounds, (N, nu): the
+    inverse dynamics u(x, ddq) where the model has it, else the target's holding input."""
+    inverse = _inverse_function(problem.model) if ddq is not None else None
+    if inverse is None or ddq is None:
+        return _clip_inputs(problem, np.tile(_holding_input(problem), (problem.N, 1)))
+    u = np.empty((problem.N, problem.model.nu))
     for k in range(problem.N):
-        q, dq = x[k, :2], x[k, 2:]
-        torque = (
-            mass_matrix(p, q) @ ca.DM(ddq[k]) + coriolis_matrix(p, q, dq) @ ca.DM(dq) + gravity_vector(p, q)
-        )
-        u[k] = np.asarray(torque).ravel()
-    limit = np.asarray(problem.bounds.u_max)
-    return np.clip(u, -limit, limit)
+        u[k] = np.asarray(inverse(x[k], ddq[k])).ravel()
+    return _clip_inputs(problem, u)
+
+
+def _joint_path(problem: FixedTimeProblem) -> int | None:
+    """The joint count when paths are drawn in the joint angles (an arm with inverse dynamics)."""
+    return problem.model.nq if _inverse_function(problem.model) is not None else None
+
+
+def _path_ends(problem: FixedTimeProblem) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Start and end of a path: the joint angles of an arm, else the whole state."""
+    nq = _joint_path(problem)
+    x0, target = np.asarray(problem.x0), np.asarray(problem.x_target)
+    return (x0[:nq], target[:nq]) if nq is not None else (x0, target)
 
 
 def _path_guess(
-    problem: FixedTimeProblem, times: NDArray[np.float64], q: NDArray[np.float64]
+    problem: FixedTimeProblem, times: NDArray[np.float64], path: NDArray[np.float64]
 ) -> InitialGuess:
-    """States and torques along a path q(times) (clamped spline: at rest at both ends)."""
+    """States and inputs along a path (clamped spline: at rest at both ends), states clipped
+    to their bounds."""
     t = problem.t0 + problem.h * np.arange(problem.N + 1)
-    spline = CubicSpline(times, q, axis=0, bc_type="clamped")
-    dq_limit = np.asarray(problem.bounds.dq_max)
-    x = np.hstack([spline(t), np.clip(spline(t, 1), -dq_limit, dq_limit)])
-    return InitialGuess(x=x, u=_inverse_dynamics(problem, x, spline(t, 2)))
+    spline = CubicSpline(times, path, axis=0, bc_type="clamped")
+    x_min, x_max = problem.bounds.x_arrays()
+    if _joint_path(problem) is not None:
+        x = np.clip(np.hstack([spline(t), spline(t, 1)]), x_min, x_max)
+        return InitialGuess(x=x, u=_path_inputs(problem, x, spline(t, 2)))
+    x = np.clip(spline(t), x_min, x_max)
+    return InitialGuess(x=x, u=_path_inputs(problem, x, None))
+
+
+def _input_range(problem: FixedTimeProblem) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Middle and half-width of each input's range; where a bound is infinite, the target's
+    holding input and max(1, |it|)."""
+    u_min, u_max = problem.bounds.u_arrays()
+    finite = np.isfinite(u_min) & np.isfinite(u_max)
+    hold = _holding_input(problem) if not finite.all() else np.zeros(problem.model.nu)
+    middle = np.where(finite, (u_min + u_max) / 2, hold)
+    half = np.where(finite, (u_max - u_min) / 2, np.maximum(1.0, np.abs(hold)))
+    return middle, half
 
 
 def _random_inputs(problem: FixedTimeProblem, rng: np.random.Generator) -> InitialGuess:
     N, h = problem.N, problem.h
-    limit = np.asarray(problem.bounds.u_max)
-    knots = rng.uniform(-0.6, 0.6, size=(5, 2)) * limit
+    model = problem.model
+    middle, half = _input_range(problem)
+    knots = middle + rng.uniform(-0.6, 0.6, size=(5, model.nu)) * half
     s = np.linspace(0.0, 1.0, N)
-    u = np.column_stack([np.interp(s, np.linspace(0.0, 1.0, 5), knots[:, j]) for j in range(2)])
-    x = np.empty((N + 1, 4))
+    u = np.column_stack([np.interp(s, np.linspace(0.0, 1.0, 5), knots[:, j]) for j in range(model.nu)])
+    x = np.empty((N + 1, model.nx))
     x[0] = problem.x0
-    dq_limit = np.tile(np.asarray(problem.bounds.dq_max), 2)
-    dq_limit[:2] = np.inf
-    p = problem.params
-    for k in range(N):  # RK4 on the model, velocities kept within their bounds
+    x_min, x_max = problem.bounds.x_arrays()
+    f = model.state_derivative
+    for k in range(N):  # RK4 on the model, states kept within their bounds
         xk = x[k]
-        k1 = forward_dynamics(p, xk, u[k])
-        k2 = forward_dynamics(p, xk + h / 2 * k1, u[k])
-        k3 = forward_dynamics(p, xk + h / 2 * k2, u[k])
-        k4 = forward_dynamics(p, xk + h * k3, u[k])
-        x[k + 1] = np.clip(xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), -dq_limit, dq_limit)
+        k1 = f(xk, u[k])
+        k2 = f(xk + h / 2 * k1, u[k])
+        k3 = f(xk + h / 2 * k2, u[k])
+        k4 = f(xk + h * k3, u[k])
+        x[k + 1] = np.clip(xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), x_min, x_max)
     return InitialGuess(x=x, u=u)
 
 
+def _offsets(problem: FixedTimeProblem, rng: np.random.Generator, size: int) -> NDArray[np.float64]:
+    """Random offsets of a path point: +-pi rad per joint, or +-max(|x_target - x0|, 1) per state."""
+    if _joint_path(problem) is not None:
+        return rng.uniform(-np.pi, np.pi, size=size)
+    start, end = _path_ends(problem)
+    return rng.uniform(-1.0, 1.0, size=size) * np.maximum(np.abs(end - start), 1.0)
+
+
 def _waypoint(problem: FixedTimeProblem, rng: np.random.Generator) -> InitialGuess:
-    q0, qf = np.asarray(problem.x0[:2]), np.asarray(problem.x_target[:2])
+    q0, qf = _path_ends(problem)
     s = rng.uniform(0.25, 0.75)
-    waypoint = q0 + s * (qf - q0) + rng.uniform(-np.pi, np.pi, size=2)
+    waypoint = q0 + s * (qf - q0) + _offsets(problem, rng, q0.size)
     times = problem.t0 + (problem.tf - problem.t0) * np.array([0.0, s, 1.0])
     return _path_guess(problem, times, np.vstack([q0, waypoint, qf]))
 
 
 def _perturbed(problem: FixedTimeProblem, rng: np.random.Generator) -> InitialGuess:
-    q0, qf = np.asarray(problem.x0[:2]), np.asarray(problem.x_target[:2])
+    q0, qf = _path_ends(problem)
     s = np.linspace(0.0, 1.0, 9)
-    bumps = np.outer(np.sin(np.pi * s), rng.normal(0.0, 1.0, 2)) + np.outer(
-        np.sin(2 * np.pi * s), rng.normal(0.0, 0.5, 2)
-    )
+    if _joint_path(problem) is not None:
+        first, second = rng.normal(0.0, 1.0, q0.size), rng.normal(0.0, 0.5, q0.size)
+    else:
+        scale = np.maximum(np.abs(qf - q0), 1.0) / np.pi
+        first, second = rng.normal(0.0, 1.0, q0.size) * scale, rng.normal(0.0, 0.5, q0.size) * scale
+    bumps = np.outer(np.sin(np.pi * s), first) + np.outer(np.sin(2 * np.pi * s), second)
     q = q0 + np.outer(s, qf - q0) + bumps
     return _path_guess(problem, problem.t0 + (problem.tf - problem.t0) * s, q)
 
@@ -154,7 +227,9 @@ def diverse_guesses(problem: FixedTimeProblem, starts: int, *, seed: int = 0) ->
     fraction = np.linspace(0.0, 1.0, problem.N + 1)[:, None]
     guesses = [
         StartGuess(
-            0, GuessKind.LINEAR, InitialGuess(x=x0 + fraction * (target - x0), u=np.zeros((problem.N, 2)))
+            0,
+            GuessKind.LINEAR,
+            InitialGuess(x=x0 + fraction * (target - x0), u=np.zeros((problem.N, problem.model.nu))),
         )
     ]
     for index in range(1, starts):
@@ -181,6 +256,8 @@ class StartOutcome:
     solve_time_s: float
     result: OcpResult | None = field(default=None, repr=False)
     error: str = ""
+    peak_times: tuple[float, ...] = ()
+    """When each joint's speed peaks (an arm), s; () for other models or failed starts."""
 
     @property
     def success(self) -> bool:
@@ -195,21 +272,21 @@ class _StartTask:
     guesses: tuple[StartGuess, ...]
 
 
-_MEMO = threading.local()
-
-
 def _solver(problem: FixedTimeProblem, transcription: MultipleShooting, options: IpoptOptions) -> OcpSolver:
-    """One solver per problem in each worker process and thread (a per-process memo; an OcpSolver
-    is not re-entrant, hence thread-local)."""
-    cache: OrderedDict[Any, OcpSolver] | None = getattr(_MEMO, "cache", None)
-    if cache is None:
-        cache = _MEMO.cache = OrderedDict()
-    key = (problem, transcription, options)
-    if key not in cache:
-        cache[key] = OcpSolver(problem, transcription, options)
-        while len(cache) > 4:
-            cache.popitem(last=False)
-    return cache[key]
+    """One solver per problem in each worker process and thread (``robotmpc._cache``: an
+    OcpSolver is not re-entrant); the last four are kept."""
+    solver, _ = worker_cache("multistart-solvers", 4).get(
+        (problem, transcription, options), lambda: OcpSolver(problem, transcription, options)
+    )
+    return solver
+
+
+def _joint_order(problem: FixedTimeProblem, result: OcpResult) -> str:
+    """The optimum's joint order where the model offers guiding constraints, else ``NO_ORDER``."""
+    model = problem.model
+    if model.guide_expression(ca.SX.sym("x", model.nx)) is None:
+        return NO_ORDER
+    return joint_order(result)
 
 
 def _solve_starts(task: _StartTask) -> tuple[StartOutcome, ...]:
@@ -231,10 +308,11 @@ def _solve_starts(task: _StartTask) -> tuple[StartOutcome, ...]:
                 kind=start.kind,
                 status=result.status,
                 cost=result.cost,
-                joint_order=result.joint_order() if result.success else None,
+                joint_order=_joint_order(task.problem, result) if result.success else None,
                 iterations=result.iterations,
                 solve_time_s=result.solve_time_s,
                 result=result,
+                peak_times=result.peak_times(),
             )
         )
     return tuple(outcomes)
@@ -242,7 +320,8 @@ def _solve_starts(task: _StartTask) -> tuple[StartOutcome, ...]:
 
 @dataclass(frozen=True)
 class LocalOptimum:
-    """A distinct local optimum: its cost, joint order, how often and from which starts it was found."""
+    """A distinct local optimum: its cost, joint order, how often and from which starts it was
+    found, and when each joint's speed peaks (an arm; () for other models)."""
 
     cost: float
     joint_order: str
@@ -250,10 +329,7 @@ class LocalOptimum:
     starts: tuple[int, ...]
     kinds: tuple[tuple[str, int], ...]
     result: OcpResult = field(repr=False)
-
-    @property
-    def peak_times(self) -> tuple[float, float]:
-        return self.result.peak_times()
+    peak_times: tuple[float, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -321,6 +397,7 @@ def group_optima(outcomes: Sequence[StartOutcome], *, rtol: float = 1e-5) -> tup
                 starts=tuple(sorted(o.index for o in group)),
                 kinds=tuple(sorted(kinds.items())),
                 result=best.result,
+                peak_times=best.peak_times,
             )
         )
     return tuple(sorted(optima, key=lambda optimum: optimum.cost))

@@ -5,9 +5,10 @@ and maximum, over the runs that produced numbers (runs that raised are counted i
 ``errors`` and left out; runs with a failed solve are real outcomes of the controller and
 stay in, counted in ``failures``).
 
-Metrics: ``abs_err_q1 .. abs_err_dq2`` the absolute terminal error per state (rad, rad/s),
-``energy`` integral u'Ru dt of the commanded input, ``tv_u1, tv_u2`` the input trembling:
-total variation of each input over the last second (N m).
+Metrics, named after the study model's states and inputs (for the two-link arm):
+``abs_err_q1 .. abs_err_dq2`` the absolute terminal error per state (in the state's unit,
+rad, rad/s), ``energy`` integral u'Ru dt of the commanded input, ``tv_u1, tv_u2`` the input
+trembling: total variation of each input over the last second (in the input's unit, N m).
 """
 
 from __future__ import annotations
@@ -21,7 +22,8 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from robotmpc.experiments.studies.storage import STATE_NAMES, StudyStore
+from robotmpc.experiments.studies.storage import LEGACY_VARIABLES, StudyStore, manifest_variables
+from robotmpc.models.base import Variables
 
 __all__ = [
     "METRICS",
@@ -29,20 +31,41 @@ __all__ = [
     "ConfigurationStatistics",
     "MetricSummary",
     "StudyStatistics",
+    "metric_columns",
+    "metric_units",
+    "metrics_of",
     "study_statistics",
     "summarize",
 ]
 
-METRICS: tuple[str, ...] = (*(f"abs_err_{s}" for s in STATE_NAMES), "energy", "tv_u1", "tv_u2")
-METRIC_UNITS = {
-    "abs_err_q1": "rad",
-    "abs_err_q2": "rad",
-    "abs_err_dq1": "rad/s",
-    "abs_err_dq2": "rad/s",
-    "energy": "N^2 m^2 s",
-    "tv_u1": "N m",
-    "tv_u2": "N m",
-}
+
+def _squared(unit: str) -> str:
+    """``N m`` -> ``N^2 m^2``: each factor of a unit squared."""
+    return " ".join(f"{part}^2" if part.isalnum() else f"({part})^2" for part in unit.split())
+
+
+def metrics_of(variables: Variables) -> tuple[str, ...]:
+    """The metrics of a study: |terminal error| per state, energy, trembling per input."""
+    return (
+        *(f"abs_err_{name}" for name in variables.x_names),
+        "energy",
+        *(f"tv_{name}" for name in variables.u_names),
+    )
+
+
+def metric_units(variables: Variables) -> dict[str, str]:
+    """Each metric's unit: the state's, the input's squared times s (energy), the input's."""
+    units = dict(zip((f"abs_err_{n}" for n in variables.x_names), variables.x_units, strict=True))
+    input_units = set(variables.u_units)
+    units["energy"] = f"{_squared(variables.u_units[0])} s".strip() if len(input_units) == 1 else "mixed"
+    units.update(zip((f"tv_{n}" for n in variables.u_names), variables.u_units, strict=True))
+    return units
+
+
+METRICS: tuple[str, ...] = metrics_of(LEGACY_VARIABLES)
+"""The metrics of a two-link study (``metrics_of`` gives any study's)."""
+METRIC_UNITS: dict[str, str] = metric_units(LEGACY_VARIABLES)
+"""Their units (``metric_units`` gives any study's)."""
 STATISTICS = ("mean", "median", "std", "p90", "max")
 
 
@@ -115,20 +138,32 @@ class StudyStatistics:
     n_runs: int
     stored_runs: int
     rows: tuple[ConfigurationStatistics, ...]
+    variables: Variables = LEGACY_VARIABLES
+
+    @property
+    def metrics(self) -> tuple[str, ...]:
+        return metrics_of(self.variables)
+
+    @property
+    def units(self) -> dict[str, str]:
+        return metric_units(self.variables)
 
     def to_dict(self) -> dict[str, Any]:
         """One JSON-ready object; ``rows`` holds per configuration the settings and statistics."""
+        units = self.units
         return {
             "name": self.name,
             "axes": list(self.axes),
             "n_runs": self.n_runs,
             "stored_runs": self.stored_runs,
-            "metrics": {name: METRIC_UNITS[name] for name in METRICS},
+            "metrics": {name: units[name] for name in self.metrics},
             "rows": [row.to_dict() for row in self.rows],
         }
 
-    def format_table(self, metrics: Sequence[str] = METRICS) -> str:
-        """The table as text: a header line per configuration, a line per metric."""
+    def format_table(self, metrics: Sequence[str] | None = None) -> str:
+        """The table as text: a header line per configuration, a line per metric (default all)."""
+        metrics = self.metrics if metrics is None else metrics
+        units = self.units
         lines = [
             f"study {self.name}: {self.stored_runs} of {self.n_runs} runs stored, "
             f"{len(self.rows)} configurations"
@@ -144,7 +179,7 @@ class StudyStatistics:
             for name in metrics:
                 summary = row.metrics[name]
                 cells = "".join(f"{_cell(getattr(summary, s)):>12}" for s in STATISTICS)
-                lines.append(f"  {name:<13}{METRIC_UNITS[name]:<11}{cells}")
+                lines.append(f"  {name:<13}{units[name]:<11}{cells}")
         return "\n".join(lines)
 
 
@@ -158,12 +193,26 @@ def _json_float(value: float) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def metric_columns(table: pa.Table) -> dict[str, np.ndarray]:
-    """The metrics of every row of a summary table, as float arrays."""
+def _table_variables(table: pa.Table) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """State and input names of a summary table, from its ``err_*`` and ``tv_*`` columns."""
+    states = tuple(name.removeprefix("err_") for name in table.column_names if name.startswith("err_"))
+    inputs = tuple(name.removeprefix("tv_") for name in table.column_names if name.startswith("tv_"))
+    return states, inputs
+
+
+def metric_columns(table: pa.Table, variables: Variables | None = None) -> dict[str, np.ndarray]:
+    """The metrics of every row of a summary table, as float arrays (in ``metrics_of`` order).
+
+    ``variables``: the study's states and inputs (default: read from the table's columns).
+    """
+    if variables is None:
+        states, inputs = _table_variables(table)
+    else:
+        states, inputs = variables.x_names, variables.u_names
     columns: dict[str, np.ndarray] = {}
-    for state in STATE_NAMES:
+    for state in states:
         columns[f"abs_err_{state}"] = np.abs(np.asarray(table.column(f"err_{state}"), dtype=float))
-    for name in ("energy", "tv_u1", "tv_u2"):
+    for name in ("energy", *(f"tv_{u}" for u in inputs)):
         columns[name] = np.asarray(table.column(name), dtype=float)
     return columns
 
@@ -171,13 +220,15 @@ def metric_columns(table: pa.Table) -> dict[str, np.ndarray]:
 def summarize(table: pa.Table, manifest: Mapping[str, Any]) -> StudyStatistics:
     """The statistics of a summary table (``StudyStore.read_summary``) of the study in ``manifest``."""
     configurations = manifest["configurations"]
+    variables = manifest_variables(manifest)
+    metric_names = metrics_of(variables)
     stored = table.num_rows
     rows: list[ConfigurationStatistics] = []
     if stored:
         config_ids = np.asarray(table.column("config_id"))
         status = np.asarray(table.column("status").to_pylist(), dtype=object)
         step_failures = np.asarray(table.column("step_failures"))
-        metrics = metric_columns(table)
+        metrics = metric_columns(table, variables)
     for configuration in configurations:
         config_id = int(configuration["config_id"])
         mask = config_ids == config_id if stored else np.zeros(0, dtype=bool)
@@ -192,7 +243,7 @@ def summarize(table: pa.Table, manifest: Mapping[str, Any]) -> StudyStatistics:
                 failures=int(np.sum(status[mask] != "ok")),
                 errors=int(np.sum(status[mask] == "error")),
                 step_failures=int(np.sum(step_failures[mask])),
-                metrics={name: MetricSummary.of(metrics[name][mask]) for name in METRICS},
+                metrics={name: MetricSummary.of(metrics[name][mask]) for name in metric_names},
             )
         )
     return StudyStatistics(
@@ -201,6 +252,7 @@ def summarize(table: pa.Table, manifest: Mapping[str, Any]) -> StudyStatistics:
         n_runs=int(manifest["n_runs"]),
         stored_runs=stored,
         rows=tuple(rows),
+        variables=variables,
     )
 
 

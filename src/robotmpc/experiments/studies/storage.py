@@ -12,6 +12,10 @@ with ``os.replace``, so a reader (or a kill -9) only ever sees whole files. A ch
 trajectory file is written before its summary file; the summary file is what marks the
 runs done, and trajectory files without a summary are removed when the directory is
 opened again. Resuming reads the run ids of the summary files and runs only the others.
+
+Columns are named after the study model's states and inputs (``err_<state>``,
+``tv_<input>``; trajectories ``<state>``, ``<input>``), which the manifest records under
+``variables``; a manifest without them is a two-link study (``q1 .. dq2``, ``u1, u2``).
 """
 
 from __future__ import annotations
@@ -38,23 +42,27 @@ from numpy.typing import NDArray
 
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies.config import Study
+from robotmpc.models.base import Variables
+from robotmpc.models.two_link import ArmParameters, arm_model
 
 __all__ = [
+    "LEGACY_VARIABLES",
     "MANIFEST_NAME",
-    "STATE_NAMES",
     "TIMING_COLUMNS",
     "RunRecord",
     "RunTrajectory",
     "StudyStore",
+    "manifest_variables",
     "summary_schema",
+    "trajectory_schema",
 ]
 
 logger = logging.getLogger(__name__)
 
 MANIFEST_NAME = "manifest.json"
 FORMAT = "robotmpc-study/1"
-STATE_NAMES = ("q1", "q2", "dq1", "dq2")
-INPUT_NAMES = ("u1", "u2")
+LEGACY_VARIABLES = Variables.of(arm_model(ArmParameters.benchmark()))
+"""The states and inputs of a study whose manifest does not name them: the two-link arm's."""
 TIMING_COLUMNS = ("solve_time_total_s", "solve_time_max_s", "wall_time_s")
 """Columns that measure this machine, not the run: the only ones that differ between executors."""
 
@@ -68,8 +76,8 @@ class RunRecord:
     ``status`` is ``ok``, ``solver_failed`` (some step's solve failed; the loop kept the
     previous plan), ``plant_failed`` (the plant integration stopped) or ``error`` (the run
     raised; the numbers are NaN). ``error`` says what went wrong ("" when ok).
-    ``terminal_error`` is x(tf) - x_target, signed, (4,); ``input_variation`` the total
-    variation of each input over the last second, (2,), N m; ``energy`` integral u'Ru dt.
+    ``terminal_error`` is x(tf) - x_target, signed, (nx,); ``input_variation`` the total
+    variation of each input over the last second, (nu,); ``energy`` integral u'Ru dt.
     """
 
     run_id: int
@@ -78,9 +86,9 @@ class RunRecord:
     seed: int
     status: str
     error: str
-    terminal_error: tuple[float, float, float, float]
+    terminal_error: tuple[float, ...]
     energy: float
-    input_variation: tuple[float, float]
+    input_variation: tuple[float, ...]
     steps: int
     step_failures: int
     solve_time_total_s: float
@@ -90,7 +98,7 @@ class RunRecord:
 
 @dataclass(frozen=True)
 class RunTrajectory:
-    """The true states (n+1, 4) and commanded inputs (n, 2) of one run on its grid t (n+1,)."""
+    """The true states (n+1, nx) and commanded inputs (n, nu) of one run on its grid t (n+1,)."""
 
     run_id: int
     t: NDArray[np.float64]
@@ -127,21 +135,54 @@ def summary_schema(study: Study) -> pa.Schema:
     for name in study.axes:
         values = [c.settings[name] for c in study.configurations]
         fields.append(pa.field(name, _setting_type(values)))
+    variables = study.variables
     fields += [pa.field("status", pa.string()), pa.field("error", pa.string())]
-    fields += [pa.field(f"err_{s}", pa.float64()) for s in STATE_NAMES]
+    fields += [pa.field(f"err_{s}", pa.float64()) for s in variables.x_names]
     fields += [pa.field("energy", pa.float64())]
-    fields += [pa.field(f"tv_{u}", pa.float64()) for u in INPUT_NAMES]
+    fields += [pa.field(f"tv_{u}", pa.float64()) for u in variables.u_names]
     fields += [pa.field("steps", pa.int64()), pa.field("step_failures", pa.int64())]
     fields += [pa.field(name, pa.float64()) for name in TIMING_COLUMNS]
     return pa.schema(fields)
 
 
-def _trajectory_schema() -> pa.Schema:
+def trajectory_schema(variables: Variables) -> pa.Schema:
+    """The columns of the trajectory table: run_id, k, t (``config.RESERVED_COLUMNS``), then
+    every state and input."""
     return pa.schema(
         [pa.field("run_id", pa.int64()), pa.field("k", pa.int64()), pa.field("t", pa.float64())]
-        + [pa.field(s, pa.float64()) for s in STATE_NAMES]
-        + [pa.field(u, pa.float64()) for u in INPUT_NAMES]
+        + [pa.field(s, pa.float64()) for s in variables.x_names]
+        + [pa.field(u, pa.float64()) for u in variables.u_names]
     )
+
+
+def manifest_variables(manifest: Mapping[str, Any]) -> Variables:
+    """The states and inputs a manifest records (``LEGACY_VARIABLES`` when it has none)."""
+    data = manifest.get("variables")
+    if data is None:
+        return LEGACY_VARIABLES
+    try:
+        nq = data.get("nq")
+        return Variables(
+            tuple(str(v) for v in data["x_names"]),
+            tuple(str(v) for v in data["x_units"]),
+            tuple(str(v) for v in data["u_names"]),
+            tuple(str(v) for v in data["u_units"]),
+            None if nq is None else int(nq),
+        )
+    except (AttributeError, KeyError, TypeError, ValueError):
+        raise ConfigError(
+            "the manifest's `variables` must name x_names, x_units, u_names and u_units"
+        ) from None
+
+
+def _variables_record(variables: Variables) -> dict[str, Any]:
+    return {
+        "x_names": list(variables.x_names),
+        "x_units": list(variables.x_units),
+        "u_names": list(variables.u_names),
+        "u_units": list(variables.u_units),
+        "nq": variables.nq,
+    }
 
 
 def _fsync_directory(path: Path) -> None:
@@ -265,7 +306,7 @@ class StudyStore:
             raise ValueError("a chunk has at least one run")
         ids = [r.run_id for r in records]
         name = f"chunk-{min(ids):07d}-{max(ids):07d}.parquet"
-        trajectory_table = _trajectory_table(trajectories)
+        trajectory_table = _trajectory_table(study.variables, trajectories)
         if trajectory_table.num_rows:
             _atomic_write(
                 self.trajectories_dir / name,
@@ -289,11 +330,16 @@ class StudyStore:
             raise ConfigError(f"{self.directory}: run {duplicate} is stored twice")
         return table
 
+    def variables(self) -> Variables:
+        """The states and inputs of the stored study (from its manifest)."""
+        return manifest_variables(self.read_manifest())
+
     def read_trajectories(self, run_ids: Iterable[int] | None = None) -> pa.Table:
-        """Trajectories (columns run_id, k, t, q1, q2, dq1, dq2, u1, u2), sorted by run id and k."""
+        """Trajectories (columns run_id, k, t, then the states and inputs, e.g. q1, q2, dq1,
+        dq2, u1, u2), sorted by run id and k."""
         files = sorted(self.trajectories_dir.glob("chunk-*.parquet"))
         if not files:
-            return _trajectory_schema().empty_table()
+            return trajectory_schema(self.variables()).empty_table()
         table = pa.concat_tables([pq.read_table(path) for path in files])
         if run_ids is not None:
             wanted = pa.array(sorted(set(run_ids)), pa.int64())
@@ -303,6 +349,7 @@ class StudyStore:
 
 def _summary_table(study: Study, records: Sequence[RunRecord]) -> pa.Table:
     schema = summary_schema(study)
+    variables = study.variables
     settings = {c.config_id: c.settings for c in study.configurations}
     columns: dict[str, list[Any]] = {name: [] for name in schema.names}
     for r in records:
@@ -314,10 +361,10 @@ def _summary_table(study: Study, records: Sequence[RunRecord]) -> pa.Table:
             columns[name].append(_setting_cell(settings[r.config_id][name], schema.field(name).type))
         columns["status"].append(r.status)
         columns["error"].append(r.error)
-        for i, state in enumerate(STATE_NAMES):
+        for i, state in enumerate(variables.x_names):
             columns[f"err_{state}"].append(float(r.terminal_error[i]))
         columns["energy"].append(float(r.energy))
-        for i, name in enumerate(INPUT_NAMES):
+        for i, name in enumerate(variables.u_names):
             columns[f"tv_{name}"].append(float(r.input_variation[i]))
         columns["steps"].append(r.steps)
         columns["step_failures"].append(r.step_failures)
@@ -327,21 +374,21 @@ def _summary_table(study: Study, records: Sequence[RunRecord]) -> pa.Table:
     return pa.table(columns, schema=schema)
 
 
-def _trajectory_table(trajectories: Iterable[RunTrajectory]) -> pa.Table:
+def _trajectory_table(variables: Variables, trajectories: Iterable[RunTrajectory]) -> pa.Table:
     parts: list[pa.Table] = []
-    schema = _trajectory_schema()
+    schema = trajectory_schema(variables)
     for trajectory in trajectories:
         n = len(trajectory.t)
-        u = np.full((n, 2), np.nan)
+        u = np.full((n, variables.nu), np.nan)
         u[: len(trajectory.u)] = trajectory.u
         data: dict[str, Any] = {
             "run_id": np.full(n, trajectory.run_id, dtype=np.int64),
             "k": np.arange(n, dtype=np.int64),
             "t": np.asarray(trajectory.t, dtype=float),
         }
-        for i, state in enumerate(STATE_NAMES):
+        for i, state in enumerate(variables.x_names):
             data[state] = np.asarray(trajectory.x[:, i], dtype=float)
-        for i, name in enumerate(INPUT_NAMES):
+        for i, name in enumerate(variables.u_names):
             data[name] = u[:, i]
         parts.append(pa.table(data, schema=schema))
     return pa.concat_tables(parts) if parts else schema.empty_table()
@@ -392,6 +439,7 @@ def new_manifest(study: Study) -> dict[str, Any]:
         "fingerprint": study.fingerprint(),
         "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "config": study.resolved(),
+        "variables": _variables_record(study.variables),
         "axes": list(study.axes),
         "configurations": [
             {"config_id": c.config_id, "label": c.label(), "settings": dict(c.settings)}

@@ -1,0 +1,180 @@
+"""The model protocol: all that the layers above ``models`` know of a model.
+
+A model is a controlled ODE ``dx/dt = f(x, u)`` with ``nx`` states and ``nu`` inputs. The
+names below are a contract that problems, solvers, loops, plant, estimators, studies, plots
+and users' scripts rely on:
+
+- ``nx``, ``nu``: dimensions; ``x_names``, ``u_names``, ``x_units``, ``u_units``;
+- ``ode``: a CasADi ``Function`` ``(x[nx], u[nu]) -> dx/dt[nx]``, with symbols or numbers;
+- ``state_derivative(x, u)``: the numeric, batched wrapper ((nx,) or (n, nx));
+- ``bounds``: the default box bounds on states and inputs;
+- ``equilibrium_input(x)``: the input that holds the model at rest at ``x`` (f(x, u) = 0);
+- ``default_start``, ``default_target``: a task's start and target, or None;
+- ``guide_expression(x)``: an optional ordering constraint the model offers (None if none).
+
+An arm has ``nq`` joints and the state ``x = [q, dq]`` (``nx = 2 nq``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Protocol, runtime_checkable
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robotmpc.errors import ConfigError
+from robotmpc.models.bounds import Bounds
+
+__all__ = ["Model", "Variables", "batched_call", "solve_equilibrium_input"]
+
+
+@runtime_checkable
+class Model(Protocol):
+    """A controlled ODE with names, units and bounds (see the module docstring)."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def nx(self) -> int: ...
+
+    @property
+    def nu(self) -> int: ...
+
+    @property
+    def nq(self) -> int | None:
+        """Joint count of an arm (x = [q, dq]), None for other models."""
+
+    @property
+    def ode(self) -> ca.Function: ...
+
+    @property
+    def x_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def u_names(self) -> tuple[str, ...]: ...
+
+    @property
+    def x_units(self) -> tuple[str, ...]: ...
+
+    @property
+    def u_units(self) -> tuple[str, ...]: ...
+
+    @property
+    def bounds(self) -> Bounds: ...
+
+    @property
+    def default_start(self) -> tuple[float, ...] | None: ...
+
+    @property
+    def default_target(self) -> tuple[float, ...] | None: ...
+
+    def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]: ...
+
+    def equilibrium_input(self, x: ArrayLike) -> NDArray[np.float64]: ...
+
+    def guide_expression(self, x: Any) -> Any | None: ...
+
+
+@dataclass(frozen=True)
+class Variables:
+    """Names and units of a model's states and inputs, carried by results for tables and plots.
+
+    ``nq`` is the joint count of an arm (x = [q, dq]), else None.
+    """
+
+    x_names: tuple[str, ...]
+    x_units: tuple[str, ...]
+    u_names: tuple[str, ...]
+    u_units: tuple[str, ...]
+    nq: int | None = None
+
+    @classmethod
+    def of(cls, model: Model) -> Variables:
+        """The names and units of ``model``."""
+        return cls(
+            tuple(model.x_names), tuple(model.x_units), tuple(model.u_names), tuple(model.u_units), model.nq
+        )
+
+    @classmethod
+    def generic(cls, nx: int, nu: int) -> Variables:
+        """x1.., u1.. without units (for results that do not know their model)."""
+        return cls(
+            tuple(f"x{i + 1}" for i in range(nx)),
+            ("",) * nx,
+            tuple(f"u{i + 1}" for i in range(nu)),
+            ("",) * nu,
+        )
+
+    @property
+    def nx(self) -> int:
+        return len(self.x_names)
+
+    @property
+    def nu(self) -> int:
+        return len(self.u_names)
+
+
+def _as_batch(value: ArrayLike, width: int, name: str) -> tuple[NDArray[np.float64], bool]:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"`{name}` must be an array of numbers, got {value!r}") from None
+    if array.ndim == 1 and array.shape[0] == width:
+        return array[None, :], False
+    if array.ndim == 2 and array.shape[1] == width:
+        return array, True
+    raise ConfigError(f"`{name}` must have shape ({width},) or (n, {width}), got {array.shape}")
+
+
+def batched_call(function: ca.Function, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+    """``function(x, u)`` for x of shape (nx,) or (n, nx) and u of shape (nu,) or (n, nu).
+
+    Returns shape (nout,), or (n, nout) when either argument is a batch.
+    """
+    nx, nu, nout = function.size1_in(0), function.size1_in(1), function.size1_out(0)
+    xs, x_batched = _as_batch(x, nx, "x")
+    us, u_batched = _as_batch(u, nu, "u")
+    if x_batched and u_batched and xs.shape[0] != us.shape[0]:
+        raise ConfigError(f"`x` and `u` batches differ in length: {xs.shape[0]} and {us.shape[0]}")
+    n = xs.shape[0] if x_batched else us.shape[0]
+    if n == 0:
+        return np.zeros((0, nout))
+    xs = np.broadcast_to(xs, (n, nx))
+    us = np.broadcast_to(us, (n, nu))
+    out = np.asarray(function.map(n)(xs.T, us.T)).T if n > 1 else np.asarray(function(xs[0], us[0])).T
+    return out if (x_batched or u_batched) else out[0]
+
+
+def solve_equilibrium_input(
+    ode: ca.Function, x: NDArray[np.float64], *, tol: float = 1e-10, max_iter: int = 50
+) -> NDArray[np.float64]:
+    """The input u that makes f(x, u) = 0, by Gauss-Newton on ||f(x, u)||^2 from u = 0.
+
+    Raises ``ConfigError`` when no input brings f below ``tol`` (relative to 1 + |x|):
+    the state is then no equilibrium of the model.
+    """
+    nu = ode.size1_in(1)
+    u_sym = ca.SX.sym("u", nu)
+    f = ode(ca.DM(x), u_sym)
+    residual = ca.Function("residual", [u_sym], [f, ca.jacobian(f, u_sym)])
+    u = np.zeros(nu)
+    scale = 1.0 + float(np.abs(x).max(initial=0.0))
+    for _ in range(max_iter):
+        value, jac = (np.asarray(v, dtype=float) for v in residual(u))
+        value = value.ravel()
+        if np.abs(value).max() <= tol * scale:
+            return u
+        step, *_ = np.linalg.lstsq(jac, -value, rcond=None)
+        u = u + step
+        if np.abs(step).max() <= 1e-14 * (1.0 + np.abs(u).max()):
+            break
+    value = np.asarray(residual(u)[0], dtype=float).ravel()
+    if np.abs(value).max() > tol * scale:
+        raise ConfigError(
+            f"the state {np.round(x, 6).tolist()} is no equilibrium of the model: "
+            f"the best input leaves |f(x, u)| = {np.abs(value).max():.3g}"
+        )
+    return u

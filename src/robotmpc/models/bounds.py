@@ -1,0 +1,107 @@
+"""Box bounds on a model's states and inputs."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from robotmpc.errors import ConfigError
+
+__all__ = ["Bounds"]
+
+
+def _limits(value: Any, name: str) -> tuple[float, ...]:
+    """A tuple of floats (infinities allowed, NaN not)."""
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"`{name}` must be a sequence of numbers, got {value!r}") from None
+    if array.ndim != 1:
+        raise ConfigError(f"`{name}` must be one-dimensional, got shape {array.shape}")
+    if np.isnan(array).any():
+        raise ConfigError(f"`{name}` must not contain NaN, got {array.tolist()}")
+    return tuple(float(v) for v in array)
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """Box bounds ``u_min <= u <= u_max`` (nu values each) and ``x_min <= x <= x_max`` (nx).
+
+    Infinite entries leave a component free. The start node of a problem is never bounded
+    (a measured state slightly outside a bound must not make the problem infeasible).
+    """
+
+    u_min: tuple[float, ...]
+    u_max: tuple[float, ...]
+    x_min: tuple[float, ...]
+    x_max: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        for low, high in (("u_min", "u_max"), ("x_min", "x_max")):
+            lower = _limits(getattr(self, low), low)
+            upper = _limits(getattr(self, high), high)
+            if len(lower) != len(upper):
+                raise ConfigError(f"`{low}` and `{high}` differ in length: {len(lower)} and {len(upper)}")
+            for i, (a, b) in enumerate(zip(lower, upper, strict=True)):
+                if not a < b:
+                    raise ConfigError(f"`{low}[{i}]` = {a:g} must be below `{high}[{i}]` = {b:g}")
+            object.__setattr__(self, low, lower)
+            object.__setattr__(self, high, upper)
+
+    @classmethod
+    def unbounded(cls, nx: int, nu: int) -> Bounds:
+        """No bound on any state or input."""
+        return cls((-math.inf,) * nu, (math.inf,) * nu, (-math.inf,) * nx, (math.inf,) * nx)
+
+    @classmethod
+    def symmetric(cls, u_max: Sequence[float], x_max: Sequence[float]) -> Bounds:
+        """|u_i| <= u_max[i] and |x_i| <= x_max[i] (each > 0, inf for free)."""
+        u = _positive_limits(u_max, "u_max")
+        x = _positive_limits(x_max, "x_max")
+        return cls(tuple(-v for v in u), u, tuple(-v for v in x), x)
+
+    @classmethod
+    def arm(cls, u_max: Sequence[float], dq_max: Sequence[float]) -> Bounds:
+        """Bounds of an arm with state [q, dq]: |u_i| <= u_max[i] (N m), |dq_i| <= dq_max[i]
+        (rad/s), joint angles free; one value per joint each."""
+        dq = _positive_limits(dq_max, "dq_max")
+        u = _positive_limits(u_max, "u_max")
+        if len(u) != len(dq):
+            raise ConfigError(f"`u_max` and `dq_max` differ in length: {len(u)} and {len(dq)}")
+        return cls.symmetric(u, (math.inf,) * len(dq) + dq)
+
+    @property
+    def nx(self) -> int:
+        return len(self.x_min)
+
+    @property
+    def nu(self) -> int:
+        return len(self.u_min)
+
+    def check_dimensions(self, nx: int, nu: int, name: str = "bounds") -> Bounds:
+        """Self, if it has nx state and nu input bounds; else a ConfigError naming ``name``."""
+        if (self.nx, self.nu) != (nx, nu):
+            raise ConfigError(
+                f"`{name}` bound {self.nx} states and {self.nu} inputs; the model has {nx} and {nu}"
+            )
+        return self
+
+    def u_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(u_min, u_max) as arrays of shape (nu,)."""
+        return np.asarray(self.u_min), np.asarray(self.u_max)
+
+    def x_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(x_min, x_max) as arrays of shape (nx,)."""
+        return np.asarray(self.x_min), np.asarray(self.x_max)
+
+
+def _positive_limits(value: Any, name: str) -> tuple[float, ...]:
+    values = _limits(value, name)
+    if not values or min(values) <= 0:
+        raise ConfigError(f"`{name}` must be > 0, got {list(values)}")
+    return values

@@ -1,0 +1,182 @@
+"""The one wrapper of CasADi's ``nlpsol``: solver options, construction and the status table.
+
+``IpoptOptions.to_casadi`` and ``FatropOptions.to_casadi`` are the only places that spell
+those solvers' option names; ``classify`` is the only table from a solver's return status
+to robotmpc's ``SolveStatus`` and message; ``build_nlpsol`` turns a rejected option into a
+``ConfigError``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import casadi as ca
+
+from robotmpc.errors import ConfigError
+from robotmpc.ocp.results import SolveStatus
+
+__all__ = ["FatropOptions", "IpoptOptions", "NlpOptions", "build_nlpsol", "classify", "plain_stats"]
+
+# IPOPT's return statuses, classified.
+IPOPT_STATUS = {
+    "Solve_Succeeded": SolveStatus.SOLVED,
+    "Solved_To_Acceptable_Level": SolveStatus.ACCEPTABLE,
+    "Infeasible_Problem_Detected": SolveStatus.INFEASIBLE,
+    "Maximum_Iterations_Exceeded": SolveStatus.MAX_ITERATIONS,
+    "Maximum_CpuTime_Exceeded": SolveStatus.MAX_ITERATIONS,
+    "Maximum_WallTime_Exceeded": SolveStatus.MAX_ITERATIONS,
+}
+STATUS_MESSAGES = {
+    SolveStatus.SOLVED: "solved to tolerance",
+    SolveStatus.ACCEPTABLE: "solved to the acceptable tolerance",
+    SolveStatus.INFEASIBLE: "infeasible: no input sequence meets the constraints "
+    "(for an exact terminal state: is tf above the minimum time?)",
+    SolveStatus.MAX_ITERATIONS: "stopped at the iteration or time limit before converging",
+}
+
+
+RESTORATION_MESSAGE = "the solver failed in its restoration phase: the problem is probably infeasible"
+
+
+def classify(stats: Mapping[str, Any], plugin: str = "ipopt") -> tuple[SolveStatus, str, str]:
+    """(status, the solver's own status, message) from an nlpsol's ``stats()``.
+
+    IPOPT's return statuses map by the table, and a failure in IPOPT's restoration phase
+    counts as infeasible; fatrop is classified by ``success`` (its unified status named).
+    """
+    if plugin == "fatrop":
+        solver_status = str(stats.get("unified_return_status", stats.get("return_status", "unknown")))
+        status = SolveStatus.SOLVED if stats.get("success") else SolveStatus.FAILED
+    else:
+        solver_status = str(stats.get("return_status", "unknown"))
+        status = IPOPT_STATUS.get(solver_status) or (
+            SolveStatus.SOLVED if stats.get("success") else SolveStatus.FAILED
+        )
+    message = STATUS_MESSAGES.get(status, f"the solver failed ({solver_status})")
+    if status is SolveStatus.FAILED and "Restoration" in solver_status:
+        status, message = SolveStatus.INFEASIBLE, RESTORATION_MESSAGE
+    return status, solver_status, message
+
+
+def plain_stats(stats: Mapping[str, Any]) -> dict[str, Any]:
+    """The statistics that are plain numbers, strings or booleans (JSON-ready)."""
+    return {key: value for key, value in stats.items() if isinstance(value, (bool, int, float, str))}
+
+
+@dataclass(frozen=True)
+class IpoptOptions:
+    """Options of IPOPT as robotmpc uses it.
+
+    ``extra`` passes further IPOPT options by their IPOPT name (e.g. ``{"mu_init": 1e-2}``);
+    CasADi rejects unknown names, and robotmpc reports that as a ``ConfigError``.
+    """
+
+    tol: float = 1e-8
+    acceptable_tol: float = 1e-6
+    max_iter: int = 3000
+    max_wall_time_s: float | None = None
+    print_level: int = 0
+    linear_solver: str = "mumps"
+    warm_start: bool = False
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __hash__(self) -> int:
+        # ``extra`` is a mapping; hash its items so that settings holding options can key caches.
+        fields = (self.tol, self.acceptable_tol, self.max_iter, self.max_wall_time_s, self.print_level)
+        return hash((*fields, self.linear_solver, self.warm_start, tuple(sorted(self.extra.items()))))
+
+    def __post_init__(self) -> None:
+        if not (self.tol > 0 and self.acceptable_tol > 0):
+            raise ConfigError("IPOPT `tol` and `acceptable_tol` must be > 0")
+        if not isinstance(self.max_iter, int) or self.max_iter < 0:
+            raise ConfigError(f"IPOPT `max_iter` must be an integer >= 0, got {self.max_iter!r}")
+        if not 0 <= self.print_level <= 12:
+            raise ConfigError(f"IPOPT `print_level` must be in 0..12, got {self.print_level}")
+
+    def to_casadi(self) -> dict[str, Any]:
+        """The nlpsol option dictionary (the one place that spells IPOPT option names)."""
+        ipopt: dict[str, Any] = {
+            "tol": self.tol,
+            "acceptable_tol": self.acceptable_tol,
+            "max_iter": self.max_iter,
+            "print_level": self.print_level,
+            "linear_solver": self.linear_solver,
+            "sb": "yes",
+        }
+        if self.max_wall_time_s is not None:
+            ipopt["max_wall_time"] = float(self.max_wall_time_s)
+        if self.warm_start:
+            ipopt.update(
+                warm_start_init_point="yes",
+                warm_start_bound_push=1e-9,
+                warm_start_mult_bound_push=1e-9,
+                mu_init=1e-6,
+            )
+        ipopt.update(self.extra)
+        return {"ipopt": ipopt, "print_time": self.print_level > 0, "error_on_fail": False}
+
+
+@dataclass(frozen=True)
+class FatropOptions:
+    """Options of fatrop (CasADi's structure-exploiting interior-point solver).
+
+    ``extra`` passes further fatrop options by name; CasADi rejects unknown names.
+    """
+
+    tol: float = 1e-8
+    max_iter: int = 500
+    print_level: int = 0
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.tol > 0:
+            raise ConfigError(f"fatrop `tol` must be > 0, got {self.tol}")
+        if not isinstance(self.max_iter, int) or self.max_iter < 1:
+            raise ConfigError(f"fatrop `max_iter` must be an integer >= 1, got {self.max_iter!r}")
+
+    def to_casadi(self, equality: list[bool] | None = None) -> dict[str, Any]:
+        """The nlpsol option dictionary (the one place that spells fatrop option names)."""
+        fatrop: dict[str, Any] = {"tol": self.tol, "max_iter": self.max_iter, "print_level": self.print_level}
+        fatrop.update(self.extra)
+        return {
+            "structure_detection": "auto",
+            "equality": equality or [],
+            "fatrop": fatrop,
+            "print_time": False,
+            "error_on_fail": False,
+        }
+
+
+NlpOptions = IpoptOptions | FatropOptions
+
+
+def build_nlpsol(
+    name: str, nlp: Mapping[str, Any], options: NlpOptions, equality: list[bool] | None = None
+) -> tuple[ca.Function, str]:
+    """``nlpsol`` of ``nlp`` (keys x, p, f, g) with IPOPT or fatrop; returns (solver, plugin name).
+
+    ``equality`` marks the rows of g that are equalities (fatrop's structure detection).
+    A rejected option is a ``ConfigError`` in the solver's own words.
+    """
+    if isinstance(options, FatropOptions):
+        plugin, casadi_options = "fatrop", options.to_casadi(equality)
+    elif isinstance(options, IpoptOptions):
+        plugin, casadi_options = "ipopt", options.to_casadi()
+    else:
+        raise ConfigError(
+            f"solver options must be IpoptOptions or FatropOptions, got {type(options).__name__}"
+        )
+    try:
+        return ca.nlpsol(name, plugin, dict(nlp), casadi_options), plugin
+    except RuntimeError as exc:
+        raise ConfigError(f"{plugin} rejected the solver options: {_first_line(exc)}") from None
+
+
+def _first_line(exc: BaseException) -> str:
+    """The solver's own words, without CasADi's source-file prefix."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    text = lines[-1] if lines else type(exc).__name__
+    return re.sub(r"^.*?\.(?:cpp|hpp):\d+:\s*", "", text)
