@@ -131,3 +131,25 @@ def test_the_walk_finds_imports(tmp_path: Path, source: str, expected: set[str],
     fake = SOURCE / "models" / "_probe_for_layer_test.py"
     monkeypatch.setattr(Path, "read_text", lambda self, encoding=None: source)
     assert expected <= imports_of(fake)
+
+
+def test_only_the_two_link_model_knows_its_dimensions() -> None:
+    """The two-link arm's state and input counts stay in its module: no other module imports
+    them, or writes the literal shapes they used to fill (a model's dimensions come from it)."""
+    import re
+
+    owner = SOURCE / "models" / "two_link.py"
+    patterns = {
+        "N_STATES/N_INPUTS": re.compile(r"\bN_(STATES|INPUTS)\b"),
+        "a literal SX.sym size": re.compile(r"SX\.sym\(\s*\"\w+\",\s*[24]\s*\)"),
+        "a literal (4,) or (2,) shape": re.compile(r"np\.(zeros|ones|empty|eye)\(\s*\(?\s*[24]\s*[,)]"),
+    }
+    found = [
+        f"{path.relative_to(SOURCE)}:{number}: {what}"
+        for path in sorted(SOURCE.rglob("*.py"))
+        if path != owner
+        for number, line in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1)
+        for what, pattern in patterns.items()
+        if pattern.search(line)
+    ]
+    assert not found, "\n".join(found)

@@ -16,7 +16,7 @@ from robotmpc.cli import main
 from robotmpc.experiments.reproduction.table import ComparisonRow
 from robotmpc.reports.figures import plot_trajectories, save_figure
 from robotmpc.reports.html import build_report
-from robotmpc.reports.main_job import MainScenario, load_scenario, write_animations, write_json_atomic
+from robotmpc.reports.run import MainScenario, load_scenario, write_animations, write_json_atomic
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

@@ -22,10 +22,10 @@ from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import RK4
 from robotmpc.models.ode import OdeModel
 from robotmpc.ocp.nlpsol import IpoptOptions
-from robotmpc.ocp.pinned import PinnedNlpSolver, transcribe_pinned
 from robotmpc.ocp.problems import FixedTimeProblem, SoftTerminal
 from robotmpc.ocp.sqp import SqpEngine
 from robotmpc.ocp.sqp.functions import ldl_inverse
+from robotmpc.ocp.tail_solvers import PinnedNlpSolver, transcribe_pinned
 
 
 def _pendulum_with_actuator() -> OdeModel:

@@ -29,7 +29,7 @@ from robotmpc.cli.common import (
     numbers,
     positive_float,
 )
-from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from
+from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, terminal_from
 from robotmpc.cli.stability import add_terminal_options, design_from
 from robotmpc.control.loop import ClosedLoopResult
 from robotmpc.control.plant import Plant
@@ -44,20 +44,17 @@ from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSc
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.control.terminal import design_terminal
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator, run_scenario
-from robotmpc.ocp.problems import ExactTerminal, SoftTerminal, TerminalCondition
+from robotmpc.ocp.problems import ExactTerminal
 
 ORDER = 20
 logger = logging.getLogger("robotmpc")
-
-
-def _terminal(args: argparse.Namespace) -> TerminalCondition:
-    return ExactTerminal() if args.terminal == "hard" else SoftTerminal(args.weight)
 
 
 def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
     """The closed-loop scenario the options describe."""
     delta = args.tf if args.open_loop else args.delta
     model = model_from(args.model)
+    terminal = terminal_from(args)
     settings = ShrinkingHorizonSettings(
         model=model,
         x_target=args.target,
@@ -65,9 +62,9 @@ def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
         h=args.h,
         delta=delta,
         R=args.R,
-        terminal=_terminal(args),
+        terminal=terminal,
         schedule=TerminalWeightSchedule(args.terminal_weight),
-        fallback_weight=args.fallback_weight if args.terminal == "hard" else None,
+        fallback_weight=args.fallback_weight if isinstance(terminal, ExactTerminal) else None,
         bounds=bounds_from(args, model),
         guide=guide_from(args),
         integrator=integrator_from(args),

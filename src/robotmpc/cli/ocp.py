@@ -33,13 +33,13 @@ from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
 from robotmpc.models.two_link import joint_order
 from robotmpc.ocp.problems import (
-    ExactTerminal,
+    TERMINAL_KINDS,
     FixedTimeProblem,
     GuidingConstraints,
     JointOrder,
     MinimumTimeProblem,
-    SoftTerminal,
     TerminalCondition,
+    terminal_from_name,
 )
 from robotmpc.ocp.results import OcpResult
 from robotmpc.ocp.solver import IpoptOptions, OcpSolver
@@ -112,7 +112,7 @@ def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10")
         help="target state (default the model's)",
     )
     parser.add_argument(
-        "--terminal", choices=("hard", "soft"), default="hard", help="terminal state (default hard)"
+        "--terminal", choices=tuple(TERMINAL_KINDS), default="hard", help="terminal state (default hard)"
     )
     parser.add_argument(
         "--weight", type=nonnegative_float, default=1e7, help="soft terminal weight w (default 1e7)"
@@ -160,7 +160,7 @@ def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -
 
 
 def terminal_from(args: argparse.Namespace) -> TerminalCondition:
-    return SoftTerminal(args.weight) if args.terminal == "soft" else ExactTerminal()
+    return terminal_from_name(args.terminal, args.weight)
 
 
 def guide_from(args: argparse.Namespace) -> GuidingConstraints | None:

@@ -13,7 +13,7 @@ ORDER = 90
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from robotmpc.reports.main_job import load_scenario, run_main_job
+    from robotmpc.reports.run import load_scenario, run_main_job
 
     scenario = load_scenario(args.scenario)
     if args.seeds is not None:

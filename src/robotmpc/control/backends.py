@@ -4,7 +4,7 @@ A backend is a typed record that says how ``ShrinkingHorizonMpc`` solves its tai
 
 - ``PerHorizonIpopt`` -- one IPOPT solver per horizon length (robotmpc's original
   controller, with ``settings.ipopt``); supports every problem, collocation included.
-- ``PinnedIpopt`` -- IPOPT on the pinned fixed-size NLP (``robotmpc.ocp.pinned``): one solver
+- ``PinnedIpopt`` -- IPOPT on the pinned fixed-size NLP (``robotmpc.ocp.tail_solvers``): one solver
   for every step and run, warm-started with the previous step's primal and dual solution.
 - ``PinnedFatrop`` -- fatrop (structure-exploiting interior point) on the pinned NLP.
 - ``PinnedSqp`` -- full-step exact-Hessian SQP (``robotmpc.ocp.sqp``: compiled QP data, Riccati
@@ -34,7 +34,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from robotmpc.models.integrators import Integrator
 from robotmpc.ocp.nlpsol import FatropOptions, IpoptOptions
-from robotmpc.ocp.pinned import (
+from robotmpc.ocp.problems import FixedTimeProblem, OcpProblem, SoftTerminal, TerminalCondition, _vector
+from robotmpc.ocp.results import OcpResult, SolveStatus
+from robotmpc.ocp.solver import InitialGuess
+from robotmpc.ocp.sqp import SqpEngine, SqpOptions
+from robotmpc.ocp.tail_solvers import (
     PinnedNlp,
     PinnedNlpSolver,
     RawSolution,
@@ -43,10 +47,6 @@ from robotmpc.ocp.pinned import (
     tail_result,
     transcribe_pinned,
 )
-from robotmpc.ocp.problems import FixedTimeProblem, OcpProblem, SoftTerminal, TerminalCondition, _vector
-from robotmpc.ocp.results import OcpResult, SolveStatus
-from robotmpc.ocp.solver import InitialGuess
-from robotmpc.ocp.sqp import SqpEngine, SqpOptions
 
 __all__ = [
     "ControllerBackend",

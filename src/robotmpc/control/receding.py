@@ -37,10 +37,12 @@ cold guess, so the map does not depend on the number of workers.
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 import os
 import time
+import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -50,6 +52,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robotmpc._cache import worker_cache
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import positive_number
 from robotmpc.control.loop import Decision, drive_loop
@@ -649,15 +652,24 @@ class RegionOfAttraction:
 ROA_IPOPT = IpoptOptions(max_iter=200)
 """IPOPT's options for the map: points that need more iterations count as not found."""
 
-# One solver per worker process, built by the pool's initialiser (CasADi objects stay local).
-_WORKER: dict[str, Any] = {}
-
 _Outcome = tuple[bool, float, str, int]
 
 
-def _roa_init(settings: RecedingHorizonSettings, ipopt: IpoptOptions) -> None:
-    _WORKER["settings"] = settings
-    _WORKER["solver"] = OcpSolver(settings.problem(), MultipleShooting(settings.integrator), ipopt)
+@dataclass(frozen=True, eq=False)
+class _MapJob:
+    """What every point of one map shares; ``key`` names the map in the workers' solver cache
+    (one solver per worker and map, built on its first point; CasADi objects stay local)."""
+
+    key: str
+    settings: RecedingHorizonSettings
+    ipopt: IpoptOptions
+
+    def solver(self) -> OcpSolver:
+        s = self.settings
+        solver, _ = worker_cache("region-of-attraction", 2).get(
+            self.key, lambda: OcpSolver(s.problem(), MultipleShooting(s.integrator), self.ipopt)
+        )
+        return solver
 
 
 def _rest_state(target: NDArray[np.float64], q1: float, q2: float) -> NDArray[np.float64]:
@@ -669,10 +681,10 @@ def _rest_state(target: NDArray[np.float64], q1: float, q2: float) -> NDArray[np
     return x
 
 
-def _roa_point(task: tuple[float, float, NDArray[np.float64], float]) -> _Outcome:
+def _roa_point(job: _MapJob, task: tuple[float, float, NDArray[np.float64], float]) -> _Outcome:
     q1, q2, p_matrix, alpha = task
-    solver: OcpSolver = _WORKER["solver"]
-    settings: RecedingHorizonSettings = _WORKER["settings"]
+    solver = job.solver()
+    settings = job.settings
     x0 = _rest_state(np.asarray(settings.terminal.design.x_target), q1, q2)
     guess = rest_to_rest_guess(settings, x0)
     result = solver.solve(x0, initial_guess=guess)
@@ -720,17 +732,12 @@ def region_of_attraction(
     tasks = [(float(q1_grid[j]), float(q2_grid[i]), p_matrix, alpha) for i in range(n2) for j in range(n1)]
     count = min(count, len(tasks))
     started = time.perf_counter()
+    point = functools.partial(_roa_point, _MapJob(uuid.uuid4().hex, settings, options))
     if count == 1:
-        _roa_init(settings, options)
-        try:
-            outcomes = [_roa_point(task) for task in tasks]
-        finally:
-            _WORKER.clear()
+        outcomes = [point(task) for task in tasks]
     else:
-        with ProcessPoolExecutor(
-            max_workers=count, initializer=_roa_init, initargs=(settings, options)
-        ) as pool:
-            outcomes = list(pool.map(_roa_point, tasks, chunksize=max(1, len(tasks) // (4 * count))))
+        with ProcessPoolExecutor(max_workers=count) as pool:
+            outcomes = list(pool.map(point, tasks, chunksize=max(1, len(tasks) // (4 * count))))
     shape = (n2, n1)
     return RegionOfAttraction(
         q1=q1_grid,

@@ -35,10 +35,10 @@ from robotmpc.control.backends import PinnedEngine, PinnedIpopt, PinnedSqp
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import pinned_engine
 from robotmpc.errors import ConfigError
-from robotmpc.ocp.pinned import RawSolution, tail_result
 from robotmpc.ocp.problems import SoftTerminal, _vector
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.sqp import SqpEngine, SqpOptions
+from robotmpc.ocp.tail_solvers import RawSolution, tail_result
 
 __all__ = ["RealTimeIterationMpc", "RtiOptions"]
 

@@ -8,7 +8,9 @@ the ``OcpSolver`` built from both solves it any number of times.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from types import MappingProxyType
 from typing import Any
 
 import casadi as ca
@@ -33,6 +35,7 @@ __all__ = [
     "GRID_TOL",
     "REPORT_START",
     "REPORT_TARGET",
+    "TERMINAL_KINDS",
     "Bounds",
     "EllipsoidalTerminalSet",
     "ExactTerminal",
@@ -43,6 +46,7 @@ __all__ = [
     "SoftTerminal",
     "TerminalCondition",
     "grid_count",
+    "terminal_from_name",
     "whole_multiple",
 ]
 
@@ -109,6 +113,28 @@ class SoftTerminal:
 
 
 TerminalCondition = ExactTerminal | SoftTerminal
+
+
+def _exact(weight: float) -> TerminalCondition:
+    return ExactTerminal()
+
+
+def _soft(weight: float) -> TerminalCondition:
+    return SoftTerminal(weight)
+
+
+TERMINAL_KINDS: Mapping[str, Callable[[float], TerminalCondition]] = MappingProxyType(
+    {"hard": _exact, "soft": _soft}
+)
+"""The terminal condition each name of the command line and study files builds, from a soft weight."""
+
+
+def terminal_from_name(name: str, weight: float) -> TerminalCondition:
+    """``hard`` (the exact terminal state) or ``soft`` (weight ``weight``); ConfigError otherwise."""
+    kind = TERMINAL_KINDS.get(name)
+    if kind is None:
+        raise ConfigError(f"`terminal` must be one of {', '.join(TERMINAL_KINDS)}, got {name!r}")
+    return kind(weight)
 
 
 @dataclass(frozen=True)

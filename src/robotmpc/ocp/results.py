@@ -48,6 +48,15 @@ class InitialGuess:
     u: NDArray[np.float64]
     tf: float | None = None
 
+    @classmethod
+    def linear(
+        cls, x0: NDArray[np.float64], x_target: NDArray[np.float64], N: int, nu: int, tf: float | None = None
+    ) -> InitialGuess:
+        """States interpolated linearly from x0 to x_target over N intervals, zero input."""
+        fraction = np.linspace(0.0, 1.0, N + 1)[:, None]
+        x = x0[None, :] + fraction * (x_target - x0)[None, :]
+        return cls(x=x, u=np.zeros((N, nu)), tf=tf)
+
 
 @dataclass(frozen=True)
 class OcpResult:

@@ -49,11 +49,8 @@ class OcpSolver:
 
     def default_guess(self, x0: NDArray[np.float64], x_target: NDArray[np.float64]) -> InitialGuess:
         """States interpolated linearly from x0 to the target, zero input."""
-        N = self.problem.N
-        fraction = np.linspace(0.0, 1.0, N + 1)[:, None]
-        x = x0[None, :] + fraction * (x_target - x0)[None, :]
         tf = self.problem.tf_guess if isinstance(self.problem, MinimumTimeProblem) else None
-        return InitialGuess(x=x, u=np.zeros((N, self.problem.model.nu)), tf=tf)
+        return InitialGuess.linear(x0, x_target, self.problem.N, self.problem.model.nu, tf)
 
     def _initial_vector(self, guess: InitialGuess) -> NDArray[np.float64]:
         layout = self.nlp.layout

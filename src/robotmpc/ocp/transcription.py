@@ -205,10 +205,7 @@ class PinnedNlp(ParametricNlp):
         self, x0: NDArray[np.float64], x_target: NDArray[np.float64], first: int
     ) -> NDArray[np.float64]:
         """States interpolated linearly from x0 to the target over the tail, zero input."""
-        tail = self.N - first
-        fraction = np.linspace(0.0, 1.0, tail + 1)[:, None]
-        x = x0[None, :] + fraction * (x_target - x0)[None, :]
-        return self.full_guess(x0, first, InitialGuess(x=x, u=np.zeros((tail, self.nu))))
+        return self.full_guess(x0, first, InitialGuess.linear(x0, x_target, self.N - first, self.nu))
 
 
 class _Rows:

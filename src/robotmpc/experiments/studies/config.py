@@ -67,7 +67,7 @@ from robotmpc.ocp.problems import (
     ExactTerminal,
     GuidingConstraints,
     JointOrder,
-    SoftTerminal,
+    terminal_from_name,
 )
 
 __all__ = [
@@ -601,7 +601,7 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
     """The closed-loop scenario of one resolved configuration."""
     base = resolved.base
     controller = resolved.controller
-    terminal = ExactTerminal() if base.terminal == "hard" else SoftTerminal(base.weight)
+    terminal = terminal_from_name(base.terminal, base.weight)
     bounds = None
     if base.u_max is not None or base.dq_max is not None:
         bounds = _arm_bounds(controller, base.u_max, base.dq_max)
@@ -613,7 +613,7 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
         R=base.R,
         terminal=terminal,
         schedule=TerminalWeightSchedule(base.schedule),
-        fallback_weight=base.fallback_weight if base.terminal == "hard" else None,
+        fallback_weight=base.fallback_weight if isinstance(terminal, ExactTerminal) else None,
         bounds=bounds,  # type: ignore[arg-type]
         guide=None if base.guide == "none" else GuidingConstraints(JointOrder(base.guide)),
         integrator=integrator_from_name(base.integrator, substeps=base.substeps),

@@ -224,12 +224,11 @@ def diverse_guesses(problem: FixedTimeProblem, starts: int, *, seed: int = 0) ->
         raise ConfigError(f"`seed` must be an integer >= 0, got {seed!r}")
     children = np.random.SeedSequence(seed).spawn(starts)
     x0, target = np.asarray(problem.x0), np.asarray(problem.x_target)
-    fraction = np.linspace(0.0, 1.0, problem.N + 1)[:, None]
     guesses = [
         StartGuess(
             0,
             GuessKind.LINEAR,
-            InitialGuess(x=x0 + fraction * (target - x0), u=np.zeros((problem.N, problem.model.nu))),
+            InitialGuess.linear(x0, target, problem.N, problem.model.nu),
         )
     ]
     for index in range(1, starts):

@@ -1,6 +1,6 @@
 """A compiled SQP engine on the pinned fixed-size problem: exact-Hessian QPs, one C call each.
 
-The engine linearises the pinned problem (``robotmpc.ocp.pinned``) at a primal-dual point and
+The engine linearises the pinned problem (``robotmpc.ocp.tail_solvers``) at a primal-dual point and
 solves the QP
 
     min  1/2 dw' H dw + grad' dw

@@ -19,9 +19,9 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from robotmpc.ocp.pinned import PinnedNlp
 from robotmpc.ocp.sqp.buffers import FunctionBuffer
 from robotmpc.ocp.sqp.functions import FAST_ACTIVE
+from robotmpc.ocp.tail_solvers import PinnedNlp
 
 __all__ = ["FEASIBILITY_TOL", "MAX_ACTIVE", "ActiveSetQp", "ConicQp", "FactorSolves", "QpStep", "TailBounds"]
 

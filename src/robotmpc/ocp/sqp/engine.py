@@ -21,11 +21,11 @@ from numpy.typing import NDArray
 
 from robotmpc.errors import ConfigError
 from robotmpc.ocp.codegen import compile_function
-from robotmpc.ocp.pinned import PinnedNlp
 from robotmpc.ocp.problems import SoftTerminal
 from robotmpc.ocp.sqp.active_set import MAX_ACTIVE, ActiveSetQp, ConicQp, FactorSolves, QpStep, TailBounds
 from robotmpc.ocp.sqp.buffers import FunctionBuffer
 from robotmpc.ocp.sqp.functions import build_functions
+from robotmpc.ocp.tail_solvers import PinnedNlp
 
 __all__ = ["QpData", "QpSolver", "SqpEngine", "SqpOptions", "SqpOutcome"]
 

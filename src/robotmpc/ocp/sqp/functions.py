@@ -25,8 +25,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from robotmpc.ocp.pinned import PinnedNlp
 from robotmpc.ocp.problems import SoftTerminal
+from robotmpc.ocp.tail_solvers import PinnedNlp
 
 __all__ = [
     "FAST_ACTIVE",
