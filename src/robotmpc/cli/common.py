@@ -110,7 +110,7 @@ def numbers(*, positive: bool = False, signed: bool = False) -> Callable[[str], 
     """A type for comma-separated finite numbers (>= 0, > 0 with ``positive``, any sign with
     ``signed``): one number as a float (the records broadcast it), several as a tuple whose
     length the records check against the model."""
-    bound = "any finite numbers" if signed else ("numbers > 0" if positive else "numbers >= 0")
+    bound = "finite numbers" if signed else ("numbers > 0" if positive else "numbers >= 0")
 
     def parse(text: str) -> float | tuple[float, ...]:
         message = f"must be one or more comma-separated {bound} like `10,10`, got {text!r}"
@@ -169,7 +169,9 @@ def bounds_from(args: argparse.Namespace, model: Model) -> Bounds:
         u_min = tuple(-v for v in u_top)
     if dq_max is not None:
         if model.nq is None:
-            raise UsageError(f"--dq-max: model `{model.name}` has no joints (set its bounds in the model)")
+            raise UsageError(
+                f"robotmpc: --dq-max: model `{model.name}` has no joints (set its bounds in the model)"
+            )
         dq = _per_entry(dq_max, model.nq, "--dq-max")
         x_min = x_min[: model.nq] + tuple(-v for v in dq)
         x_max = x_max[: model.nq] + dq
@@ -179,7 +181,7 @@ def bounds_from(args: argparse.Namespace, model: Model) -> Bounds:
 def _per_entry(value: float | tuple[float, ...], count: int, option: str) -> tuple[float, ...]:
     values = (value,) * count if isinstance(value, float) else tuple(value)
     if len(values) != count:
-        raise UsageError(f"{option} needs 1 or {count} values, got {len(values)}")
+        raise UsageError(f"robotmpc: {option} needs 1 or {count} values, got {len(values)}")
     return values
 
 
