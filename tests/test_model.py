@@ -1,7 +1,7 @@
 """Tests of the two-link arm model against independent facts.
 
 The reference quantities here (B, C, g, the energy, the parameter formulas) are written
-out again in plain numpy from ``../shared/reference/benchmark.md``; the library's own
+out again in plain numpy from the benchmark's definition (docs/benchmark.md); the library's own
 ``mass_matrix`` & co. are never used as the reference.
 """
 

@@ -54,6 +54,10 @@ class WorkerCache(Generic[V]):
             store.popitem(last=False)
         return value, True
 
+    def discard(self, key: Hashable) -> None:
+        """Forget this thread's value of ``key`` (if any)."""
+        self._store().pop(key, None)
+
     def clear(self) -> None:
         """Forget this thread's values."""
         self._store().clear()

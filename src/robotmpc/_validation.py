@@ -10,7 +10,14 @@ from numpy.typing import ArrayLike, NDArray
 
 from robotmpc.errors import ConfigError
 
-__all__ = ["finite_array", "finite_number", "finite_vector", "positive_number", "std_vector"]
+__all__ = [
+    "broadcast_vector",
+    "finite_array",
+    "finite_number",
+    "finite_vector",
+    "positive_number",
+    "std_vector",
+]
 
 
 def finite_vector(value: Any, length: int, name: str) -> tuple[float, ...]:
@@ -21,6 +28,17 @@ def finite_vector(value: Any, length: int, name: str) -> tuple[float, ...]:
     if not np.all(np.isfinite(array)):
         raise ConfigError(f"all components of `{name}` must be finite, got {array.tolist()}")
     return tuple(float(v) for v in array)
+
+
+def broadcast_vector(value: Any, length: int, name: str) -> tuple[float, ...]:
+    """One number (for every entry) or ``length`` numbers, all finite, as a tuple of floats."""
+    if isinstance(value, (bool, np.bool_, str)):
+        raise ConfigError(f"`{name}` must be a number or {length} numbers, got {value!r}")
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"`{name}` must be a number or {length} numbers, got {value!r}") from None
+    return finite_vector(np.full(length, float(array)) if array.ndim == 0 else array, length, name)
 
 
 def std_vector(value: Any, length: int, name: str, *, positive: bool = False) -> tuple[float, ...]:

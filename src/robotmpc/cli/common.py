@@ -88,24 +88,6 @@ def nonnegative_float(text: str) -> float:
     return value
 
 
-def nonnegative_floats(count: int, example: str) -> Callable[[str], tuple[float, ...]]:
-    """A type for ``count`` comma-separated numbers >= 0 (one number is broadcast)."""
-
-    def parse(text: str) -> tuple[float, ...]:
-        message = f"must be one or {count} numbers >= 0 like `{example}`, got {text!r}"
-        try:
-            values = [float(part) for part in text.split(",")]
-        except ValueError:
-            raise argparse.ArgumentTypeError(message) from None
-        if len(values) == 1:
-            values = values * count
-        if len(values) != count or not all(math.isfinite(v) and v >= 0 for v in values):
-            raise argparse.ArgumentTypeError(message)
-        return tuple(values)
-
-    return parse
-
-
 def numbers(*, positive: bool = False, signed: bool = False) -> Callable[[str], float | tuple[float, ...]]:
     """A type for comma-separated finite numbers (>= 0, > 0 with ``positive``, any sign with
     ``signed``): one number as a float (the records broadcast it), several as a tuple whose

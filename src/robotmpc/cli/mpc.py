@@ -50,10 +50,19 @@ ORDER = 20
 logger = logging.getLogger("robotmpc")
 
 
+def plant_spec(args: argparse.Namespace) -> str:
+    """The plant's model: ``--plant-model``; else the benchmark arm when the controller came
+    from the old ``--controller-params`` (as it always did), else the controller's own."""
+    if args.plant_model is not None:
+        return str(args.plant_model)
+    return "benchmark" if args.legacy_controller else str(args.model)
+
+
 def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
     """The closed-loop scenario the options describe."""
     delta = args.tf if args.open_loop else args.delta
     model = model_from(args.model)
+    plant = model_from(plant_spec(args))
     terminal = terminal_from(args)
     settings = ShrinkingHorizonSettings(
         model=model,
@@ -73,7 +82,7 @@ def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
     estimator = args.estimator or ("noisy" if np.max(noise) > 0 else "exact")
     return ClosedLoopScenario(
         settings=settings,
-        plant_model=model if args.plant_model is None else model_from(args.plant_model),
+        plant_model=plant,
         x0=args.x0,
         estimator=EstimatorKind(estimator),
         noise_std=noise,
@@ -102,7 +111,17 @@ def _print_summary(result: ClosedLoopResult) -> None:
         print(f"plant           FAILED: {result.plant_message}")
 
 
+def _resolve_legacy_controller(args: argparse.Namespace) -> None:
+    """``--controller-params X`` is ``--model X`` with the benchmark arm as the default plant."""
+    if args.legacy_controller is None:
+        return
+    if args.model != "benchmark":
+        raise UsageError("robotmpc mpc: give --model or --controller-params, not both")
+    args.model = args.legacy_controller
+
+
 def _cmd_mpc(args: argparse.Namespace) -> int:
+    _resolve_legacy_controller(args)
     if args.mode == "receding":
         return _cmd_receding(args)
     scenario = scenario_from(args)
@@ -181,7 +200,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         ingredients, horizon=args.horizon, h=args.h, delta=args.delta, integrator=integrator_from(args)
     )
     controller = RecedingHorizonMpc(settings)
-    plant = Plant(model_from(args.plant_model if args.plant_model is not None else args.model))
+    plant = Plant(model_from(plant_spec(args)))
     result = run_receding_horizon(controller, plant, duration=args.duration)
     if args.json:
         record = result.to_dict()
@@ -217,7 +236,14 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--open-loop", action="store_true", help="one solve, the whole plan applied (delta = tf)"
     )
-    add_model_option(parser, "--model", "--controller-params", role="the controller's model")
+    add_model_option(parser, "--model", role="the controller's model")
+    parser.add_argument(
+        "--controller-params",
+        dest="legacy_controller",
+        default=None,
+        metavar="SPEC",
+        help="the former name of --model, kept with its meaning: the plant then defaults to the benchmark arm",
+    )
     parser.add_argument(
         "--plant-model",
         "--plant-params",

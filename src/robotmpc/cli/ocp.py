@@ -11,7 +11,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import casadi as ca
 import numpy as np
 
 from robotmpc.cli.common import (
@@ -31,7 +30,7 @@ from robotmpc.cli.common import (
 )
 from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
-from robotmpc.models.two_link import joint_order
+from robotmpc.models.two_link import joint_order, offers_joint_order
 from robotmpc.ocp.problems import (
     TERMINAL_KINDS,
     FixedTimeProblem,
@@ -190,7 +189,7 @@ def _print_result(result: OcpResult, as_json: bool, model: Model) -> None:
     print(f"iterations      {result.iterations}")
     print(f"solve time      {result.solve_time_s * 1e3:.1f} ms")
     print(f"terminal error  [{error}]  (x(tf) - x_target)")
-    if problem_has_guide(model):
+    if offers_joint_order(model):
         peaks = ", ".join(f"{p:.2f} s" for p in result.peak_times())
         print(f"optimum type    {joint_order(result)} (speed peaks at {peaks})")
 
@@ -212,11 +211,6 @@ def _solve_and_report(
         print(f"robotmpc: {result.message}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
-
-
-def problem_has_guide(model: Model) -> bool:
-    """True when the model offers guiding constraints (and so a joint-order classification)."""
-    return model.guide_expression(ca.SX.sym("x", model.nx)) is not None
 
 
 def _cmd_ocp(args: argparse.Namespace) -> int:
@@ -246,7 +240,7 @@ def _print_optima(search: MultistartResult) -> None:
         f"multi-start     {len(search.outcomes)} starts, {converged} converged, "
         f"{len(search.optima)} distinct optima (same joint order, cost within rtol {search.rtol:g})"
     )
-    print(f"  {'#':>2}  {'cost':<14}{'joint order':<16}{'found':>6}  {'peak |dq1|, |dq2|':<19}found from")
+    print(f"  {'#':>2}  {'cost':<14}{'joint order':<16}{'found':>6}  {'peak |dq| times':<19}found from")
     for rank, optimum in enumerate(search.optima, start=1):
         peaks = ", ".join(f"{p:.2f} s" for p in optimum.peak_times) or "-"
         kinds = ", ".join(f"{kind} {count}" for kind, count in optimum.kinds)

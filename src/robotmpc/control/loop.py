@@ -132,7 +132,7 @@ class ClosedLoopResult:
         )
 
     def max_plan_deviation(self) -> float:
-        """Largest |difference| of consecutive plans' inputs on their common interval, N m.
+        """Largest |difference| of consecutive plans' inputs on their common interval (input units).
 
         Without noise or mismatch the principle of optimality makes the plans coincide
         (the report's figure 10), so this is near zero.

@@ -59,8 +59,9 @@ from robotmpc.control.loop import Decision, drive_loop
 from robotmpc.control.plant import Plant
 from robotmpc.control.terminal import TerminalIngredients
 from robotmpc.errors import ConfigError
-from robotmpc.models.base import Model
+from robotmpc.models.base import Model, Variables
 from robotmpc.models.integrators import RK4, Integrator
+from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
 from robotmpc.ocp.problems import (
     ExactTerminal,
@@ -595,7 +596,8 @@ class _RecedingPolicy:
 
 @dataclass(frozen=True, eq=False)
 class RegionOfAttraction:
-    """Feasibility of the controller's problem over a grid of rest states (q1, q2, 0, 0).
+    """Feasibility of the controller's problem over a grid of rest states of an arm: joints 1
+    and 2 at the grid's angles q1, q2 (rad), every velocity zero.
 
     For an arm of more joints the grid moves the first two joints; the others stay at the
     target's angles, every velocity zero.
@@ -623,6 +625,8 @@ class RegionOfAttraction:
     alpha: float
     wall_time_s: float
     workers: int
+    variables: Variables = field(default_factory=lambda: Variables.of(arm_model(ArmParameters.benchmark())))
+    """The model's state and input names and units (for the map's axes)."""
 
     @property
     def count(self) -> int:
@@ -732,9 +736,13 @@ def region_of_attraction(
     tasks = [(float(q1_grid[j]), float(q2_grid[i]), p_matrix, alpha) for i in range(n2) for j in range(n1)]
     count = min(count, len(tasks))
     started = time.perf_counter()
-    point = functools.partial(_roa_point, _MapJob(uuid.uuid4().hex, settings, options))
+    job = _MapJob(uuid.uuid4().hex, settings, options)
+    point = functools.partial(_roa_point, job)
     if count == 1:
-        outcomes = [point(task) for task in tasks]
+        try:
+            outcomes = [point(task) for task in tasks]
+        finally:
+            worker_cache("region-of-attraction", 2).discard(job.key)  # this process keeps nothing
     else:
         with ProcessPoolExecutor(max_workers=count) as pool:
             outcomes = list(pool.map(point, tasks, chunksize=max(1, len(tasks) // (4 * count))))
@@ -750,4 +758,5 @@ def region_of_attraction(
         alpha=alpha,
         wall_time_s=time.perf_counter() - started,
         workers=count,
+        variables=Variables.of(settings.model),
     )

@@ -35,7 +35,7 @@ from robotmpc.control.backends import PinnedEngine, PinnedIpopt, PinnedSqp
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import pinned_engine
 from robotmpc.errors import ConfigError
-from robotmpc.ocp.problems import SoftTerminal, _vector
+from robotmpc.ocp.problems import SoftTerminal
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.sqp import SqpEngine, SqpOptions
 from robotmpc.ocp.tail_solvers import RawSolution, tail_result
@@ -106,9 +106,7 @@ class RealTimeIterationMpc:
         ``preparation_time_s``)."""
         s = self.settings
         engine = self.engine
-        start = np.asarray(
-            _vector(s.problem(s.intervals_total, t0=0.0).x0 if x0 is None else x0, engine.nlp.nx, "x0")
-        )
+        start = s.nominal_start(x0)
         started = time.perf_counter()
         weight = s.terminal_weight_at(0.0)
         assert weight is not None

@@ -7,6 +7,10 @@ import logging
 import math
 from dataclasses import dataclass, field
 
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import positive_number
 from robotmpc.control.backends import BACKEND_TYPES, ControllerBackend, default_backend
 from robotmpc.errors import ConfigError
@@ -143,6 +147,13 @@ class ShrinkingHorizonSettings:
         if self.schedule is TerminalWeightSchedule.SHRINKING:
             return (self.tf - tk) / self.tf * self.terminal.weight
         return self.terminal.weight
+
+    def nominal_start(self, x0: ArrayLike | None = None) -> NDArray[np.float64]:
+        """``x0`` (nx,), or the model's default start; ConfigError when neither is there."""
+        start = self.model.default_start if x0 is None else x0
+        if start is None:
+            raise ConfigError(f"`x0` is required: model `{self.model.name}` has no default start")
+        return np.asarray(_vector(start, self.model.nx, "x0"))
 
     def problem(
         self, intervals: int, *, t0: float, terminal: TerminalCondition | None = None

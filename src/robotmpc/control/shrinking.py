@@ -35,7 +35,6 @@ from robotmpc.ocp.problems import (
     ExactTerminal,
     SoftTerminal,
     TerminalCondition,
-    _vector,
 )
 from robotmpc.ocp.results import OcpResult
 from robotmpc.ocp.solver import InitialGuess, OcpSolver
@@ -124,8 +123,7 @@ class ShrinkingHorizonMpc:
         """
         s = self.settings
         self.prebuild()
-        problem = s.problem(s.intervals_total, t0=0.0)
-        start = np.asarray(_vector(problem.x0 if x0 is None else x0, s.model.nx, "x0"))
+        start = s.nominal_start(x0)
         started = time.perf_counter()
         weight = s.terminal_weight_at(0.0)
         if isinstance(self.backend, PerHorizonIpopt):

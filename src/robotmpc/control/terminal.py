@@ -62,6 +62,7 @@ import scipy.linalg
 from numpy.typing import ArrayLike, NDArray
 
 from robotmpc._random import RngLike, as_generator
+from robotmpc._validation import broadcast_vector
 from robotmpc._validation import finite_vector as _vector
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Model
@@ -267,7 +268,7 @@ class TerminalDesign:
                 "(the report's F = u'Ru is Q = 0); pick a small Q > 0, e.g. diag(1e3, 1e3, 1e2, 1e2)"
             )
         object.__setattr__(self, "Q", tuple(tuple(float(v) for v in row) for row in q))
-        r = _input_weight(self.R, nu)
+        r = broadcast_vector(self.R, nu, "R")
         if min(r) <= 0:
             raise ConfigError(f"`R` must be > 0 (LQR needs a positive definite input weight), got {list(r)}")
         object.__setattr__(self, "R", r)
@@ -299,17 +300,6 @@ class TerminalDesign:
     def R_matrix(self) -> NDArray[np.float64]:
         """diag(R), shape (nu, nu)."""
         return np.diag(self.R)
-
-
-def _input_weight(value: Any, nu: int) -> tuple[float, ...]:
-    """R's diagonal: one number (every input) or nu numbers."""
-    if isinstance(value, bool):
-        raise ConfigError(f"`R` must be a number or {nu} numbers, got {value!r}")
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"`R` must be a number or {nu} numbers, got {value!r}") from None
-    return _vector(np.full(nu, float(array)) if array.ndim == 0 else array, nu, "R")
 
 
 @dataclass(frozen=True, eq=False)

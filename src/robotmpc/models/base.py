@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from robotmpc.errors import ConfigError
 from robotmpc.models.bounds import Bounds
 
-__all__ = ["Model", "Variables", "batched_call", "solve_equilibrium_input"]
+__all__ = ["Model", "Variables", "batched_call", "offers_guide", "solve_equilibrium_input"]
 
 
 @runtime_checkable
@@ -115,6 +115,11 @@ class Variables:
     @property
     def nu(self) -> int:
         return len(self.u_names)
+
+
+def offers_guide(model: Model) -> bool:
+    """True when the model offers a guide expression (guiding constraints can be posed)."""
+    return model.guide_expression(ca.SX.sym("x", model.nx)) is not None
 
 
 def _as_batch(value: ArrayLike, width: int, name: str) -> tuple[NDArray[np.float64], bool]:

@@ -66,5 +66,9 @@ def _module_from_file(path: Path) -> object:
         raise ConfigError(f"model file `{path}` cannot be imported")
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
-    spec.loader.exec_module(module)
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules[name]  # the next load must see the user's error again, not half a module
+        raise
     return module

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -21,6 +22,8 @@ __all__ = ["OdeModel"]
 def _names(value: Sequence[str] | None, count: int, prefix: str, field_name: str) -> tuple[str, ...]:
     if value is None:
         return tuple(f"{prefix}{i + 1}" for i in range(count))
+    if isinstance(value, str):
+        raise ConfigError(f"`{field_name}` must be a sequence of {count} names, got the string {value!r}")
     names = tuple(value)
     if len(names) != count or not all(isinstance(n, str) and n for n in names):
         raise ConfigError(f"`{field_name}` must be {count} non-empty strings, got {list(names)!r}")
@@ -32,13 +35,15 @@ def _names(value: Sequence[str] | None, count: int, prefix: str, field_name: str
 def _units(value: Sequence[str] | None, count: int, field_name: str) -> tuple[str, ...]:
     if value is None:
         return ("",) * count
+    if isinstance(value, str):
+        raise ConfigError(f"`{field_name}` must be a sequence of {count} units, got the string {value!r}")
     units = tuple(value)
     if len(units) != count or not all(isinstance(u, str) for u in units):
         raise ConfigError(f"`{field_name}` must be {count} strings, got {list(units)!r}")
     return units
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class OdeModel:
     """A model ``dx/dt = f(x, u)`` given as a CasADi function, immutable and validated.
 
@@ -52,6 +57,9 @@ class OdeModel:
     bounds: the default box bounds (default: none).
     nq: for an arm with state [q, dq], its joint count (nx = 2 nq); else None.
     default_start, default_target: a task's start and target state, (nx,), or None.
+
+    Two models are equal (and hash alike, e.g. as cache keys in worker processes) when their
+    ODEs serialise alike and every other field is equal.
     """
 
     ode: ca.Function
@@ -97,6 +105,30 @@ class OdeModel:
             value = getattr(self, key)
             if value is not None:
                 object.__setattr__(self, key, finite_vector(value, nx, key))
+        shared = sorted(set(self.x_names) & set(self.u_names))
+        if shared:
+            raise ConfigError(f"`x_names` and `u_names` must differ, both have {shared[0]!r}")
+
+    @functools.cached_property
+    def _key(self) -> tuple[Any, ...]:
+        return (
+            self.ode.serialize(),
+            self.name,
+            self.x_names,
+            self.u_names,
+            self.x_units,
+            self.u_units,
+            self.bounds,
+            self.nq,
+            self.default_start,
+            self.default_target,
+        )
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, OdeModel) and (other is self or other._key == self._key)
+
+    def __hash__(self) -> int:
+        return hash(self._key)
 
     @classmethod
     def from_expression(cls, x: Any, u: Any, xdot: Any, **options: Any) -> OdeModel:

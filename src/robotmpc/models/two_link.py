@@ -27,7 +27,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import casadi as ca
 import numpy as np
@@ -57,6 +57,7 @@ __all__ = [
     "joint_order",
     "mass_matrix",
     "mechanical_energy",
+    "offers_joint_order",
     "potential_energy",
     "state_derivative",
 ]
@@ -97,6 +98,19 @@ class ArmParameters:
             if not math.isfinite(value):
                 raise ConfigError(f"arm parameter `{field}` must be finite, got {value}")
             object.__setattr__(self, field, float(value))
+        if self.lengths is not None:
+            lengths = tuple(self.lengths) if isinstance(self.lengths, (tuple, list)) else ()
+            if len(lengths) != 2 or not all(
+                isinstance(v, (int, float, np.integer, np.floating))
+                and not isinstance(v, bool)
+                and math.isfinite(v)
+                and v > 0
+                for v in lengths
+            ):
+                raise ConfigError(
+                    f"arm parameter `lengths` must be two finite numbers > 0 (m), got {self.lengths!r}"
+                )
+            object.__setattr__(self, "lengths", (float(lengths[0]), float(lengths[1])))
         # B11 = b1 + b2 cos q2 is linear in cos q2 and det B is concave in cos q2 (its
         # cos^2 coefficient is -b4^2), so both are smallest at cos q2 = +-1.
         for cos_q2 in (1.0, -1.0):
@@ -396,16 +410,16 @@ class TwoLinkArm:
     mass: ca.Function
     coriolis: ca.Function
     gravity: ca.Function
-    nq: int = 2
-    x_names: tuple[str, ...] = ("q1", "q2", "dq1", "dq2")
-    u_names: tuple[str, ...] = ("u1", "u2")
-    x_units: tuple[str, ...] = ("rad", "rad", "rad/s", "rad/s")
-    u_units: tuple[str, ...] = ("N m", "N m")
-    bounds: Bounds = REPORT_BOUNDS
-    default_start: tuple[float, ...] | None = REPORT_START
-    default_target: tuple[float, ...] | None = REPORT_TARGET
-    link_lengths: tuple[float, float] = (1.0, 1.0)
-    """Lengths used to draw the arm, m (nominal 1 m: the eight parameters do not fix them)."""
+    # Fixed by the arm (not fields: an arm is its parameters, and compares, hashes and
+    # pickles as them).
+    nq: ClassVar[int] = 2
+    x_names: ClassVar[tuple[str, ...]] = ("q1", "q2", "dq1", "dq2")
+    u_names: ClassVar[tuple[str, ...]] = ("u1", "u2")
+    x_units: ClassVar[tuple[str, ...]] = ("rad", "rad", "rad/s", "rad/s")
+    u_units: ClassVar[tuple[str, ...]] = ("N m", "N m")
+    bounds: ClassVar[Bounds] = REPORT_BOUNDS
+    default_start: ClassVar[tuple[float, ...] | None] = REPORT_START
+    default_target: ClassVar[tuple[float, ...] | None] = REPORT_TARGET
 
     @classmethod
     def build(cls, params: ArmParameters) -> TwoLinkArm:
@@ -428,7 +442,6 @@ class TwoLinkArm:
             mass=ca.Function("B", [x], [mass_matrix(params, q)], ["x"], ["B"]),
             coriolis=ca.Function("C", [x], [coriolis_matrix(params, q, dq)], ["x"], ["C"]),
             gravity=ca.Function("g", [x], [gravity_vector(params, q)], ["x"], ["g"]),
-            link_lengths=params.link_lengths,
         )
 
     def __eq__(self, other: object) -> bool:
@@ -443,6 +456,11 @@ class TwoLinkArm:
     @property
     def name(self) -> str:
         return self.params.name
+
+    @property
+    def link_lengths(self) -> tuple[float, float]:
+        """Lengths used to draw the arm, m (nominal 1 m when the parameters do not fix them)."""
+        return self.params.link_lengths
 
     @property
     def nx(self) -> int:
@@ -478,6 +496,11 @@ class TwoLinkArm:
         elbow = np.array([l1 * np.cos(q1), l1 * np.sin(q1)])
         tip = elbow + np.array([l2 * np.cos(q1 + q2), l2 * np.sin(q1 + q2)])
         return np.vstack([np.zeros(2), elbow, tip])
+
+
+def offers_joint_order(model: Any) -> bool:
+    """True for the two-link arm, whose solutions ``joint_order`` classifies."""
+    return isinstance(model, TwoLinkArm)
 
 
 def joint_order(result: Any) -> str:

@@ -66,6 +66,11 @@ def plain_stats(stats: Mapping[str, Any]) -> dict[str, Any]:
     return {key: value for key, value in stats.items() if isinstance(value, (bool, int, float, str))}
 
 
+def _extra_key(extra: Mapping[str, Any]) -> tuple[tuple[str, str], ...]:
+    """A hashable key of further solver options (values by their repr: lists are allowed)."""
+    return tuple(sorted((str(key), repr(value)) for key, value in extra.items()))
+
+
 @dataclass(frozen=True)
 class IpoptOptions:
     """Options of IPOPT as robotmpc uses it.
@@ -86,7 +91,7 @@ class IpoptOptions:
     def __hash__(self) -> int:
         # ``extra`` is a mapping; hash its items so that settings holding options can key caches.
         fields = (self.tol, self.acceptable_tol, self.max_iter, self.max_wall_time_s, self.print_level)
-        return hash((*fields, self.linear_solver, self.warm_start, tuple(sorted(self.extra.items()))))
+        return hash((*fields, self.linear_solver, self.warm_start, _extra_key(self.extra)))
 
     def __post_init__(self) -> None:
         if not (self.tol > 0 and self.acceptable_tol > 0):
@@ -130,6 +135,9 @@ class FatropOptions:
     max_iter: int = 500
     print_level: int = 0
     extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def __hash__(self) -> int:
+        return hash((self.tol, self.max_iter, self.print_level, _extra_key(self.extra)))
 
     def __post_init__(self) -> None:
         if not self.tol > 0:

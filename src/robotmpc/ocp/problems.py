@@ -13,13 +13,13 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
-import casadi as ca
 import numpy as np
 
+from robotmpc._validation import broadcast_vector
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import positive_number as _positive
 from robotmpc.errors import ConfigError
-from robotmpc.models.base import Model
+from robotmpc.models.base import Model, offers_guide
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.two_link import (
     REPORT_START,
@@ -181,10 +181,7 @@ def _as_rows(matrix: np.ndarray) -> tuple[tuple[float, ...], ...]:
 
 def _input_weight(value: Any, nu: int) -> tuple[float, ...]:
     """R's diagonal: a scalar (every input) or nu values, each finite >= 0."""
-    array = np.asarray(value, dtype=float) if not isinstance(value, bool) else np.asarray(None)
-    if array.dtype != float:
-        raise ConfigError(f"`R` must be a number or {nu} numbers, got {value!r}")
-    r = _vector(np.broadcast_to(array, (nu,)) if array.ndim == 0 else array, nu, "R")
+    r = broadcast_vector(value, nu, "R")
     if min(r) < 0:
         raise ConfigError(f"`R` must be >= 0 (the diagonal of the input weight), got {list(r)}")
     return r
@@ -221,7 +218,7 @@ def _common_checks(problem: FixedTimeProblem | MinimumTimeProblem) -> Model:
     if problem.guide is not None:
         if not isinstance(problem.guide, GuidingConstraints):
             raise ConfigError("`guide` must be GuidingConstraints or None")
-        if model.guide_expression(ca.SX.sym("x", nx)) is None:
+        if not offers_guide(model):
             raise ConfigError(f"`guide`: model `{model.name}` offers no guiding constraints")
     return model
 

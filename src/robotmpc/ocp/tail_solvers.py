@@ -44,6 +44,8 @@ class RawSolution:
     iterations: int
     solve_time_s: float
     stats: dict[str, Any]
+    message: str = ""
+    """The solver's outcome in words (``classify``'s); empty: the status's standard message."""
 
 
 class PinnedNlpSolver:
@@ -74,7 +76,7 @@ class PinnedNlpSolver:
         solution = self._solver(**args)
         solve_time = time.perf_counter() - started
         stats = dict(self._solver.stats())
-        status, solver_status, _ = classify(stats, self.name)
+        status, solver_status, message = classify(stats, self.name)
         return RawSolution(
             w=np.asarray(solution["x"]).ravel(),
             lam_w=np.asarray(solution["lam_x"]).ravel(),
@@ -84,6 +86,7 @@ class PinnedNlpSolver:
             iterations=int(stats.get("iter_count", 0)),
             solve_time_s=solve_time,
             stats=plain_stats(stats),
+            message=message,
         )
 
 
@@ -112,7 +115,9 @@ def tail_result(
         terminal = float(weight * error @ problem.terminal.matrix(nlp.nx) @ error)
     return OcpResult(
         status=raw.status,
-        message=message or STATUS_MESSAGES.get(raw.status, f"the solver failed ({raw.solver_status})"),
+        message=message
+        or raw.message
+        or STATUS_MESSAGES.get(raw.status, f"the solver failed ({raw.solver_status})"),
         solver_status=raw.solver_status,
         cost=stage + terminal,
         stage_cost=stage,

@@ -28,6 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotmpc.errors import ConfigError
+from robotmpc.models.base import offers_guide
 from robotmpc.models.integrators import RK4, Integrator
 from robotmpc.ocp.problems import (
     ExactTerminal,
@@ -289,9 +290,7 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     # (fatrop's structure detection trips over free state-only rows); after the terminal
     # rows, at every node, wherever the model offers a guide expression otherwise (unguided
     # nodes free), so that guided and unguided problems share one structure.
-    guided_rows = (
-        problem.guide is not None if pinned else model.guide_expression(ca.SX.sym("x", nx)) is not None
-    )
+    guided_rows = problem.guide is not None if pinned else offers_guide(model)
 
     xs = [ca.SX.sym(f"x_{k}", nx) for k in range(N + 1)]
     us = [ca.SX.sym(f"u_{k}", nu) for k in range(N)]

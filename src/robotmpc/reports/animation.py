@@ -49,7 +49,7 @@ def has_nominal_lengths(model: Model) -> bool:
 
 
 def arm_points(q: ArrayLike, model: Model | ArmParameters | None = None) -> NDArray[np.float64]:
-    """Base, joints and tip (m) of the arm at the joint angles q, shape (n, nq).
+    """Base, joints and tip (m) of the arm at the joint angles q (n, nq) or states (n, nx).
 
     The kinematics are ``model.link_points`` (default the benchmark two-link arm, q1 from
     the horizontal, q2 relative). Returns shape (n, points, 2): (x, y) of every point, base

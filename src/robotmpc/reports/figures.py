@@ -31,7 +31,6 @@ from numpy.typing import NDArray
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
-from robotmpc.models.two_link import ArmParameters, arm_model, as_model
 from robotmpc.ocp.results import OcpResult
 
 if TYPE_CHECKING:
@@ -778,37 +777,6 @@ if TYPE_CHECKING:
 __all__ += ["plot_receding_horizon", "plot_region_of_attraction", "quantity_label"]
 
 
-def _benchmark_arm() -> Model:
-    return arm_model(ArmParameters.benchmark())
-
-
-def _controller_model(settings: Any) -> Model:
-    """The model of receding-horizon settings: ``settings.model``, or the terminal design's
-    model (or the arm of its ``params``)."""
-    for source in (settings, getattr(getattr(settings, "terminal", None), "design", None)):
-        model = getattr(source, "model", None)
-        if model is not None:
-            return as_model(model)
-        params = getattr(source, "params", None)
-        if params is not None:
-            return as_model(params)
-    return _benchmark_arm()
-
-
-def _controller_bounds(settings: Any) -> Bounds | None:
-    bounds = getattr(settings, "bounds", None)
-    if bounds is None:
-        bounds = getattr(getattr(getattr(settings, "terminal", None), "design", None), "bounds", None)
-    return bounds if isinstance(bounds, Bounds) else None
-
-
-def _controller_target(settings: Any) -> Any:
-    target = getattr(settings, "x_target", None)
-    if target is None:
-        target = getattr(getattr(settings, "terminal", None), "x_target", None)
-    return target
-
-
 def plot_region_of_attraction(
     region: RegionOfAttraction,
     *,
@@ -822,7 +790,7 @@ def plot_region_of_attraction(
     feasible (the controller's problem with horizon T reaches Omega_alpha), infeasible
     (IPOPT declared it), or undecided (the solver stopped without a verdict). The target
     and, when given, the start state (the report's x0) are marked. The axes' names and units
-    are the region's model's (``region.model`` when it has one, else the benchmark arm's).
+    are the region's model's (``region.variables``).
 
     Parameters
     ----------
@@ -838,11 +806,9 @@ def plot_region_of_attraction(
 
     if not isinstance(region, _Region):
         raise ConfigError(f"`region` must be a RegionOfAttraction, got {type(region).__name__}")
-    model = getattr(region, "model", None)
-    model = as_model(model) if model is not None else _benchmark_arm()
-    variables = Variables.of(model)
+    variables = region.variables
     grids = (np.asarray(region.q1, dtype=float), np.asarray(region.q2, dtype=float))
-    swept = tuple(getattr(region, "indices", None) or range(len(grids)))
+    swept = (0, 1)  # the map sweeps the first two joints
     names = _Names.of(variables)
     codes = np.where(region.feasible, 0, np.where(region.status == "infeasible", 1, 2))
     colours = ("#4daf4a", "#e41a1c", "#bdbdbd")
@@ -929,9 +895,9 @@ def plot_receding_horizon(result: RecedingHorizonResult, *, title: str | None = 
         raise ConfigError(f"`result` must be a RecedingHorizonResult, got {type(result).__name__}")
     settings = result.settings
     nx, nu = result.x.shape[1], result.u.shape[1]
-    names = _Names.of(_model_variables(_controller_model(settings), nx, nu))
-    limits = _check_bounds(_controller_bounds(settings), nx, nu)
-    target = _check_target(_controller_target(settings), nx)
+    names = _Names.of(_model_variables(settings.model, nx, nu))
+    limits = _check_bounds(settings.terminal.design.bounds, nx, nu)
+    target = _check_target(settings.terminal.x_target, nx)
     x_rows, u_rows = names.x_rows, names.u_rows
     fig = _new_figure((8.0, _figure_height(len(x_rows) + len(u_rows) + 1)))
     axes = _row_axes(fig, len(x_rows) + len(u_rows) + 1)

@@ -25,7 +25,6 @@ from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSc
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.experiments.reproduction.table import ComparisonRow
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
-from robotmpc.models.base import Model
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
@@ -38,15 +37,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-
-
-def state_labels(model: Model) -> tuple[str, ...]:
-    """``q1 (rad)``, ...: each state's name and unit."""
-    return tuple(f"{name} ({unit})" for name, unit in zip(model.x_names, model.x_units, strict=True))
-
-
-STATE_LABELS = state_labels(arm_model(ArmParameters.benchmark()))
-"""The benchmark arm's state labels, as the report's tables have them."""
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ from robotmpc._cache import worker_cache
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies.execution import Executor, LocalExecutor
 from robotmpc.models.base import Model
-from robotmpc.models.two_link import joint_order
+from robotmpc.models.two_link import joint_order, offers_joint_order
 from robotmpc.ocp.problems import FixedTimeProblem
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
@@ -281,9 +281,8 @@ def _solver(problem: FixedTimeProblem, transcription: MultipleShooting, options:
 
 
 def _joint_order(problem: FixedTimeProblem, result: OcpResult) -> str:
-    """The optimum's joint order where the model offers guiding constraints, else ``NO_ORDER``."""
-    model = problem.model
-    if model.guide_expression(ca.SX.sym("x", model.nx)) is None:
+    """The optimum's joint order for the two-link arm, else ``NO_ORDER``."""
+    if not offers_joint_order(problem.model):
         return NO_ORDER
     return joint_order(result)
 

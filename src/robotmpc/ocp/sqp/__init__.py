@@ -1,7 +1,7 @@
 """A compiled SQP engine on the pinned fixed-size problem: exact-Hessian QPs, one C call each.
 
-The engine linearises the pinned problem (``robotmpc.ocp.tail_solvers``) at a primal-dual point and
-solves the QP
+The engine linearises the pinned problem (``MultipleShooting(pinned=True)`` in
+``robotmpc.ocp.transcription``) at a primal-dual point and solves the QP
 
     min  1/2 dw' H dw + grad' dw
     s.t. A dw = -gap,  lbw - w <= dw <= ubw - w
