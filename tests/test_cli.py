@@ -110,7 +110,7 @@ def test_infeasible_request_exits_1_with_a_message(capsys):
         (["ocp", "--model", "nosuchmodule:f"], "cannot import `nosuchmodule`"),
         (["ocp", "--model", "robotmpc:nothing"], "`robotmpc` has no callable `nothing`"),
         (["ocp", "--x0", "1,2"], "`x0` must have shape (4,), got (2,)"),
-        (["ocp", "--u-max", "1,2,3"], "--u-max needs 1 or 2 values, got 3"),
+        (["ocp", "--u-max", "1,2,3"], "`u_max` needs 1 or 2 values, got 3"),
         (["ocp", "--windowed"], "--windowed needs --guide"),
         (["ocp", "--bogus"], "unrecognized arguments: --bogus"),
         (["mintime", "--tf-guess", "50"], "`tf_guess` must lie in"),

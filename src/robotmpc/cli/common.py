@@ -136,35 +136,14 @@ def add_model_option(
 
 
 def bounds_from(args: argparse.Namespace, model: Model) -> Bounds:
-    """The model's bounds with ``--u-max`` and ``--dq-max`` applied.
-
-    One value applies to every input (joint); several must match the model's count.
-    """
+    """The model's bounds with ``--u-max`` and ``--dq-max`` applied (``Bounds.with_limits``):
+    one value applies to every input (joint), several must match the model's count."""
     u_max, dq_max = getattr(args, "u_max", None), getattr(args, "dq_max", None)
-    bounds = model.bounds
-    if u_max is None and dq_max is None:
-        return bounds
-    u_min, u_top = bounds.u_min, bounds.u_max
-    x_min, x_max = bounds.x_min, bounds.x_max
-    if u_max is not None:
-        u_top = _per_entry(u_max, model.nu, "--u-max")
-        u_min = tuple(-v for v in u_top)
-    if dq_max is not None:
-        if model.nq is None:
-            raise UsageError(
-                f"robotmpc: --dq-max: model `{model.name}` has no joints (set its bounds in the model)"
-            )
-        dq = _per_entry(dq_max, model.nq, "--dq-max")
-        x_min = x_min[: model.nq] + tuple(-v for v in dq)
-        x_max = x_max[: model.nq] + dq
-    return Bounds(u_min, u_top, x_min, x_max)
-
-
-def _per_entry(value: float | tuple[float, ...], count: int, option: str) -> tuple[float, ...]:
-    values = (value,) * count if isinstance(value, float) else tuple(value)
-    if len(values) != count:
-        raise UsageError(f"robotmpc: {option} needs 1 or {count} values, got {len(values)}")
-    return values
+    if dq_max is not None and model.nq is None:
+        raise UsageError(
+            f"robotmpc: --dq-max: model `{model.name}` has no joints (set its bounds in the model)"
+        )
+    return model.bounds.with_limits(u_max=u_max, dq_max=dq_max, nq=model.nq)
 
 
 @contextlib.contextmanager

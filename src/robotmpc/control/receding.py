@@ -48,7 +48,6 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -59,7 +58,7 @@ from robotmpc.control.loop import Decision, drive_loop
 from robotmpc.control.plant import Plant
 from robotmpc.control.terminal import TerminalIngredients
 from robotmpc.errors import ConfigError
-from robotmpc.models.base import Model, Variables
+from robotmpc.models.base import Model, Variables, inverse_dynamics
 from robotmpc.models.integrators import RK4, Integrator
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
@@ -199,32 +198,6 @@ def _joint_count(model: Model, what: str) -> int:
     return int(nq)
 
 
-def _accelerating_inputs(
-    model: Model, x: NDArray[np.float64], ddq: NDArray[np.float64], *, max_iter: int = 20
-) -> NDArray[np.float64]:
-    """Per row k, the input u with the model's accelerations f(x_k, u)[nq:] = ddq_k, by
-    Gauss-Newton on model.ode (least squares when no input reaches them exactly).
-
-    This is the inverse dynamics of a model that offers none (for an arm affine in u, the
-    first step is exact, the second confirms it).
-    """
-    nq = ddq.shape[1]
-    x_sym, u_sym, a_sym = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("ddq", nq)
-    residual = model.ode(x_sym, u_sym)[nq:] - a_sym
-    step = ca.Function("gauss_newton", [x_sym, u_sym, a_sym], [residual, ca.jacobian(residual, u_sym)])
-    inputs = np.zeros((x.shape[0], model.nu))
-    for k in range(x.shape[0]):
-        u = np.zeros(model.nu)
-        for _ in range(max_iter):
-            value, jac = (np.asarray(v, dtype=float) for v in step(x[k], u, ddq[k]))
-            delta, *_ = np.linalg.lstsq(jac, -value.ravel(), rcond=None)
-            u = u + delta
-            if np.abs(delta).max(initial=0.0) <= 1e-12 * (1.0 + np.abs(u).max(initial=0.0)):
-                break
-        inputs[k] = u
-    return inputs
-
-
 def rest_to_rest_guess(settings: RecedingHorizonSettings, x0: ArrayLike) -> InitialGuess:
     """A dynamically consistent guess from the rest state x0 to the target over the horizon.
 
@@ -248,11 +221,7 @@ def rest_to_rest_guess(settings: RecedingHorizonSettings, x0: ArrayLike) -> Init
     ddq = dq_total * (6 - 12 * s) / T**2
     x = np.hstack([q, dq])
     x[0] = start
-    inverse = getattr(model, "inverse", None)
-    if inverse is not None:
-        u = np.array([np.asarray(inverse(x[k], ddq[k]), dtype=float).ravel() for k in range(N)])
-    else:
-        u = _accelerating_inputs(model, x[:N], ddq[:N])
+    u = inverse_dynamics(model, x[:N], ddq[:N])
     u_min, u_max = design.bounds.u_arrays()
     return InitialGuess(x=x, u=np.clip(u, u_min, u_max))
 

@@ -27,7 +27,15 @@ from numpy.typing import ArrayLike, NDArray
 from robotmpc.errors import ConfigError
 from robotmpc.models.bounds import Bounds
 
-__all__ = ["Model", "Variables", "batched_call", "offers_guide", "solve_equilibrium_input"]
+__all__ = [
+    "Model",
+    "Variables",
+    "batched_call",
+    "inverse_dynamics",
+    "inverse_dynamics_function",
+    "offers_guide",
+    "solve_equilibrium_input",
+]
 
 
 @runtime_checkable
@@ -153,6 +161,23 @@ def batched_call(function: ca.Function, x: ArrayLike, u: ArrayLike) -> NDArray[n
     return out if (x_batched or u_batched) else out[0]
 
 
+def _gauss_newton(
+    step: ca.Function, nu: int, *args: Any, max_iter: int = 50, tol: float = 0.0
+) -> NDArray[np.float64]:
+    """u minimising ||r(u)||^2 by Gauss-Newton from u = 0, where ``step(*args, u) -> (r, dr/du)``;
+    stops when max |r| <= tol or a step is negligible (least squares when no u zeroes r)."""
+    u = np.zeros(nu)
+    for _ in range(max_iter):
+        value, jac = (np.asarray(v, dtype=float) for v in step(*args, u))
+        if np.abs(value).max(initial=0.0) <= tol:
+            break
+        delta, *_ = np.linalg.lstsq(jac, -value.ravel(), rcond=None)
+        u = u + delta
+        if np.abs(delta).max(initial=0.0) <= 1e-14 * (1.0 + np.abs(u).max(initial=0.0)):
+            break
+    return u
+
+
 def solve_equilibrium_input(
     ode: ca.Function, x: NDArray[np.float64], *, tol: float = 1e-10, max_iter: int = 50
 ) -> NDArray[np.float64]:
@@ -165,21 +190,40 @@ def solve_equilibrium_input(
     u_sym = ca.SX.sym("u", nu)
     f = ode(ca.DM(x), u_sym)
     residual = ca.Function("residual", [u_sym], [f, ca.jacobian(f, u_sym)])
-    u = np.zeros(nu)
-    scale = 1.0 + float(np.abs(x).max(initial=0.0))
-    for _ in range(max_iter):
-        value, jac = (np.asarray(v, dtype=float) for v in residual(u))
-        value = value.ravel()
-        if np.abs(value).max() <= tol * scale:
-            return u
-        step, *_ = np.linalg.lstsq(jac, -value, rcond=None)
-        u = u + step
-        if np.abs(step).max() <= 1e-14 * (1.0 + np.abs(u).max()):
-            break
+    scaled_tol = tol * (1.0 + float(np.abs(x).max(initial=0.0)))
+    u = _gauss_newton(residual, nu, max_iter=max_iter, tol=scaled_tol)
     value = np.asarray(residual(u)[0], dtype=float).ravel()
-    if np.abs(value).max() > tol * scale:
+    if np.abs(value).max() > scaled_tol:
         raise ConfigError(
             f"the state {np.round(x, 6).tolist()} is no equilibrium of the model: "
             f"the best input leaves |f(x, u)| = {np.abs(value).max():.3g}"
         )
     return u
+
+
+def inverse_dynamics_function(model: Model) -> ca.Function | None:
+    """The arm's own inverse dynamics ``inverse(x[nx], ddq[nq]) -> u[nu]`` when it has one
+    (the two-link arm does), else None."""
+    inverse = getattr(model, "inverse", None)
+    nq = model.nq
+    if nq is None or not isinstance(inverse, ca.Function) or inverse.n_in() != 2:
+        return None
+    if (inverse.size1_in(0), inverse.size1_in(1), inverse.size1_out(0)) != (model.nx, nq, model.nu):
+        return None
+    return inverse
+
+
+def inverse_dynamics(model: Model, x: NDArray[np.float64], ddq: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The inputs (n, nu) that give an arm the accelerations ddq (n, nq) at the states x (n, nx):
+    its own ``inverse`` when it has one, else Gauss-Newton on the accelerations of
+    ``model.ode`` (exact in one step for an arm affine in u; least squares otherwise)."""
+    inverse = inverse_dynamics_function(model)
+    if inverse is not None:
+        return np.array([np.asarray(inverse(x[k], ddq[k]), dtype=float).ravel() for k in range(x.shape[0])])
+    nq = ddq.shape[1]
+    x_sym, u_sym, a_sym = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("ddq", nq)
+    residual = model.ode(x_sym, u_sym)[nq:] - a_sym
+    step = ca.Function("gauss_newton", [x_sym, a_sym, u_sym], [residual, ca.jacobian(residual, u_sym)])
+    return np.array(
+        [_gauss_newton(step, model.nu, x[k], ddq[k], max_iter=20) for k in range(x.shape[0])]
+    ).reshape(x.shape[0], model.nu)

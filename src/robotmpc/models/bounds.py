@@ -75,6 +75,28 @@ class Bounds:
             raise ConfigError(f"`u_max` and `dq_max` differ in length: {len(u)} and {len(dq)}")
         return cls.symmetric(u, (math.inf,) * len(dq) + dq)
 
+    def with_limits(
+        self,
+        *,
+        u_max: float | Sequence[float] | None = None,
+        dq_max: float | Sequence[float] | None = None,
+        nq: int | None = None,
+    ) -> Bounds:
+        """These bounds with |u_i| <= u_max and, for an arm of ``nq`` joints (x = [q, dq]),
+        |dq_i| <= dq_max instead of their own; one value for every entry or one per entry,
+        each > 0. Every other bound stays as it is."""
+        u_min, u_top, x_min, x_top = self.u_min, self.u_max, self.x_min, self.x_max
+        if u_max is not None:
+            u_top = _per_entry(u_max, self.nu, "u_max")
+            u_min = tuple(-v for v in u_top)
+        if dq_max is not None:
+            if nq is None or 2 * nq != self.nx:
+                raise ConfigError("`dq_max` bounds joint velocities: the model must be an arm (x = [q, dq])")
+            dq = _per_entry(dq_max, nq, "dq_max")
+            x_min = x_min[:nq] + tuple(-v for v in dq)
+            x_top = x_top[:nq] + dq
+        return Bounds(u_min, u_top, x_min, x_top)
+
     @property
     def nx(self) -> int:
         return len(self.x_min)
@@ -98,6 +120,13 @@ class Bounds:
     def x_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(x_min, x_max) as arrays of shape (nx,)."""
         return np.asarray(self.x_min), np.asarray(self.x_max)
+
+
+def _per_entry(value: float | Sequence[float], count: int, name: str) -> tuple[float, ...]:
+    values = _positive_limits([value] * count if np.ndim(value) == 0 else value, name)
+    if len(values) != count:
+        raise ConfigError(f"`{name}` needs 1 or {count} values, got {len(values)}")
+    return values
 
 
 def _positive_limits(value: Any, name: str) -> tuple[float, ...]:

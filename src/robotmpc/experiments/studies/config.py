@@ -413,14 +413,8 @@ def _uniform_arm_limits(model: Model) -> tuple[float, float] | None:
 
 
 def _arm_bounds(model: Model, u_max: float | None, dq_max: float | None) -> Bounds:
-    """|u_i| <= u_max and |dq_i| <= dq_max (the model's own limits where None), angles free."""
-    nq = model.nq
-    assert nq is not None
-    u = model.bounds.u_max if u_max is None else (u_max,) * model.nu
-    dq = model.bounds.x_max[nq:] if dq_max is None else (dq_max,) * nq
-    if model.nu == nq:
-        return Bounds.arm(u, dq)
-    return Bounds.symmetric(u, (math.inf,) * nq + tuple(dq))
+    """|u_i| <= u_max and |dq_i| <= dq_max (the model's own limits where None)."""
+    return model.bounds.with_limits(u_max=u_max, dq_max=dq_max, nq=model.nq)
 
 
 def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> _Resolved:

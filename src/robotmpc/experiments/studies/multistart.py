@@ -31,7 +31,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
@@ -39,7 +38,7 @@ from scipy.interpolate import CubicSpline
 from robotmpc._cache import worker_cache
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies.execution import Executor, LocalExecutor
-from robotmpc.models.base import Model
+from robotmpc.models.base import inverse_dynamics, inverse_dynamics_function
 from robotmpc.models.two_link import joint_order, offers_joint_order
 from robotmpc.ocp.problems import FixedTimeProblem
 from robotmpc.ocp.results import OcpResult, SolveStatus
@@ -80,17 +79,6 @@ NO_ORDER = "none"
 """The joint order of optima of models without guiding constraints."""
 
 
-def _inverse_function(model: Model) -> ca.Function | None:
-    """The model's inverse dynamics ``inverse(x, ddq) -> u`` when it is an arm that has one."""
-    inverse = getattr(model, "inverse", None)
-    nq = model.nq
-    if nq is None or not isinstance(inverse, ca.Function) or inverse.n_in() != 2:
-        return None
-    if (inverse.size1_in(0), inverse.size1_in(1), inverse.size1_out(0)) != (model.nx, nq, model.nu):
-        return None
-    return inverse
-
-
 def _holding_input(problem: FixedTimeProblem) -> NDArray[np.float64]:
     """The input that holds the model at the target, or zero where the target is no equilibrium."""
     try:
@@ -109,18 +97,14 @@ def _path_inputs(
 ) -> NDArray[np.float64]:
     """The inputs at the first N grid points of a path, clipped to the bounds, (N, nu): the
     inverse dynamics u(x, ddq) where the model has it, else the target's holding input."""
-    inverse = _inverse_function(problem.model) if ddq is not None else None
-    if inverse is None or ddq is None:
+    if ddq is None or inverse_dynamics_function(problem.model) is None:
         return _clip_inputs(problem, np.tile(_holding_input(problem), (problem.N, 1)))
-    u = np.empty((problem.N, problem.model.nu))
-    for k in range(problem.N):
-        u[k] = np.asarray(inverse(x[k], ddq[k])).ravel()
-    return _clip_inputs(problem, u)
+    return _clip_inputs(problem, inverse_dynamics(problem.model, x[: problem.N], ddq[: problem.N]))
 
 
 def _joint_path(problem: FixedTimeProblem) -> int | None:
     """The joint count when paths are drawn in the joint angles (an arm with inverse dynamics)."""
-    return problem.model.nq if _inverse_function(problem.model) is not None else None
+    return problem.model.nq if inverse_dynamics_function(problem.model) is not None else None
 
 
 def _path_ends(problem: FixedTimeProblem) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
