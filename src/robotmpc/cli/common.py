@@ -19,6 +19,7 @@ __all__ = [
     "EXIT_OK",
     "EXIT_USAGE",
     "UsageError",
+    "add_bound_options",
     "add_model_option",
     "arm_parameters",
     "bounds_from",
@@ -132,6 +133,26 @@ def add_model_option(
         default="benchmark",
         metavar="SPEC",
         help=f"{role}: {MODEL_SPEC_HELP} (default benchmark)",
+    )
+
+
+def add_bound_options(parser: argparse.ArgumentParser) -> None:
+    """``--u-max`` and ``--dq-max``: the model's bounds replaced (``bounds_from``)."""
+    parser.add_argument(
+        "--u-max",
+        type=numbers(positive=True),
+        default=None,
+        metavar="U1,...",
+        help="input bound |u_i| <= u_max, one value or one per input "
+        "(default the model's: 1000 N m for the two-link arm)",
+    )
+    parser.add_argument(
+        "--dq-max",
+        type=numbers(positive=True),
+        default=None,
+        metavar="DQ1,...",
+        help="joint velocity bound, one value or one per joint "
+        "(arms; default the model's: 3 pi/2 rad/s for the two-link arm)",
     )
 
 

@@ -17,6 +17,7 @@ from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
     UsageError,
+    add_bound_options,
     add_model_option,
     bounds_from,
     diagonal,
@@ -131,20 +132,7 @@ def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10")
     parser.add_argument(
         "--windowed", action="store_true", help="guiding constraints on tf/12..tf/6, 5tf/6..11tf/12"
     )
-    parser.add_argument(
-        "--u-max",
-        type=numbers(positive=True),
-        default=None,
-        metavar="U1,...",
-        help="input bound |u_i| <= u_max, one value or one per input (default the model's: 1000 N m for the two-link arm)",
-    )
-    parser.add_argument(
-        "--dq-max",
-        type=numbers(positive=True),
-        default=None,
-        metavar="DQ1,...",
-        help="joint velocity bound, one value or one per joint (arms; default the model's: 3 pi/2 rad/s for the two-link arm)",
-    )
+    add_bound_options(parser)
 
 
 def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -> None:

@@ -14,6 +14,7 @@ import numpy as np
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
+    add_bound_options,
     add_model_option,
     bounds_from,
     diagonal,
@@ -174,20 +175,7 @@ def register(commands: Any) -> None:
         metavar="R1,R2,...",
         help=f"diagonal of the input weight, one value or one per input (default {DEFAULT_R:g})",
     )
-    parser.add_argument(
-        "--u-max",
-        type=numbers(positive=True),
-        default=None,
-        metavar="U1,...",
-        help="input bound, one value or one per input (default the model's: 1000 N m for the two-link arm)",
-    )
-    parser.add_argument(
-        "--dq-max",
-        type=numbers(positive=True),
-        default=None,
-        metavar="DQ1,...",
-        help="joint velocity bound (arms; default the model's: 3 pi/2 rad/s for the two-link arm)",
-    )
+    add_bound_options(parser)
     parser.add_argument(
         "--samples", type=positive_int, default=20000, help="points of the sampling check (default 20000)"
     )
