@@ -101,7 +101,7 @@ def _print_summary(result: ClosedLoopResult) -> None:
     print(f"terminal error  [{error}]  (x(tf) - x_target; {units})")
     print(f"energy          {result.energy:.6e}  (integral of u'Ru dt)")
     print(f"solve time      median {np.median(times) * 1e3:.1f} ms, max {np.max(times) * 1e3:.1f} ms")
-    u_units = ", ".join(result.settings.model.u_units)
+    u_units = ", ".join(dict.fromkeys(result.settings.model.u_units))  # each unit once
     print(
         f"plan deviation  {result.max_plan_deviation():.3g} (consecutive plans, common interval; {u_units})"
     )
