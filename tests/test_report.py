@@ -36,7 +36,21 @@ def small_run(tmp_path_factory):
     trajectory = {"label": "test", "t": result.t.tolist(), "x": result.x.tolist(), "u": result.u.tolist()}
     write_json_atomic(out / "data" / "trajectories.json", {"open_loop_optimum": trajectory})
     save_figure(plot_trajectories([result]), out / "figures" / "figure2_local_optima.png")
-    write_json_atomic(out / "manifest.json", {"scenario": {"seeds": 1}, "wall_times_s": {"open_loop": 1.0}})
+    files = [
+        "data/open_loop_rows.json",
+        "data/trajectories.json",
+        "figures/figure2_local_optima.png",
+        "animations/open_loop_optimum.gif",
+        "report.html",
+    ]
+    manifest = {
+        "written_by": "robotmpc run",
+        "parts": ["open_loop", "animations"],
+        "files": files,
+        "scenario": {"seeds": 1},
+        "wall_times_s": {"open_loop": 1.0},
+    }
+    write_json_atomic(out / "manifest.json", manifest)
     write_animations(out)
     build_report(out)
     return out

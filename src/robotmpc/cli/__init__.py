@@ -36,6 +36,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line(message: str) -> str:
+    """An error message as one line, also when it quotes input with line breaks."""
+    return message.replace("\r", "\\r").replace("\n", "\\n")
+
+
+def _os_error_line(exc: OSError) -> str:
+    """The one line for an OSError that no check caught (a last resort: checks name the option)."""
+    where = f"`{exc.filename}`: " if exc.filename is not None else ""
+    return _one_line(f"robotmpc: error: {where}{exc.strerror or exc}")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``robotmpc`` console script."""
     parser = build_parser()
@@ -48,15 +59,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         handler: Callable[[argparse.Namespace], int] = args.handler
         return handler(args)
     except UsageError as exc:
-        print(str(exc), file=sys.stderr)
+        print(_one_line(str(exc)), file=sys.stderr)
         return EXIT_USAGE
     except ConfigError as exc:
-        print(f"robotmpc: error: {exc}", file=sys.stderr)
+        print(_one_line(f"robotmpc: error: {exc}"), file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("robotmpc: interrupted", file=sys.stderr)
-        return 130
     except BrokenPipeError:  # e.g. `robotmpc ... | head`: the reader left; say nothing more
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_FAILED
+    except OSError as exc:  # a file that cannot be read or written, not checked beforehand
+        print(_os_error_line(exc), file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("robotmpc: interrupted", file=sys.stderr)
+        return 130

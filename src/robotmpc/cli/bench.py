@@ -7,14 +7,21 @@ import json
 import sys
 from typing import Any
 
-from robotmpc.cli.common import EXIT_OK, nonnegative_int, positive_int
+from robotmpc.cli.common import EXIT_OK, UsageError, nonnegative_int, positive_int
 from robotmpc.experiments.bench import MODE_NAMES, BenchConfig, run_bench
 
 ORDER = 90
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    modes = tuple(args.modes.split(",")) if args.modes else MODE_NAMES
+    modes = MODE_NAMES
+    if args.modes is not None:
+        modes = tuple(mode.strip() for mode in args.modes.split(","))
+        if not all(modes):
+            raise UsageError(
+                f"robotmpc bench: argument --modes: must be comma-separated mode names "
+                f"({', '.join(MODE_NAMES)}), got {args.modes!r}"
+            )
     config = BenchConfig(
         repetitions=args.repetitions, mc_runs=args.mc_runs, workers=args.workers, modes=modes
     )

@@ -6,13 +6,17 @@ import argparse
 import contextlib
 import math
 import os
+import re
 import sys
 from collections.abc import Callable, Iterator
-from typing import NoReturn
+from pathlib import Path
+from typing import Any, NoReturn
 
+from robotmpc.errors import ConfigError
 from robotmpc.models import Bounds, Model, load
 from robotmpc.models.loading import MODEL_SPEC_HELP
 from robotmpc.models.two_link import ArmParameters
+from robotmpc.reports.files import check_output_folder, os_reason, unwritable_folder
 
 __all__ = [
     "EXIT_FAILED",
@@ -23,14 +27,17 @@ __all__ = [
     "add_model_option",
     "arm_parameters",
     "bounds_from",
+    "check_output_folder",
     "diagonal",
     "model_from",
     "nonnegative_float",
     "numbers",
+    "plot_file",
     "positive_float",
     "positive_int",
     "progress_printer",
     "solver_output_to_stderr",
+    "unwritable_folder",
 ]
 
 EXIT_OK = 0
@@ -42,11 +49,37 @@ class UsageError(Exception):
     """Bad command-line input; printed as one line, exit code 2."""
 
 
+# A value that starts like a negative number (`-1,2`, `-.5`, `-1e3`, `-inf`): argparse takes
+# only plain `-1` and `-1.5` for numbers and everything else after a dash for an option.
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+
+
 class _Parser(argparse.ArgumentParser):
-    """argparse with one-line errors instead of usage dumps."""
+    """argparse with one-line errors instead of usage dumps, no abbreviated options (``--tf``
+    must not silently mean ``--tf-guess``), and option values that look like negative numbers
+    or lists of them (``--x0 -1,0,0,0``) passed to the option's type, which says what is wrong."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         raise UsageError(f"{self.prog}: {message}")
+
+    def _get_values(self, action: argparse.Action, arg_strings: list[str]) -> Any:
+        # Python 3.11 drops the value of `--option=--` and stores [] unchecked; keep "--" as the
+        # value, so that the option's type or choices refuse it.
+        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
+            value = self._get_value(action, "--")
+            self._check_value(action, value)
+            return value
+        return super()._get_values(action, arg_strings)
+
+    def _parse_optional(self, arg_string: str) -> Any:
+        # No option of robotmpc starts with a dash and a digit, so such a string is a value.
+        if _NEGATIVE_VALUE.match(arg_string):
+            return None
+        return super()._parse_optional(arg_string)
 
 
 def positive_int(text: str) -> int:
@@ -113,14 +146,44 @@ def diagonal(text: str) -> float | tuple[float, ...]:
     return numbers()(text)
 
 
-def model_from(spec: str) -> Model:
-    """The model ``--model`` names (``robotmpc.models.load``; ConfigError otherwise)."""
-    return load(spec)
+def model_from(spec: str, option: str = "--model") -> Model:
+    """The model ``--model`` names (``robotmpc.models.load``; ConfigError otherwise, also when
+    its file cannot be read: a symlink loop, a name too long, no permission)."""
+    try:
+        return load(spec)
+    except OSError as exc:
+        raise ConfigError(f"{option}: cannot read `{spec}`: {os_reason(exc)}") from None
 
 
-def arm_parameters(spec: str) -> ArmParameters:
-    """``benchmark``, ``mismatched`` or FILE.toml (ConfigError otherwise)."""
-    return ArmParameters.named(spec)
+def arm_parameters(spec: str, option: str = "--params") -> ArmParameters:
+    """``benchmark``, ``mismatched`` or FILE.toml (ConfigError otherwise, also when the file
+    cannot be read)."""
+    try:
+        return ArmParameters.named(spec)
+    except OSError as exc:
+        raise ConfigError(f"{option}: cannot read `{spec}`: {os_reason(exc)}") from None
+
+
+def plot_file(text: str) -> Path:
+    """The type of ``--plot FILE.png``: checked before any solve (the figure is drawn after it):
+    a .png name that is not a directory, in an existing folder that can be written."""
+    path = Path(text)
+    if "\0" in text:
+        raise argparse.ArgumentTypeError(f"must be a file name, got {text!r}")
+    if path.suffix.lower() != ".png":
+        raise argparse.ArgumentTypeError(f"must be a file name ending in .png, got {text!r}")
+    try:
+        if path.is_dir():
+            raise argparse.ArgumentTypeError(f"`{text}` is a directory; give a file name ending in .png")
+        parent = path.parent
+        if not parent.exists():
+            raise argparse.ArgumentTypeError(f"the folder `{parent}` does not exist")
+        reason = unwritable_folder(parent)
+    except OSError as exc:  # a name too long, a symlink loop on the way
+        raise argparse.ArgumentTypeError(f"`{text}`: {os_reason(exc)}") from None
+    if reason is not None:
+        raise argparse.ArgumentTypeError(reason)
+    return path
 
 
 def add_model_option(

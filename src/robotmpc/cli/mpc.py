@@ -12,7 +12,6 @@ import argparse
 import json
 import logging
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -20,6 +19,7 @@ import numpy as np
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
+    EXIT_USAGE,
     UsageError,
     add_model_option,
     bounds_from,
@@ -27,6 +27,7 @@ from robotmpc.cli.common import (
     nonnegative_float,
     nonnegative_int,
     numbers,
+    plot_file,
     positive_float,
 )
 from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, terminal_from
@@ -140,10 +141,24 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         mode = "open loop" if args.open_loop else f"closed loop, delta = {scenario.settings.delta:g} s"
         figure = plot_closed_loop(result, x_target=scenario.settings.x_target, title=mode)
         logger.info("wrote %s", save_figure(figure, args.plot))
-    if not result.plant_ok:
-        print(f"robotmpc: plant integration failed: {result.plant_message}", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
+    return _exit_code(result.plant_ok, result.plant_message, result.failures, len(result.steps))
+
+
+def _exit_code(plant_ok: bool, plant_message: str, failures: int, steps: int) -> int:
+    """The exit code of a loop that ran (see ``EXIT_CODES``), with one line on stderr for each
+    kind of failure: the plant's first, then the count of failed solves."""
+    if not plant_ok:
+        print(f"robotmpc: plant integration failed: {plant_message}", file=sys.stderr)
+    if failures:
+        print(f"robotmpc: {failures} of {steps} solve(s) failed", file=sys.stderr)
+    return EXIT_OK if plant_ok and not failures else EXIT_FAILED
+
+
+EXIT_CODES = f"""exit codes (every mode):
+  {EXIT_OK}  the loop ran and every solve succeeded
+  {EXIT_FAILED}  the loop ran, but a solve or the plant integration failed (the summary and
+     the JSON say how many solves failed: "failures"; and whether the plant did: "plant_ok")
+  {EXIT_USAGE}  bad input (one line on stderr; nothing ran)"""
 
 
 # -- --mode receding (issue 4) ------------------------------------------------------------------
@@ -217,13 +232,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         from robotmpc.reports.figures import plot_receding_horizon, save_figure
 
         logger.info("wrote %s", save_figure(plot_receding_horizon(result), args.plot))
-    if not result.plant_ok:
-        print(f"robotmpc: plant integration failed: {result.plant_message}", file=sys.stderr)
-        return EXIT_FAILED
-    if result.failures:
-        print(f"robotmpc: {result.failures} receding-horizon solve(s) failed", file=sys.stderr)
-        return EXIT_FAILED
-    return EXIT_OK
+    return _exit_code(result.plant_ok, result.plant_message, result.failures, len(result.steps))
 
 
 def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
@@ -300,7 +309,10 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
 
 def register(commands: Any) -> None:
     mpc = commands.add_parser(
-        "mpc", help="run one closed loop of shrinking- or receding-horizon NMPC (report section 3)"
+        "mpc",
+        help="run one closed loop of shrinking- or receding-horizon NMPC (report section 3)",
+        epilog=EXIT_CODES,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     add_closed_loop_options(mpc)
     mpc.add_argument(
@@ -321,6 +333,8 @@ def register(commands: Any) -> None:
     add_terminal_options(mpc)
     mpc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     mpc.add_argument("--plans", action="store_true", help="with --json: include every step's plan")
-    mpc.add_argument("--plot", type=Path, metavar="FILE.png", help="states, inputs and the plans (figure 10)")
+    mpc.add_argument(
+        "--plot", type=plot_file, metavar="FILE.png", help="states, inputs and the plans (figure 10)"
+    )
     mpc.add_argument("--verbose", action="store_true", help="log every step")
     mpc.set_defaults(handler=_cmd_mpc)

@@ -8,7 +8,6 @@ import json
 import logging
 import sys
 from collections.abc import Iterator
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -25,10 +24,12 @@ from robotmpc.cli.common import (
     nonnegative_float,
     nonnegative_int,
     numbers,
+    plot_file,
     positive_float,
     positive_int,
     solver_output_to_stderr,
 )
+from robotmpc.limits import check_limit
 from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
 from robotmpc.models.two_link import joint_order, offers_joint_order
@@ -142,7 +143,7 @@ def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -
         parser.add_argument("--tf", type=positive_float, default=3.0, help="end time in s (default 3)")
     add_model_options(parser, default_r="10" if fixed_time else "0")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
-    parser.add_argument("--plot", type=Path, metavar="FILE.png", help="draw states and inputs")
+    parser.add_argument("--plot", type=plot_file, metavar="FILE.png", help="draw states and inputs")
     parser.add_argument("--verbose", action="store_true", help="show the solver's iterations")
 
 
@@ -202,7 +203,9 @@ def _solve_and_report(
 
 
 def _cmd_ocp(args: argparse.Namespace) -> int:
-    model = model_from(args.model)
+    if args.multistart is not None:
+        check_limit(args.multistart, "starts", "--multistart")
+    model = model_from(args.model, "--model/--params")
     problem = FixedTimeProblem(
         model=model,
         x0=args.x0,
@@ -277,7 +280,7 @@ def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, 
 
 
 def _cmd_mintime(args: argparse.Namespace) -> int:
-    model = model_from(args.model)
+    model = model_from(args.model, "--model/--params")
     problem = MinimumTimeProblem(
         model=model,
         x0=args.x0,

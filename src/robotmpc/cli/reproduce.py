@@ -7,7 +7,13 @@ import json
 from pathlib import Path
 from typing import Any
 
-from robotmpc.cli.common import EXIT_OK, arm_parameters, positive_int, progress_printer
+from robotmpc.cli.common import (
+    EXIT_OK,
+    arm_parameters,
+    check_output_folder,
+    positive_int,
+    progress_printer,
+)
 
 ORDER = 40
 
@@ -16,9 +22,12 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     from robotmpc.experiments.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
     from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
 
+    if args.out is not None:  # before the minutes of solving, not after them
+        check_output_folder(args.out, "--out")
+    params = arm_parameters(args.params) if args.part == "open-loop" else None
     progress = progress_printer(args.json)
     if args.part == "open-loop":
-        open_loop = reproduce_open_loop(arm_parameters(args.params), progress=progress)
+        open_loop = reproduce_open_loop(params, progress=progress)
         rows = open_loop.rows
         if args.out is not None:
             write_open_loop_figures(open_loop, args.out)

@@ -7,18 +7,20 @@ import time
 from pathlib import Path
 from typing import Any
 
-from robotmpc.cli.common import EXIT_FAILED, EXIT_OK, UsageError, positive_int, progress_printer
+from robotmpc.cli.common import EXIT_FAILED, EXIT_OK, positive_int, progress_printer
 
 ORDER = 90
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from robotmpc.reports.run import load_scenario, run_main_job
+    from robotmpc.reports.run import load_scenario, run_main_job, scenario_with
 
     scenario = load_scenario(args.scenario)
     if args.seeds is not None:
-        scenario = scenario.model_copy(update={"seeds": args.seeds})
+        scenario = scenario_with(scenario, "--seeds", seeds=args.seeds)
     started = time.perf_counter()
+    # run_main_job checks the scenario and --out (a new or empty folder, or an earlier run's,
+    # whose files it removes first) before any work.
     result = run_main_job(scenario, args.out, progress=progress_printer(False))
     print(f"report: {result.report.resolve()}")
     print(
@@ -30,14 +32,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from robotmpc.reports.html import build_report
+    from robotmpc.reports.run import rebuild_report
 
-    folder: Path = args.folder
-    if not (folder / "manifest.json").exists():
-        raise UsageError(
-            f"robotmpc report: `{folder}` holds no run (no manifest.json); run `robotmpc run --out DIR` first"
-        )
-    path = build_report(folder)
+    path = rebuild_report(args.folder)
     print(f"report: {path.resolve()}")
     return EXIT_OK if path.exists() else EXIT_FAILED
 
@@ -48,7 +45,11 @@ def register(commands: Any) -> None:
         "scenario", nargs="?", type=Path, help="a scenario TOML file (default: the built-in scenario)"
     )
     run.add_argument(
-        "--out", type=Path, default=Path("robotmpc-results"), help="results folder (default robotmpc-results)"
+        "--out",
+        type=Path,
+        default=Path("robotmpc-results"),
+        help="results folder (default robotmpc-results): new, empty, or an earlier run's (whose own "
+        "files are removed first; files robotmpc did not write are kept and never overwritten)",
     )
     run.add_argument(
         "--seeds", type=positive_int, default=None, help="seeds per noisy closed-loop case (default 20)"

@@ -6,7 +6,6 @@ import argparse
 import json
 import logging
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -14,6 +13,7 @@ import numpy as np
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
+    UsageError,
     add_bound_options,
     add_model_option,
     bounds_from,
@@ -22,6 +22,7 @@ from robotmpc.cli.common import (
     nonnegative_float,
     nonnegative_int,
     numbers,
+    plot_file,
     positive_float,
     positive_int,
 )
@@ -35,6 +36,7 @@ from robotmpc.control.terminal import (
     design_terminal,
     sample_check,
 )
+from robotmpc.limits import check_limit
 from robotmpc.ocp.problems import REPORT_START
 
 ORDER = 30
@@ -63,7 +65,7 @@ def add_terminal_options(parser: argparse.ArgumentParser) -> None:
 
 def design_from(args: argparse.Namespace) -> TerminalDesign:
     """The terminal design the options describe (``--model``, ``--Q``, ``--R``, bounds)."""
-    model = model_from(args.model)
+    model = model_from(args.model, "--model/--params")
     R = DEFAULT_R if args.R is None else args.R
     return TerminalDesign(model=model, Q=args.Q, R=R, kappa=args.kappa, bounds=bounds_from(args, model))
 
@@ -131,6 +133,13 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
 
 
 def _cmd_stability(args: argparse.Namespace) -> int:
+    if args.samples < 2:
+        raise UsageError(
+            f"robotmpc stability: argument --samples: must be an integer >= 2, got {args.samples}"
+        )
+    check_limit(args.samples, "samples", "--samples")
+    if args.plot is not None:
+        check_limit(args.grid * args.grid, "grid", "--grid x --grid")
     ingredients = design_terminal(design_from(args))
     check = sample_check(ingredients, args.samples, rng=args.seed)
     record: dict[str, Any] = ingredients.to_dict()
@@ -184,7 +193,7 @@ def register(commands: Any) -> None:
     )
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument(
-        "--plot", type=Path, metavar="FILE.png", help="compute and draw the region-of-attraction map"
+        "--plot", type=plot_file, metavar="FILE.png", help="compute and draw the region-of-attraction map"
     )
     parser.add_argument(
         "--horizon", type=positive_float, default=3.0, help="the map's NMPC horizon T in s (default 3)"

@@ -22,8 +22,10 @@ def _cmd_study(args: argparse.Namespace) -> int:
 
     from robotmpc.experiments.studies.config import load_study
     from robotmpc.experiments.studies.execution import StudyProgress, run_study
+    from robotmpc.experiments.studies.storage import StudyStore
 
     study = load_study(args.file)
+    StudyStore(args.out).check_location()  # a file, under a file, read-only: before any executor starts
     total = study.n_runs if args.limit is None else min(args.limit, study.n_runs)
     bars: list[tqdm[Any]] = []  # made on the first report, once the number of runs to do is known
 
@@ -39,7 +41,13 @@ def _cmd_study(args: argparse.Namespace) -> int:
     with executor_from(args) as executor, logging_redirect_tqdm():
         try:
             run = run_study(
-                study, args.out, executor=executor, resume=args.resume, limit=args.limit, on_progress=progress
+                study,
+                args.out,
+                executor=executor,
+                resume=args.resume,
+                limit=args.limit,
+                on_progress=progress,
+                repair=args.repair,
             )
         finally:
             for bar in bars:
@@ -85,7 +93,18 @@ def register(commands: Any) -> None:
     study.add_argument("file", type=Path, metavar="FILE.toml", help="the study definition")
     study.add_argument("--out", type=Path, required=True, metavar="DIR", help="the study directory")
     study.add_argument("--limit", type=positive_int, metavar="K", help="run only the first K runs")
-    study.add_argument("--resume", action="store_true", help="continue DIR: run only the missing runs")
+    study.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue DIR: run only the missing runs (corrupted or foreign chunks are moved to "
+        "DIR/quarantine and run again)",
+    )
+    study.add_argument(
+        "--repair",
+        action="store_true",
+        help="--resume, and keep one copy of every run stored twice (the other chunks are rewritten, "
+        "their originals moved to DIR/quarantine)",
+    )
     add_executor_options(study)
     study.add_argument("--quiet", action="store_true", help="no progress bar")
     study.add_argument("--json", action="store_true", help="print the session's summary as one JSON object")

@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from robotmpc._random import RngLike, as_generator, noise_std
 from robotmpc._random import std_for as _std_for
+from robotmpc._validation import MAX_TIME_S
 from robotmpc._validation import finite_array as _finite_array
 from robotmpc._validation import positive_number as _positive_float
 from robotmpc._validation import std_vector as _std_vector
@@ -214,7 +215,7 @@ class MeasuredState:
             raise ConfigError(f"`state` must be an EstimatorState, got {type(state).__name__}")
         yv = _measurement(y, state.x_hat.shape[0])
         _applied_inputs(u_applied, None)
-        _positive_float(h, "h")
+        _positive_float(h, "h", maximum=MAX_TIME_S)
         return yv.copy(), EstimatorState(x_hat=yv)
 
 
@@ -329,7 +330,7 @@ class ExtendedKalmanFilter:
         """The state propagated over the inputs u_applied (m, nu), each held h s."""
         x, p = self._check_state(state)
         u = _applied_inputs(u_applied, self.nu)
-        step = _positive_float(h, "h")
+        step = _positive_float(h, "h", maximum=MAX_TIME_S)
         q = self.Q_rate * step
         for uk in u:
             x_next, F = self._transition(x, uk, step)

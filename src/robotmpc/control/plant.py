@@ -17,10 +17,14 @@ All shapes come from the model: states (nx,), inputs (nu,). How the input acts b
   fooled: at the default tolerances of 1e-10 expect errors of about 1e-7, not 1e-10.
 
 An optional ``TorqueDisturbance`` adds Gaussian torque noise to the input, one draw per
-hold interval. The right-hand side and its Jacobian are CasADi functions evaluated
-through CasADi's ``FunctionBuffer`` (no conversion per call), so the remaining cost per
-call is SciPy's own Python overhead; the Jacobian lets the implicit methods (``"Radau"``,
-``"BDF"``, ``"LSODA"``) run without finite differences.
+hold interval. Every integration has a budget of right-hand-side evaluations per hold
+interval (``Plant.max_evaluations``) and ends at a non-finite state, so that an absurd
+input ends the run with a message instead of running without end.
+
+The right-hand side and its Jacobian are CasADi functions evaluated through CasADi's
+``FunctionBuffer`` (no conversion per call), so the remaining cost per call is SciPy's own
+Python overhead; the Jacobian lets the implicit methods (``"Radau"``, ``"BDF"``,
+``"LSODA"``) run without finite differences.
 """
 
 from __future__ import annotations
@@ -41,6 +45,7 @@ from scipy.integrate import BDF, LSODA, OdeSolver, Radau, solve_ivp
 
 from robotmpc._random import RngLike, as_generator, noise_std
 from robotmpc._random import std_for as _std_for
+from robotmpc._validation import MAX_TIME_S, integer_count, within_limit
 from robotmpc._validation import finite_array as _finite_array
 from robotmpc._validation import finite_number as _finite_float
 from robotmpc._validation import positive_number as _positive_float
@@ -64,6 +69,8 @@ logger = logging.getLogger(__name__)
 METHOD_NAMES = ("RK45", "RK23", "DOP853", "Radau", "BDF", "LSODA")
 _IMPLICIT_SOLVERS: tuple[type[OdeSolver], ...] = (Radau, BDF, LSODA)
 _RTOL_FLOOR = 100 * np.finfo(float).eps  # solve_ivp raises smaller rtol to this, with a warning
+MAX_EVALUATIONS = 20_000
+"""The default budget of right-hand-side evaluations per hold interval (``Plant.max_evaluations``)."""
 
 
 # -- options ------------------------------------------------------------------------------------
@@ -144,7 +151,8 @@ class PlantTrajectory:
     hold: how the inputs were held between the switches.
     nfev: right-hand-side evaluations, all intervals together.
     njev: Jacobian evaluations (implicit methods only).
-    success: False when an integration failed (solve_ivp status < 0).
+    success: False when an integration failed (solve_ivp status < 0, the plant's evaluation
+        budget exceeded, or a non-finite state).
     message: what happened, in words.
     """
 
@@ -209,14 +217,32 @@ def _rk4_block(f: ca.Function) -> ca.Function:
     return ca.Function("robotmpc_plant_rk4_block", [x, u, dt], [xk], ["x", "u", "dt"], ["x_next"])
 
 
+def _states(sol: Any, nx: int) -> NDArray[np.float64]:
+    """solve_ivp's states at t_eval as rows, (m, nx); m = 0 when no point was reached (solve_ivp
+    then returns an empty list)."""
+    return np.asarray(sol.y, dtype=float).reshape(nx, -1).T
+
+
+class _IntegrationStopped(Exception):
+    """Raised from solve_ivp's right-hand side to end an integration (caught by the plant)."""
+
+
+def _check_finite(x: NDArray[np.float64]) -> None:
+    if not np.isfinite(x).all():
+        raise _IntegrationStopped("the state (or its derivative) is no longer finite")
+
+
 class _Evaluator:
     """f(x, u) and df/dx(x, u) through CasADi FunctionBuffers bound to fixed numpy arrays.
 
     One evaluator serves one simulation (the buffers are its private memory), so a
-    ``Plant`` stays safe to use from several threads.
+    ``Plant`` stays safe to use from several threads. It counts the evaluations of f and
+    ends an integration (``_IntegrationStopped``) beyond its budget or at a non-finite state.
     """
 
     def __init__(self, rhs: ca.Function, jac: ca.Function) -> None:
+        self.count = 0  # right-hand-side evaluations since ``start``
+        self.budget = 0
         self.nx = nx = rhs.size1_in(0)
         self.x = np.zeros(nx)
         self.u = np.zeros(rhs.size1_in(1))
@@ -233,14 +259,28 @@ class _Evaluator:
             buffer.set_arg(1, self.u.data)
             buffer.set_res(0, out.data)
 
+    def start(self, budget: int) -> None:
+        """Count the evaluations of a new integration, at most ``budget`` of them."""
+        self.count, self.budget = 0, budget
+
     def f(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        self.count += 1
+        if self.count > self.budget:
+            raise _IntegrationStopped(
+                f"the integrator needed more than {self.budget} evaluations of the right-hand side "
+                "(the plant's `max_evaluations`): the motion is far faster than the interval"
+            )
+        _check_finite(x)
         self.x[:] = x
         self._f_eval()
+        _check_finite(self._xdot)
         return self._xdot.copy()
 
     def dfdx(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
+        _check_finite(x)
         self.x[:] = x
         self._j_eval()
+        _check_finite(self._dfdx)
         return self._dfdx.reshape(self.nx, self.nx).T.copy()  # CasADi is column-major
 
 
@@ -280,6 +320,14 @@ class Plant:
         Noise on the input, or None for none; a std of fixed length must have nu values.
     hold:
         How inputs act between their sample times (see ``InputHold``).
+    max_evaluations:
+        The budget of one hold interval (the linear hold: of all intervals together,
+        ``max_evaluations`` each) in evaluations of the right-hand side by solve_ivp. An
+        integration that needs more, or reaches a non-finite state, ends there: the
+        trajectory says so (``success`` False), and a closed loop stops. The default is
+        about 300 times what the report's runs need (at most 62 per 0.1 s interval at
+        1e-10); a torque disturbance of 1e8 N m needs more than 29,000 in its first interval,
+        and one of 1e12 runs without end. Not used by ``CompiledRK4`` (a fixed number of steps).
     """
 
     model: Model
@@ -289,6 +337,7 @@ class Plant:
     method: str | type[OdeSolver] | CompiledRK4 = "RK45"
     disturbance: TorqueDisturbance | None = None
     hold: InputHold = InputHold.ZERO_ORDER
+    max_evaluations: int = MAX_EVALUATIONS
     _rhs: ca.Function = field(init=False, repr=False, compare=False)
     _jac: ca.Function = field(init=False, repr=False, compare=False)
     _block: ca.Function | None = field(init=False, repr=False, compare=False, default=None)
@@ -324,6 +373,7 @@ class Plant:
             self.disturbance.std_for(model.nu)
         if not isinstance(self.hold, InputHold):
             raise ConfigError(f"`hold` must be an InputHold, got {self.hold!r}")
+        object.__setattr__(self, "max_evaluations", integer_count(self.max_evaluations, "max_evaluations"))
         f = model.ode
         x = ca.SX.sym("x", model.nx)
         u = ca.SX.sym("u", model.nu)
@@ -389,8 +439,10 @@ class Plant:
         """
         x_start = _finite_array(x0, (self.nx,), "x0")
         u_in = _finite_array(u, (None, self.nu), "u")
-        step = _positive_float(h, "h")
+        step = _positive_float(h, "h", maximum=MAX_TIME_S)
         start = _finite_float(t0, "t0")
+        if abs(start) > MAX_TIME_S:
+            raise ConfigError(f"`t0` must lie within +-{MAX_TIME_S:g} s, got {start:g}")
         spi = samples_per_interval
         if isinstance(spi, bool) or not isinstance(spi, (int, np.integer)) or spi < 1:
             raise ConfigError(f"`samples_per_interval` must be an integer >= 1, got {spi!r}")
@@ -404,6 +456,15 @@ class Plant:
         t_dense = start + step * (np.arange(n * spi + 1) / spi)
         if isinstance(self.method, CompiledRK4):
             x_dense, nfev = self._integrate_compiled(self.method, x_start, u_applied, step, spi)
+            finite = np.isfinite(x_dense).all(axis=1)
+            compiled_message = f"integrated {n} interval(s) with compiled RK4 ({nfev} evaluations)"
+            if not finite.all():
+                k = (int(np.argmin(finite)) - 1) // spi
+                compiled_message = (
+                    f"interval {k} (t = {t_dense[k * spi]:g} s) failed: the state is no longer finite "
+                    "(compiled RK4)"
+                )
+                logger.warning("plant integration failed: %s", compiled_message)
             return PlantTrajectory(
                 t=t_dense[::spi].copy(),
                 x=x_dense[::spi].copy(),
@@ -413,8 +474,8 @@ class Plant:
                 hold=self.hold,
                 nfev=nfev,
                 njev=0,
-                success=bool(np.all(np.isfinite(x_dense))),
-                message=f"integrated {n} interval(s) with compiled RK4 ({nfev} evaluations)",
+                success=bool(finite.all()),
+                message=compiled_message,
             )
         evaluator = _Evaluator(self._rhs, self._jac)
         if self.hold is InputHold.ZERO_ORDER:
@@ -462,6 +523,8 @@ class Plant:
         sample = h / spi
         blocks = max(1, math.ceil(sample / (_RK4_BLOCK * method.max_step) - 1e-12))
         count = blocks * spi  # blocks per hold interval: one call each
+        # One compiled function chains them all, like the intervals of one problem: bounded so.
+        within_limit(count, "intervals", "h / (10 max_step)")
         run = self._run_function(count)
         nx, nu = self.nx, self.nu
         x_in = np.array(x0, dtype=float)
@@ -497,7 +560,14 @@ class Plant:
         options: dict[str, Any] = {"rtol": self.rtol, "atol": self.atol}
         if _takes_jacobian(self.method):
             options["jac"] = jac
-        return solve_ivp(fun, t_span, x0, method=self.method, t_eval=t_eval, **options)
+        # Overflow inside a step (a step size shrunk towards zero, a state racing off) is
+        # reported by the result, not by warnings; an implicit method's linear algebra on
+        # such numbers raises ValueError, which ends the integration like the budget.
+        try:
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                return solve_ivp(fun, t_span, x0, method=self.method, t_eval=t_eval, **options)
+        except ValueError as exc:
+            raise _IntegrationStopped(f"the integrator's step failed: {exc}") from None
 
     def _integrate_zero_order(
         self,
@@ -519,10 +589,15 @@ class Plant:
         for k in range(u.shape[0]):
             evaluator.u[:] = u[k]
             t_eval = t_dense[k * spi : (k + 1) * spi + 1]
-            sol = self._solve(fun, jac, (float(t_eval[0]), float(t_eval[-1])), x, t_eval)
+            evaluator.start(self.max_evaluations)
+            try:
+                sol = self._solve(fun, jac, (float(t_eval[0]), float(t_eval[-1])), x, t_eval)
+            except _IntegrationStopped as stop:
+                message = f"interval {k} (t = {t_eval[0]:g} s) failed: {stop}"
+                return np.concatenate(pieces), nfev + evaluator.count, njev, message
             nfev += int(sol.nfev)
             njev += int(sol.njev)
-            pieces.append(sol.y.T[1:])  # t_eval[0], the start, is already in
+            pieces.append(_states(sol, self.nx)[1:])  # t_eval[0], the start, is already in
             if sol.status < 0:
                 message = f"interval {k} (t = {t_eval[0]:g} s) failed: {sol.message}"
                 return np.concatenate(pieces), nfev, njev, message
@@ -558,9 +633,13 @@ class Plant:
             set_input(t)
             return evaluator.dfdx(x)
 
-        sol = self._solve(fun, jac, (float(t_dense[0]), float(t_dense[-1])), x0, t_dense)
+        evaluator.start(self.max_evaluations * n)
+        try:
+            sol = self._solve(fun, jac, (float(t_dense[0]), float(t_dense[-1])), x0, t_dense)
+        except _IntegrationStopped as stop:
+            return x0[None, :].copy(), evaluator.count, 0, f"failed after t = {t_dense[0]:g} s: {stop}"
         # The start is x0 itself; solve_ivp returns nothing at all if the first step fails.
-        x_dense = np.concatenate([x0[None, :], sol.y.T[1:]])
+        x_dense = np.concatenate([x0[None, :], _states(sol, self.nx)[1:]])
         if sol.status < 0:
             reached = float(t_dense[x_dense.shape[0] - 1])
             message = f"failed after t = {reached:g} s: {sol.message}"

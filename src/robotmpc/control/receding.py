@@ -53,7 +53,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from robotmpc._cache import worker_cache
 from robotmpc._validation import finite_vector as _vector
-from robotmpc._validation import positive_number
+from robotmpc._validation import time_span, within_limit
 from robotmpc.control.loop import Decision, drive_loop
 from robotmpc.control.plant import Plant
 from robotmpc.control.terminal import TerminalIngredients
@@ -125,7 +125,9 @@ class RecedingHorizonSettings:
                 f"`terminal` must be TerminalIngredients (design_terminal(...)), got {type(self.terminal).__name__}"
             )
         for name in ("horizon", "h", "delta"):
-            object.__setattr__(self, name, positive_number(getattr(self, name), name, unit="s"))
+            object.__setattr__(self, name, time_span(getattr(self, name), name))
+        ratio = self.horizon / self.h  # refused before any work
+        within_limit(round(ratio) if math.isfinite(ratio) else ratio, "intervals", "horizon / h")
         if whole_multiple(self.horizon, self.h) is None:
             raise ConfigError(f"`horizon` = {self.horizon:g} s must be a multiple of `h` = {self.h:g} s")
         if whole_multiple(self.delta, self.h) is None:
@@ -472,8 +474,9 @@ def run_receding_horizon(
             f"`plant` has {plant_shape[0]} states and {plant_shape[1]} inputs; the controller's model "
             f"has {model.nx} and {model.nu}"
         )
-    total = positive_number(duration, "duration", unit="s")
+    total = time_span(duration, "duration")
     samples = max(1, math.ceil(total / s.delta - _GRID_TOL))
+    within_limit(samples, "steps", "duration / delta")
     policy = _RecedingPolicy(controller, initial_guess)
     trace = drive_loop(policy, plant, x, samples=samples, h=s.h, delta=s.delta, nu=model.nu, on_step=on_step)
     steps = tuple(d.record for d in trace.decisions)

@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from robotmpc._validation import finite_vector as _vector
-from robotmpc._validation import positive_number
+from robotmpc._validation import nonnegative_number, time_span, within_limit
 from robotmpc.control.backends import BACKEND_TYPES, ControllerBackend, default_backend
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Model
@@ -44,6 +44,12 @@ class TerminalWeightSchedule(enum.Enum):
     """w(t_k) = w."""
     SHRINKING = "shrinking"
     """w(t_k) = (tf - t_k) / tf * w (the report's section 3d)."""
+
+
+def _ratio(value: float, unit: float) -> int | float:
+    """value / unit, the nearest whole number when finite (for the limits of counts)."""
+    ratio = value / unit
+    return round(ratio) if math.isfinite(ratio) else ratio
 
 
 def _benchmark_model() -> Model:
@@ -90,7 +96,10 @@ class ShrinkingHorizonSettings:
 
     def __post_init__(self) -> None:
         for name in ("tf", "h", "delta"):
-            object.__setattr__(self, name, positive_number(getattr(self, name), name, unit="s"))
+            object.__setattr__(self, name, time_span(getattr(self, name), name))
+        # Refused before any work: the horizon's intervals and the loop's steps.
+        within_limit(_ratio(self.tf, self.h), "intervals", "tf / h")
+        within_limit(_ratio(self.tf, self.delta), "steps", "tf / delta")
         if self.h > self.tf:
             raise ConfigError(f"`h` must be at most tf = {self.tf:g} s, got {self.h:g}")
         if whole_multiple(self.tf, self.h) is None:
@@ -103,10 +112,10 @@ class ShrinkingHorizonSettings:
             raise ConfigError("`terminal` must be ExactTerminal() or SoftTerminal(weight)")
         if not isinstance(self.schedule, TerminalWeightSchedule):
             raise ConfigError(f"`schedule` must be a TerminalWeightSchedule, got {self.schedule!r}")
-        if self.fallback_weight is not None and not (
-            math.isfinite(self.fallback_weight) and self.fallback_weight >= 0
-        ):
-            raise ConfigError(f"`fallback_weight` must be a finite number >= 0, got {self.fallback_weight}")
+        if self.fallback_weight is not None:
+            object.__setattr__(
+                self, "fallback_weight", nonnegative_number(self.fallback_weight, "fallback_weight")
+            )
         if self.backend is not None and not isinstance(self.backend, BACKEND_TYPES):
             raise ConfigError(
                 "`backend` must be one of " + ", ".join(t.__name__ for t in BACKEND_TYPES) + " or None"

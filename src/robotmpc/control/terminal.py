@@ -65,6 +65,7 @@ from robotmpc._random import RngLike, as_generator
 from robotmpc._validation import broadcast_vector
 from robotmpc._validation import finite_vector as _vector
 from robotmpc.errors import ConfigError
+from robotmpc.limits import check_limit
 from robotmpc.models.base import Model
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.two_link import ArmParameters, TwoLinkArm, as_model
@@ -260,7 +261,12 @@ class TerminalDesign:
                 )
             object.__setattr__(self, "Q", DEFAULT_Q)
         q = _weight_matrix(self.Q, nx, "Q")
-        smallest = float(np.linalg.eigvalsh(q).min())
+        try:
+            smallest = float(np.linalg.eigvalsh(q).min())
+        except np.linalg.LinAlgError:
+            raise ConfigError(
+                f"`Q` is too badly scaled to decide its definiteness (largest |Q_ij| {np.abs(q).max():g})"
+            ) from None
         if smallest <= 0:
             raise ConfigError(
                 f"`Q` must be positive definite (smallest eigenvalue {smallest:g}): with a singular Q "
@@ -564,7 +570,14 @@ def design_terminal(design: TerminalDesign | None = None) -> TerminalIngredients
     lin = linearize(model, design.x_target)
     rank = check_controllable(lin.A, lin.B)
     q, r = design.Q_matrix, design.R_matrix
-    riccati = scipy.linalg.solve_continuous_are(lin.A, lin.B, q, r)
+    try:
+        riccati = scipy.linalg.solve_continuous_are(lin.A, lin.B, q, r)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ConfigError(f"the LQR design fails for these `Q` and `R` (rescale them): {exc}") from None
+    if not np.all(np.isfinite(riccati)):
+        raise ConfigError(
+            "the LQR design fails for these `Q` and `R` (rescale them): the Riccati solution is not finite"
+        )
     riccati = 0.5 * (riccati + riccati.T)
     K = -np.linalg.solve(r, lin.B.T @ riccati)
     a_k = lin.A + lin.B @ K
@@ -577,7 +590,12 @@ def design_terminal(design: TerminalDesign | None = None) -> TerminalIngredients
         )
     q_star = q + K.T @ r @ K
     shifted = a_k + kappa * np.eye(nx)
-    P = scipy.linalg.solve_continuous_lyapunov(shifted.T, -q_star)
+    try:
+        P = scipy.linalg.solve_continuous_lyapunov(shifted.T, -q_star)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ConfigError(
+            f"the Lyapunov equation for P has no solution here (rescale `Q`, `R`, `kappa`): {exc}"
+        ) from None
     P = 0.5 * (P + P.T)
     residual = float(np.linalg.norm(shifted.T @ P + P @ shifted + q_star) / np.linalg.norm(q_star))
     if np.linalg.eigvalsh(P).min() <= 0:  # cannot happen for a Hurwitz A_K + kappa I; kept as a guard
@@ -767,6 +785,7 @@ def sample_check(
     """
     if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 2:
         raise ConfigError(f"`n_samples` must be an integer >= 2, got {n_samples!r}")
+    check_limit(n_samples, "samples", "n_samples")
     if not (math.isfinite(outside_factor) and outside_factor > 1):
         raise ConfigError(f"`outside_factor` must be a number > 1, got {outside_factor!r}")
     seed = rng if isinstance(rng, int) and not isinstance(rng, bool) else None

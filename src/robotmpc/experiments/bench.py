@@ -60,6 +60,7 @@ from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
+from robotmpc.limits import check_limit
 from robotmpc.models.base import Model
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import SoftTerminal
@@ -420,6 +421,8 @@ class BenchConfig:
             raise ConfigError(f"`repetitions` must be an integer >= 1, got {self.repetitions!r}")
         if isinstance(self.mc_runs, bool) or not isinstance(self.mc_runs, int) or self.mc_runs < 0:
             raise ConfigError(f"`mc_runs` must be an integer >= 0, got {self.mc_runs!r}")
+        check_limit(self.repetitions, "runs", "repetitions")
+        check_limit(self.mc_runs, "runs", "mc_runs")
         if self.workers is not None and (not isinstance(self.workers, int) or self.workers < 1):
             raise ConfigError(f"`workers` must be an integer >= 1 or None, got {self.workers!r}")
         strategies = parse_modes(self.modes)
@@ -631,6 +634,7 @@ def _monte_carlo(config: BenchConfig) -> dict[str, Any]:
     workers = config.workers or os.cpu_count() or 1
     if config.mc_runs == 0:
         return {"runs": 0, "workers": workers}
+    workers = min(workers, config.mc_runs)  # no idle process started (nor a thousand by mistake)
     started = time.perf_counter()
     context = multiprocessing.get_context("spawn")
     key = (config.tf, config.mc_noise_std)

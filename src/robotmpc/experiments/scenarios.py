@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import enum
 import logging
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
 
-from robotmpc._validation import std_vector
+from robotmpc._validation import nonnegative_number, std_vector
 from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, Controller, MpcStep, simulate_closed_loop
 from robotmpc.control.plant import CompiledRK4, Plant, TorqueDisturbance
@@ -109,8 +108,9 @@ class ClosedLoopScenario:
             raise ConfigError("`noise_std` > 0 needs the `noisy` or `ekf` estimator, not `exact`")
         if self.estimator is EstimatorKind.EKF and min(noise) <= 0:
             raise ConfigError("the `ekf` estimator needs `noise_std` > 0 on every state")
-        if not (math.isfinite(self.ekf_process_std) and self.ekf_process_std >= 0):
-            raise ConfigError(f"`ekf_process_std` must be a finite number >= 0, got {self.ekf_process_std}")
+        object.__setattr__(
+            self, "ekf_process_std", nonnegative_number(self.ekf_process_std, "ekf_process_std")
+        )
         if self.seed is not None and (
             isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0
         ):

@@ -24,6 +24,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robotmpc._validation import real_array
 from robotmpc.errors import ConfigError
 from robotmpc.models.bounds import Bounds
 
@@ -131,19 +132,20 @@ def offers_guide(model: Model) -> bool:
 
 
 def _as_batch(value: ArrayLike, width: int, name: str) -> tuple[NDArray[np.float64], bool]:
-    try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        raise ConfigError(f"`{name}` must be an array of numbers, got {value!r}") from None
+    array = real_array(value, name)
     if array.ndim == 1 and array.shape[0] == width:
-        return array[None, :], False
-    if array.ndim == 2 and array.shape[1] == width:
-        return array, True
-    raise ConfigError(f"`{name}` must have shape ({width},) or (n, {width}), got {array.shape}")
+        batch, batched = array[None, :], False
+    elif array.ndim == 2 and array.shape[1] == width:
+        batch, batched = array, True
+    else:
+        raise ConfigError(f"`{name}` must have shape ({width},) or (n, {width}), got {array.shape}")
+    return batch, batched
 
 
 def batched_call(function: ca.Function, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
-    """``function(x, u)`` for x of shape (nx,) or (n, nx) and u of shape (nu,) or (n, nu).
+    """``function(x, u)`` for x of shape (nx,) or (n, nx) and u of shape (nu,) or (n, nu),
+    every entry a number (else a ``ConfigError`` naming x or u); NaN and infinities pass
+    through as IEEE arithmetic has them (numeric loops see them in the result).
 
     Returns shape (nout,), or (n, nout) when either argument is a batch.
     """

@@ -10,21 +10,31 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from robotmpc._validation import real_array
 from robotmpc.errors import ConfigError
 
-__all__ = ["Bounds"]
+__all__ = ["MAX_BOUND", "Bounds"]
+
+MAX_BOUND = 1e150
+"""The largest finite bound: squares and products of bounds (terminal regions, scalings) must
+stay finite floats. Larger means no bound: give inf."""
 
 
 def _limits(value: Any, name: str) -> tuple[float, ...]:
     """A tuple of floats (infinities allowed, NaN not)."""
     try:
-        array = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+        array = real_array(value, name)
+    except ConfigError:
         raise ConfigError(f"`{name}` must be a sequence of numbers, got {value!r}") from None
     if array.ndim != 1:
         raise ConfigError(f"`{name}` must be one-dimensional, got shape {array.shape}")
     if np.isnan(array).any():
         raise ConfigError(f"`{name}` must not contain NaN, got {array.tolist()}")
+    huge = np.isfinite(array) & (np.abs(array) > MAX_BOUND)
+    if huge.any():
+        raise ConfigError(
+            f"`{name}` must be at most {MAX_BOUND:g} in magnitude (inf for no bound), got {array[huge][0]:g}"
+        )
     return tuple(float(v) for v in array)
 
 

@@ -15,6 +15,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
+from robotmpc._validation import integer_count, is_number
 from robotmpc.errors import ConfigError
 
 __all__ = [
@@ -83,9 +84,10 @@ class Integrator(ABC):
         return ca.Function("F", [xs, us], [x_end], ["x", "u"], ["x_next"])
 
 
-def _check_substeps(substeps: int) -> None:
-    if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
-        raise ConfigError(f"`substeps` must be an integer >= 1, got {substeps!r}")
+def _check_substeps(substeps: int) -> int:
+    """An integer >= 1 (numpy integers too); each substep is one more step in the expression
+    graph of every interval, so the substeps are bounded like intervals (``robotmpc.limits``)."""
+    return integer_count(substeps, "substeps", limit="intervals")
 
 
 @dataclass(frozen=True)
@@ -93,7 +95,7 @@ class _ExplicitScheme(Integrator):
     substeps: int = 1
 
     def __post_init__(self) -> None:
-        _check_substeps(self.substeps)
+        object.__setattr__(self, "substeps", _check_substeps(self.substeps))
 
     @property
     def is_explicit(self) -> bool:
@@ -171,8 +173,11 @@ class Collocation(Integrator):
     name: str = field(default="collocation", init=False)
 
     def __post_init__(self) -> None:
-        if isinstance(self.degree, bool) or not isinstance(self.degree, int) or not 1 <= self.degree <= 9:
+        if not (
+            is_number(self.degree) and isinstance(self.degree, (int, np.integer)) and 1 <= self.degree <= 9
+        ):
             raise ConfigError(f"collocation `degree` must be an integer in 1..9, got {self.degree!r}")
+        object.__setattr__(self, "degree", int(self.degree))
         if self.scheme not in ("legendre", "radau"):
             raise ConfigError(f"collocation `scheme` must be `legendre` or `radau`, got {self.scheme!r}")
 

@@ -19,12 +19,17 @@ from robotmpc.models.bounds import Bounds
 __all__ = ["OdeModel"]
 
 
+def _strings(value: Any, count: int, what: str, field_name: str) -> tuple[Any, ...]:
+    """``value`` as a tuple, refusing a bare string and anything that is not a sequence."""
+    if isinstance(value, str) or not isinstance(value, (list, tuple)):
+        raise ConfigError(f"`{field_name}` must be a sequence of {count} {what}, got {value!r}")
+    return tuple(value)
+
+
 def _names(value: Sequence[str] | None, count: int, prefix: str, field_name: str) -> tuple[str, ...]:
     if value is None:
         return tuple(f"{prefix}{i + 1}" for i in range(count))
-    if isinstance(value, str):
-        raise ConfigError(f"`{field_name}` must be a sequence of {count} names, got the string {value!r}")
-    names = tuple(value)
+    names = _strings(value, count, "names", field_name)
     if len(names) != count or not all(isinstance(n, str) and n for n in names):
         raise ConfigError(f"`{field_name}` must be {count} non-empty strings, got {list(names)!r}")
     if len(set(names)) != count:
@@ -35,9 +40,7 @@ def _names(value: Sequence[str] | None, count: int, prefix: str, field_name: str
 def _units(value: Sequence[str] | None, count: int, field_name: str) -> tuple[str, ...]:
     if value is None:
         return ("",) * count
-    if isinstance(value, str):
-        raise ConfigError(f"`{field_name}` must be a sequence of {count} units, got the string {value!r}")
-    units = tuple(value)
+    units = _strings(value, count, "units", field_name)
     if len(units) != count or not all(isinstance(u, str) for u in units):
         raise ConfigError(f"`{field_name}` must be {count} strings, got {list(units)!r}")
     return units

@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import math
+import sys
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -33,7 +34,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from robotmpc._validation import finite_vector
+from robotmpc._validation import finite_vector, is_number, real_array
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Model, batched_call
 from robotmpc.models.bounds import Bounds
@@ -90,46 +91,16 @@ class ArmParameters:
 
     def __post_init__(self) -> None:
         for field in PARAMETER_NAMES:
-            value = getattr(self, field)
-            if isinstance(value, (bool, np.bool_)) or not isinstance(
-                value, (int, float, np.integer, np.floating)
-            ):
-                raise ConfigError(f"arm parameter `{field}` must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ConfigError(f"arm parameter `{field}` must be finite, got {value}")
-            object.__setattr__(self, field, float(value))
+            object.__setattr__(self, field, _parameter(getattr(self, field), f"arm parameter `{field}`"))
         if self.lengths is not None:
             lengths = tuple(self.lengths) if isinstance(self.lengths, (tuple, list)) else ()
-            if len(lengths) != 2 or not all(
-                isinstance(v, (int, float, np.integer, np.floating))
-                and not isinstance(v, bool)
-                and math.isfinite(v)
-                and v > 0
-                for v in lengths
-            ):
+            values = [_parameter(v, "arm parameter `lengths`") if is_number(v) else math.nan for v in lengths]
+            if len(values) != 2 or not all(v > 0 for v in values):
                 raise ConfigError(
                     f"arm parameter `lengths` must be two finite numbers > 0 (m), got {self.lengths!r}"
                 )
-            object.__setattr__(self, "lengths", (float(lengths[0]), float(lengths[1])))
-        # B11 = b1 + b2 cos q2 is linear in cos q2 and det B is concave in cos q2 (its
-        # cos^2 coefficient is -b4^2), so both are smallest at cos q2 = +-1.
-        for cos_q2 in (1.0, -1.0):
-            b11 = self.b1 + self.b2 * cos_q2
-            b12 = self.b3 + self.b4 * cos_q2
-            det = b11 * self.b5 - b12 * b12
-            q2_text = "0" if cos_q2 > 0 else "pi"
-            if b11 <= 0.0:
-                raise ConfigError(
-                    f"arm parameters make B(q) indefinite: B11 = b1 + b2 cos q2 = {b11:g} <= 0 "
-                    f"at q2 = {q2_text}; need b1 > |b2|"
-                )
-            if self.b5 <= 0.0:
-                raise ConfigError(f"arm parameters make B(q) indefinite: b5 = {self.b5:g} <= 0")
-            if det <= 0.0:
-                raise ConfigError(
-                    f"arm parameters make B(q) singular or indefinite: det B = {det:g} <= 0 at "
-                    f"q2 = {q2_text}; need (b1 +- b2) b5 > (b3 +- b4)^2"
-                )
+            object.__setattr__(self, "lengths", (values[0], values[1]))
+        _check_mass_matrix(self.b1, self.b2, self.b3, self.b4, self.b5)
 
     # -- named parameter sets -------------------------------------------------------------
 
@@ -163,23 +134,35 @@ class ArmParameters:
         inertias J1, J2 about the links' centres (kg m^2), lengths l1, l2 (m), gravity g
         (m/s^2). The result is passive: b4 = c1 = b2/2 and b5 = b3.
         """
-        values = {"m1": m1, "m2": m2, "m3": m3, "J1": J1, "J2": J2, "l1": l1, "l2": l2, "g": g}
-        for key, value in values.items():
-            if (
-                isinstance(value, (bool, np.bool_))
-                or not isinstance(value, (int, float, np.integer, np.floating))
-                or not math.isfinite(value)
-            ):
+        given = {"m1": m1, "m2": m2, "m3": m3, "J1": J1, "J2": J2, "l1": l1, "l2": l2, "g": g}
+        values: dict[str, float] = {}
+        for key, value in given.items():
+            if not is_number(value) or (isinstance(value, (float, np.floating)) and not math.isfinite(value)):
                 raise ConfigError(f"physical parameter `{key}` must be a finite number, got {value!r}")
+            values[key] = _parameter(value, f"physical parameter `{key}`")
         for key in ("m1", "m2", "m3", "J1", "J2", "g"):
             if values[key] < 0.0:
                 raise ConfigError(f"physical parameter `{key}` must be >= 0, got {values[key]}")
         for key in ("l1", "l2"):
             if values[key] <= 0.0:
                 raise ConfigError(f"physical parameter `{key}` must be > 0, got {values[key]}")
-        b1 = J1 + J2 + l1**2 * m1 / 4 + l1**2 * m2 + l1**2 * m3 + l2**2 * m2 / 4 + l2**2 * m3
-        b2 = l1 * l2 * m2 + 2 * l1 * l2 * m3
-        b3 = J2 + l2**2 * m2 / 4 + l2**2 * m3
+        m1, m2, m3, J1, J2, l1, l2, g = (values[key] for key in given)
+        try:
+            b1 = J1 + J2 + l1**2 * m1 / 4 + l1**2 * m2 + l1**2 * m3 + l2**2 * m2 / 4 + l2**2 * m3
+            b2 = l1 * l2 * m2 + 2 * l1 * l2 * m3
+            b3 = J2 + l2**2 * m2 / 4 + l2**2 * m3
+            g1 = (m1 / 2 + m2 + m3) * l1 * g
+            g2 = (m2 / 2 + m3) * l2 * g
+            overflow = None if all(math.isfinite(v) for v in (b1, b2, b3, g1, g2)) else "inf"
+        except OverflowError:
+            overflow = "an overflow"
+        if overflow is not None:
+            largest = max(values, key=lambda key: abs(values[key]))
+            raise ConfigError(
+                f"physical parameters out of the range of floating point: their products (b1 = J1 + J2 "
+                f"+ l1^2 (m1/4 + m2 + m3) + ..., g1 = (m1/2 + m2 + m3) l1 g, ...) give {overflow}; "
+                f"the largest is `{largest}` = {values[largest]:g} (use other units)"
+            )
         return cls(
             b1=b1,
             b2=b2,
@@ -187,10 +170,10 @@ class ArmParameters:
             b4=b2 / 2,
             b5=b3,
             c1=b2 / 2,
-            g1=(m1 / 2 + m2 + m3) * l1 * g,
-            g2=(m2 / 2 + m3) * l2 * g,
+            g1=g1,
+            g2=g2,
             name=name,
-            lengths=(float(l1), float(l2)),
+            lengths=(l1, l2),
         )
 
     @classmethod
@@ -236,6 +219,9 @@ class ArmParameters:
             missing = sorted(allowed - {"g"} - set(physical))
             if missing:
                 raise ConfigError(f"physical parameter `{missing[0]}` is missing in `{path}`")
+            extra = sorted(set(data) - {"physical"})
+            if extra:
+                raise ConfigError(f"unknown key `{extra[0]}` in `{path}` beside the `[physical]` table")
             return cls.from_physical(**physical, name=path.stem)
         if "arm" in data:
             extra = sorted(set(data) - {"arm"})
@@ -273,7 +259,10 @@ class ArmParameters:
         unknown = sorted(set(factors) - set(PARAMETER_NAMES))
         if unknown:
             raise ConfigError(f"unknown arm parameter `{unknown[0]}`")
-        changes = {key: getattr(self, key) * factor for key, factor in factors.items()}
+        changes = {
+            key: getattr(self, key) * _parameter(factor, f"factor of `{key}`")
+            for key, factor in factors.items()
+        }
         return dataclasses.replace(self, **changes, name=f"{self.name}-scaled")
 
     @property
@@ -293,6 +282,82 @@ class ArmParameters:
     def is_rigid_body(self) -> bool:
         """True when the parameters can come from ``from_physical``: passive and b5 = b3."""
         return self.is_passive and abs(self.b5 - self.b3) <= _PASSIVITY_RTOL * max(abs(self.b3), 1.0)
+
+
+def _parameter(value: Any, what: str) -> float:
+    """A finite number (not bool) as a float; ``what`` names it (e.g. "arm parameter `b1`")."""
+    if not is_number(value):
+        raise ConfigError(f"{what} must be a number, got {value!r}")
+    try:
+        number = float(value)
+    except OverflowError:
+        raise ConfigError(
+            f"{what} must be a finite number within the range of floating point (about 1.8e308), "
+            f"got an integer of {len(str(abs(int(value))))} digits"
+        ) from None
+    if not math.isfinite(number):
+        raise ConfigError(f"{what} must be finite, got {number}")
+    return number
+
+
+def _check_mass_matrix(b1: float, b2: float, b3: float, b4: float, b5: float) -> None:
+    """Refuse b1..b5 unless B(q) is symmetric positive definite for every q2, and its
+    determinant (which the dynamics divide by) is a normal float.
+
+    B11 = b1 + b2 cos q2 is linear in cos q2 and det B is concave in cos q2 (its cos^2
+    coefficient is -b4^2), so both are smallest at cos q2 = +-1. The signs are decided on
+    the b's scaled by a power of two near their largest magnitude: exact scaling, so the
+    decision is that of the unscaled arithmetic wherever that does not overflow or
+    underflow, and it stays right where it would (b1 = b5 = 1e300).
+    """
+    largest = max(abs(b1), abs(b2), abs(b3), abs(b4), abs(b5))
+    exponent = math.frexp(largest)[1] if largest > 0 else 0
+    n1, n2, n3, n4, n5 = (math.ldexp(b, -exponent) for b in (b1, b2, b3, b4, b5))
+    for cos_q2 in (1.0, -1.0):
+        q2_text = "0" if cos_q2 > 0 else "pi"
+        b11 = b1 + b2 * cos_q2
+        if n1 + n2 * cos_q2 <= 0.0:
+            raise ConfigError(
+                f"arm parameters make B(q) indefinite: B11 = b1 + b2 cos q2 = {b11:g} <= 0 "
+                f"at q2 = {q2_text}; need b1 > |b2|"
+            )
+        if b5 <= 0.0:
+            raise ConfigError(f"arm parameters make B(q) indefinite: b5 = {b5:g} <= 0")
+        b12_scaled = n3 + n4 * cos_q2
+        det_scaled = (n1 + n2 * cos_q2) * n5 - b12_scaled * b12_scaled
+        if det_scaled <= 0.0:
+            raise ConfigError(
+                f"arm parameters make B(q) singular or indefinite: det B = "
+                f"{_scaled_text(det_scaled, 2 * exponent)} <= 0 at q2 = {q2_text}; "
+                "need (b1 +- b2) b5 > (b3 +- b4)^2"
+            )
+        # The dynamics form det B unscaled, from the products of the b's: it must be a
+        # normal, finite float there too.
+        b12 = b3 + b4 * cos_q2
+        det = b11 * b5 - b12 * b12
+        if not (math.isfinite(det) and det >= sys.float_info.min):
+            raise ConfigError(
+                f"arm parameters out of the range of floating point: det B = "
+                f"{_scaled_text(det_scaled, 2 * exponent)} at q2 = {q2_text}, which the dynamics divide "
+                "by, is not a normal float there (scale b1..b5 into about 1e-150..1e150, e.g. other units)"
+            )
+
+
+def _scaled_text(mantissa: float, exponent: int) -> str:
+    """mantissa * 2**exponent in %g form, also beyond the range of floating point."""
+    if mantissa == 0.0:
+        return "0"
+    try:
+        value = math.ldexp(mantissa, exponent)
+    except OverflowError:
+        value = math.inf
+    if math.isfinite(value) and value != 0.0:
+        return f"{value:g}"
+    log10 = math.log10(abs(mantissa)) + exponent * math.log10(2.0)
+    digits, power = math.modf(log10)
+    if digits < 0:
+        digits, power = digits + 1, power - 1
+    return f"{'-' if mantissa < 0 else ''}{10**digits:.6g}e{int(power):+d}"
 
 
 # -- expression builders (CasADi symbols or numbers) ----------------------------------------
@@ -545,5 +610,13 @@ def forward_dynamics(params: ArmParameters, x: ArrayLike, u: ArrayLike) -> NDArr
     Returns
     -------
     array of shape (4,), or (n, 4) for a batch: [dq1, dq2, ddq1, ddq2].
+
+    A ``ConfigError`` names ``params``, ``x`` or ``u`` when one is not what it should be
+    (every entry of x and u a finite number).
     """
+    if not isinstance(params, ArmParameters):
+        raise ConfigError(f"`params` must be ArmParameters, got {type(params).__name__}")
+    for name, value in (("x", x), ("u", u)):
+        if not np.all(np.isfinite(real_array(value, name))):
+            raise ConfigError(f"all components of `{name}` must be finite")
     return arm_model(params).state_derivative(x, u)

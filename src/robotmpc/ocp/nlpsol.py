@@ -14,7 +14,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
+import numpy as np
 
+from robotmpc._validation import positive_number
 from robotmpc.errors import ConfigError
 from robotmpc.ocp.results import SolveStatus
 
@@ -66,6 +68,15 @@ def plain_stats(stats: Mapping[str, Any]) -> dict[str, Any]:
     return {key: value for key, value in stats.items() if isinstance(value, (bool, int, float, str))}
 
 
+def _check_integer(value: Any, name: str, lowest: int, highest: int | None) -> None:
+    """An int (numpy integers too, not bool) in [lowest, highest]; ConfigError naming ``name``."""
+    allowed = f">= {lowest}" if highest is None else f"in {lowest}..{highest}"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise ConfigError(f"`{name}` must be an integer {allowed}, got {value!r}")
+    if value < lowest or (highest is not None and value > highest):
+        raise ConfigError(f"`{name}` must be an integer {allowed}, got {value}")
+
+
 def _extra_key(extra: Mapping[str, Any]) -> tuple[tuple[str, str], ...]:
     """A hashable key of further solver options (values by their repr: lists are allowed)."""
     return tuple(sorted((str(key), repr(value)) for key, value in extra.items()))
@@ -94,12 +105,22 @@ class IpoptOptions:
         return hash((*fields, self.linear_solver, self.warm_start, _extra_key(self.extra)))
 
     def __post_init__(self) -> None:
-        if not (self.tol > 0 and self.acceptable_tol > 0):
-            raise ConfigError("IPOPT `tol` and `acceptable_tol` must be > 0")
-        if not isinstance(self.max_iter, int) or self.max_iter < 0:
-            raise ConfigError(f"IPOPT `max_iter` must be an integer >= 0, got {self.max_iter!r}")
-        if not 0 <= self.print_level <= 12:
-            raise ConfigError(f"IPOPT `print_level` must be in 0..12, got {self.print_level}")
+        for name in ("tol", "acceptable_tol"):
+            object.__setattr__(self, name, positive_number(getattr(self, name), name))
+        if self.max_wall_time_s is not None:
+            object.__setattr__(
+                self, "max_wall_time_s", positive_number(self.max_wall_time_s, "max_wall_time_s", unit="s")
+            )
+        _check_integer(self.max_iter, "max_iter", 0, None)
+        _check_integer(self.print_level, "print_level", 0, 12)
+        if not isinstance(self.linear_solver, str) or not self.linear_solver:
+            raise ConfigError(f"IPOPT `linear_solver` must be a name, got {self.linear_solver!r}")
+        if not isinstance(self.warm_start, bool):
+            raise ConfigError(f"IPOPT `warm_start` must be a bool, got {self.warm_start!r}")
+        if not isinstance(self.extra, Mapping):
+            raise ConfigError(
+                f"IPOPT `extra` must be a mapping of option names to values, got {self.extra!r}"
+            )
 
     def to_casadi(self) -> dict[str, Any]:
         """The nlpsol option dictionary (the one place that spells IPOPT option names)."""
@@ -140,10 +161,13 @@ class FatropOptions:
         return hash((self.tol, self.max_iter, self.print_level, _extra_key(self.extra)))
 
     def __post_init__(self) -> None:
-        if not self.tol > 0:
-            raise ConfigError(f"fatrop `tol` must be > 0, got {self.tol}")
-        if not isinstance(self.max_iter, int) or self.max_iter < 1:
-            raise ConfigError(f"fatrop `max_iter` must be an integer >= 1, got {self.max_iter!r}")
+        object.__setattr__(self, "tol", positive_number(self.tol, "tol"))
+        _check_integer(self.max_iter, "max_iter", 1, None)
+        _check_integer(self.print_level, "print_level", 0, None)
+        if not isinstance(self.extra, Mapping):
+            raise ConfigError(
+                f"fatrop `extra` must be a mapping of option names to values, got {self.extra!r}"
+            )
 
     def to_casadi(self, equality: list[bool] | None = None) -> dict[str, Any]:
         """The nlpsol option dictionary (the one place that spells fatrop option names)."""

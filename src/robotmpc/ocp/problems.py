@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from robotmpc._validation import broadcast_vector
+from robotmpc._validation import broadcast_vector, integer_count, real_array, real_number, time_span
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import positive_number as _positive
 from robotmpc.errors import ConfigError
@@ -55,8 +55,11 @@ GRID_TOL = 1e-9
 
 
 def whole_multiple(value: float, unit: float) -> int | None:
-    """value / unit if it is a whole number >= 1 (to a relative GRID_TOL), else None."""
+    """value / unit if it is a whole number >= 1 (to a relative GRID_TOL), else None
+    (also when the ratio is not finite)."""
     ratio = value / unit
+    if not math.isfinite(ratio):
+        return None
     nearest = round(ratio)
     return int(nearest) if nearest >= 1 and abs(ratio - nearest) <= GRID_TOL * max(1.0, ratio) else None
 
@@ -74,9 +77,9 @@ def _benchmark_model() -> Model:
 
 
 def _interval_count(value: Any, name: str = "N") -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ConfigError(f"`{name}` must be an integer >= 1, got {value!r}")
-    return int(value)
+    """An integer >= 1 within the limit of intervals (``robotmpc.limits``), refused before
+    any symbol is made."""
+    return integer_count(value, name, limit="intervals")
 
 
 @dataclass(frozen=True)
@@ -96,11 +99,10 @@ class SoftTerminal:
     P: tuple[tuple[float, ...], ...] | None = None
 
     def __post_init__(self) -> None:
-        if isinstance(self.weight, bool) or not isinstance(self.weight, (int, float)):
-            raise ConfigError(f"terminal `weight` must be a number >= 0, got {self.weight!r}")
-        if not (math.isfinite(self.weight) and self.weight >= 0):
-            raise ConfigError(f"terminal `weight` must be a finite number >= 0, got {self.weight}")
-        object.__setattr__(self, "weight", float(self.weight))
+        weight = real_number(self.weight, "weight", expected="a number >= 0")
+        if not (math.isfinite(weight) and weight >= 0):
+            raise ConfigError(f"terminal `weight` must be a finite number >= 0, got {weight}")
+        object.__setattr__(self, "weight", weight)
         if self.P is not None:
             p = _square_matrix(self.P, "terminal `P`")
             if np.linalg.eigvalsh(p).min() < -1e-10 * max(1.0, float(np.abs(p).max())):
@@ -163,8 +165,8 @@ class EllipsoidalTerminalSet:
 def _square_matrix(value: Any, name: str, size: int | None = None) -> np.ndarray:
     """A finite, symmetric square matrix (of ``size`` rows when given)."""
     try:
-        p = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+        p = real_array(value, name)
+    except ConfigError:
         raise ConfigError(f"{name} must be a square matrix of numbers, got {value!r}") from None
     if p.ndim != 2 or p.shape[0] != p.shape[1] or p.shape[0] == 0 or not np.all(np.isfinite(p)):
         raise ConfigError(f"{name} must be a finite square matrix, got shape {p.shape}")
@@ -256,10 +258,11 @@ class FixedTimeProblem:
 
     def __post_init__(self) -> None:
         model = _common_checks(self)
-        object.__setattr__(self, "tf", _positive(self.tf, "tf"))
-        if not (isinstance(self.t0, (int, float)) and math.isfinite(self.t0) and 0 <= self.t0 < self.tf):
+        object.__setattr__(self, "tf", time_span(self.tf, "tf"))
+        t0 = real_number(self.t0, "t0", expected=f"a number with 0 <= t0 < tf = {self.tf}")
+        if not (math.isfinite(t0) and 0 <= t0 < self.tf):
             raise ConfigError(f"`t0` must satisfy 0 <= t0 < tf = {self.tf}, got {self.t0}")
-        object.__setattr__(self, "t0", float(self.t0))
+        object.__setattr__(self, "t0", t0)
         if self.Q is not None:
             q = _square_matrix(self.Q, "`Q`", model.nx)
             if np.linalg.eigvalsh(q).min() < -1e-12 * max(1.0, float(np.abs(q).max())):
@@ -306,7 +309,7 @@ class MinimumTimeProblem:
     def __post_init__(self) -> None:
         _common_checks(self)
         for name in ("tf_guess", "tf_min", "tf_max"):
-            object.__setattr__(self, name, _positive(getattr(self, name), name))
+            object.__setattr__(self, name, time_span(getattr(self, name), name))
         if not self.tf_min <= self.tf_guess <= self.tf_max:
             raise ConfigError(
                 f"`tf_guess` must lie in [tf_min, tf_max] = [{self.tf_min}, {self.tf_max}], "

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import logging
-import math
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -11,10 +10,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robotmpc._validation import is_number, nonnegative_number, positive_number, real_array
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Variables
-from robotmpc.ocp.nlpsol import IpoptOptions, build_nlpsol, classify, plain_stats
-from robotmpc.ocp.problems import MinimumTimeProblem, OcpProblem, SoftTerminal, _vector
+from robotmpc.ocp.nlpsol import FatropOptions, IpoptOptions, build_nlpsol, classify, plain_stats
+from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem, OcpProblem, SoftTerminal, _vector
 from robotmpc.ocp.results import InitialGuess, OcpResult, WarmStart
 from robotmpc.ocp.transcription import MultipleShooting, ParametricNlp, transcribe
 
@@ -36,6 +36,18 @@ class OcpSolver:
         transcription: MultipleShooting | None = None,
         options: IpoptOptions | None = None,
     ) -> None:
+        if not isinstance(problem, (FixedTimeProblem, MinimumTimeProblem)):
+            raise ConfigError(
+                f"`problem` must be a FixedTimeProblem or MinimumTimeProblem, got {type(problem).__name__}"
+            )
+        if transcription is not None and not isinstance(transcription, MultipleShooting):
+            raise ConfigError(
+                f"`transcription` must be MultipleShooting or None, got {type(transcription).__name__}"
+            )
+        if options is not None and not isinstance(options, (IpoptOptions, FatropOptions)):
+            raise ConfigError(
+                f"`options` must be IpoptOptions, FatropOptions or None, got {type(options).__name__}"
+            )
         self.problem = problem
         self.transcription = transcription or MultipleShooting()
         self.options = options or IpoptOptions()
@@ -53,15 +65,24 @@ class OcpSolver:
         return InitialGuess.linear(x0, x_target, self.problem.N, self.problem.model.nu, tf)
 
     def _initial_vector(self, guess: InitialGuess) -> NDArray[np.float64]:
+        """The decision vector of a guess; a ``ConfigError`` naming the guess's field when it
+        has the wrong shape or a non-finite entry (the solver would only stop on it)."""
+        if not isinstance(guess, InitialGuess):
+            raise ConfigError(
+                f"`initial_guess` must be an InitialGuess, an OcpResult or None, got {type(guess).__name__}"
+            )
         layout = self.nlp.layout
         N = self.problem.N
-        x = np.asarray(guess.x, dtype=float)
-        u = np.asarray(guess.u, dtype=float)
+        x = real_array(guess.x, "initial_guess.x")
+        u = real_array(guess.u, "initial_guess.u")
         nx, nu = layout.nx, layout.nu
         if x.shape != (N + 1, nx):
             raise ConfigError(f"initial guess `x` must have shape ({N + 1}, {nx}), got {x.shape}")
         if u.shape != (N, nu):
             raise ConfigError(f"initial guess `u` must have shape ({N}, {nu}), got {u.shape}")
+        for name, values in (("x", x), ("u", u)):
+            if not np.all(np.isfinite(values)):
+                raise ConfigError(f"all components of initial guess `{name}` must be finite")
         z = None
         if layout.n_extra and self.nlp.extra_guess is not None:
             z = np.array([np.asarray(self.nlp.extra_guess(x[k], x[k + 1])).ravel() for k in range(N)])
@@ -69,6 +90,8 @@ class OcpSolver:
         if layout.free_time and tf is None:
             assert isinstance(self.problem, MinimumTimeProblem)
             tf = self.problem.tf_guess
+        elif tf is not None and layout.free_time:
+            tf = positive_number(tf, "initial_guess.tf", unit="s")
         return layout.pack(x, u, z, tf)
 
     # -- solving ---------------------------------------------------------------------------
@@ -124,9 +147,9 @@ class OcpSolver:
         terminal = self.problem.terminal
         if value is None:
             return terminal.weight if isinstance(terminal, SoftTerminal) else 0.0
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        if not is_number(value):
             raise ConfigError(f"`terminal_weight` must be a finite number >= 0, got {value!r}")
-        return float(value)
+        return nonnegative_number(value, "terminal_weight")
 
     def _result(
         self,

@@ -114,7 +114,10 @@ def animate_arm(
                 f"`target` must have {nq} joint angles or {drawing.nx} states, got {target_q.size}"
             )
         target_points = arm_points(target_q[None, :nq], drawing)[0]
-    path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"cannot make the folder of `{path}`: {exc.strerror or exc}") from None
 
     span = float(times[-1] - times[0])
     frames = max(2, round((duration_s or span) * fps) + 1)
@@ -172,5 +175,8 @@ def animate_arm(
             ax.draw_artist(artist)
         rgba = np.asarray(canvas.buffer_rgba())
         images.append(Image.fromarray(rgba[..., :3]).convert("P", palette=Image.Palette.ADAPTIVE, colors=64))
-    images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    try:
+        images[0].save(path, save_all=True, append_images=images[1:], duration=round(1000 / fps), loop=0)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the animation `{path}`: {exc.strerror or exc}") from None
     return path

@@ -663,13 +663,18 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 120) ->
     Raises
     ------
     ConfigError
-        If ``path`` does not end in ``.png``.
+        If ``path`` does not end in ``.png``, is a directory or cannot be written.
     """
     target = Path(path)
     if target.suffix.lower() != ".png":
         raise ConfigError(f"`path` must end in .png, got {str(target)!r}")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(target, format="png", dpi=dpi)
+    try:
+        if target.is_dir():
+            raise ConfigError(f"`path` {str(target)!r} is a directory; give a file name ending in .png")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(target, format="png", dpi=dpi)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the figure {str(target)!r}: {exc.strerror or exc}") from None
     return target
 
 

@@ -15,6 +15,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from robotmpc.errors import ConfigError
+
 __all__ = ["build_report"]
 
 SECTION2_FIGURES = (
@@ -118,8 +120,19 @@ window.addEventListener('load', function () {
 """
 
 
-def _load_json(path: Path) -> Any:
-    return json.loads(path.read_text(encoding="utf-8")) if path.exists() else None
+def _load_json(path: Path) -> dict[str, Any] | None:
+    """A stored JSON object (None when the file is missing); ConfigError when it is not one."""
+    if not path.exists():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"`{path}` cannot be read: {exc}") from None
+    except json.JSONDecodeError as exc:
+        raise ConfigError(f"`{path}` is not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"`{path}` must hold a JSON object, got {type(data).__name__}")
+    return data
 
 
 def _number(value: Any) -> str:
@@ -336,6 +349,10 @@ def build_report(out: str | Path) -> Path:
     ]
     path = out / "report.html"
     temporary = path.with_suffix(".html.tmp")
-    temporary.write_text("\n".join(parts), encoding="utf-8")
-    temporary.replace(path)
+    try:
+        temporary.write_text("\n".join(parts), encoding="utf-8")
+        temporary.replace(path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
     return path

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -18,9 +18,29 @@ from robotmpc.reports.figures import plot_closed_loop, plot_series, plot_traject
 __all__ = ["write_closed_loop_figures", "write_open_loop_figures"]
 
 
-def write_open_loop_figures(reproduction: OpenLoopReproduction, folder: Path) -> list[Path]:
-    """Write figures 2 to 7 as PNG files into ``folder``; returns their paths."""
+def _saver(folder: Path, before_write: Callable[[Path], object] | None) -> Callable[[Figure, str], Path]:
+    """``save(figure, name)``: ``before_write(path)`` (when given), then the PNG file."""
+
+    def save(figure: Figure, name: str) -> Path:
+        path = folder / name
+        if before_write is not None:
+            before_write(path)
+        return save_figure(figure, path)
+
+    return save
+
+
+def write_open_loop_figures(
+    reproduction: OpenLoopReproduction,
+    folder: Path,
+    *,
+    before_write: Callable[[Path], object] | None = None,
+) -> list[Path]:
+    """Write figures 2 to 7 as PNG files into ``folder``; returns their paths.
+
+    ``before_write(path)`` is called before each file is written (a run records it)."""
     folder = Path(folder)
+    save = _saver(folder, before_write)
     solutions = reproduction.solutions
     bounds = REPORT_BOUNDS
     written: list[Path] = []
@@ -36,7 +56,7 @@ def write_open_loop_figures(reproduction: OpenLoopReproduction, folder: Path) ->
             title=title,
             x_target=REPORT_TARGET,
         )
-        written.append(save_figure(figure, folder / name))
+        written.append(save(figure, name))
 
     def optimum_label(key: str) -> str:
         result = solutions[key]
@@ -66,7 +86,7 @@ def write_open_loop_figures(reproduction: OpenLoopReproduction, folder: Path) ->
             title="Figure 4: cost over N (RK4, exact terminal state)",
             logx=True,
         )
-        written.append(save_figure(figure, folder / "figure4_cost_over_N.png"))
+        written.append(save(figure, "figure4_cost_over_N.png"))
         figure = plot_series(
             Ns,
             {"iterations": [float(reproduction.cost_over_N[N].iterations) for N in Ns]},
@@ -75,7 +95,7 @@ def write_open_loop_figures(reproduction: OpenLoopReproduction, folder: Path) ->
             title="Figure 4: iterations over N",
             logx=True,
         )
-        written.append(save_figure(figure, folder / "figure4_iterations_over_N.png"))
+        written.append(save(figure, "figure4_iterations_over_N.png"))
     if reproduction.cost_over_integrator:
         names = list(reproduction.cost_over_integrator)
         figure = plot_series(
@@ -85,7 +105,7 @@ def write_open_loop_figures(reproduction: OpenLoopReproduction, folder: Path) ->
             ylabel="cost [N^2 m^2 s]",
             title="Figure 5: cost over integrators",
         )
-        written.append(save_figure(figure, folder / "figure5_cost_over_integrator.png"))
+        written.append(save(figure, "figure5_cost_over_integrator.png"))
     minimum = [key for key in solutions if key.startswith("minimum time R=")]
     if minimum:
         overlay(
@@ -103,11 +123,19 @@ def write_open_loop_figures(reproduction: OpenLoopReproduction, folder: Path) ->
     return written
 
 
-def write_closed_loop_figures(reproduction: ClosedLoopReproduction, folder: Path) -> list[Path]:
-    """Write figures 9 to 12 as PNG files into ``folder``; returns their paths."""
+def write_closed_loop_figures(
+    reproduction: ClosedLoopReproduction,
+    folder: Path,
+    *,
+    before_write: Callable[[Path], object] | None = None,
+) -> list[Path]:
+    """Write figures 9 to 12 as PNG files into ``folder``; returns their paths.
+
+    ``before_write(path)`` is called before each file is written (a run records it)."""
     folder = Path(folder)
+    save = _saver(folder, before_write)
     written: list[Path] = []
-    written.append(save_figure(_figure9(), folder / "figure9_input_hold.png"))
+    written.append(save(_figure9(), "figure9_input_hold.png"))
     for label, result in reproduction.figure10.items():
         slug = "report_settings" if "report" in label else "robotmpc_settings"
         figure = plot_closed_loop(
@@ -116,7 +144,7 @@ def write_closed_loop_figures(reproduction: ClosedLoopReproduction, folder: Path
             title=f"Figure 10: plans coincide without noise or mismatch ({label}), "
             f"max deviation {result.max_plan_deviation():.2g} N m",
         )
-        written.append(save_figure(figure, folder / f"figure10_plans_{slug}.png"))
+        written.append(save(figure, f"figure10_plans_{slug}.png"))
     for label, columns in reproduction.table3.items():
         slug = "report_settings" if "report" in label else "robotmpc_settings"
         for name, key in (
@@ -129,9 +157,9 @@ def write_closed_loop_figures(reproduction: ClosedLoopReproduction, folder: Path
                 figure = plot_closed_loop(
                     result, x_target=REPORT_TARGET, title=f"Figure 11: {key} ({label})\nerrors [{error}]"
                 )
-                written.append(save_figure(figure, folder / f"figure11{name}_{slug}.png"))
+                written.append(save(figure, f"figure11{name}_{slug}.png"))
     if reproduction.noisy:
-        written.append(save_figure(_figure12_summary(reproduction), folder / "figure12_statistics.png"))
+        written.append(save(_figure12_summary(reproduction), "figure12_statistics.png"))
     return written
 
 

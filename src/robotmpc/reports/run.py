@@ -6,6 +6,11 @@ stability ingredients; it writes tables (JSON), figures (PNG), animations (GIF) 
 manifest, then the HTML report. Every part is written as soon as it is done, so an
 interrupted run keeps what it finished; ``robotmpc report DIR`` rebuilds the page from the
 stored data without solving again.
+
+The scenario and the folder are checked before any work. robotmpc writes only into a new or
+empty folder or an earlier run's (``robotmpc.reports.files.RunFolder``): a re-run removes
+the earlier run's own files first, so one folder never mixes two runs, and never overwrites
+a file that it did not write.
 """
 
 from __future__ import annotations
@@ -15,7 +20,6 @@ import logging
 import os
 import platform
 import subprocess
-import tempfile
 import time
 import tomllib
 from collections.abc import Callable
@@ -27,10 +31,21 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from robotmpc.errors import ConfigError
+from robotmpc.limits import check_limit
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import REPORT_TARGET
+from robotmpc.reports.files import WRITTEN_BY, RunFolder, os_reason, write_json_atomic
 
-__all__ = ["MainJobResult", "MainScenario", "load_scenario", "run_main_job", "write_json_atomic"]
+__all__ = [
+    "MainJobResult",
+    "MainScenario",
+    "check_scenario",
+    "load_scenario",
+    "rebuild_report",
+    "run_main_job",
+    "scenario_with",
+    "write_json_atomic",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -62,35 +77,57 @@ class MainScenario(BaseModel):
                 raise ValueError(f"{name} values must lie in 1..2000")
 
 
+def _validated(data: Any, source: str) -> MainScenario:
+    """``data`` as a scenario; a ConfigError ``SOURCE: KEY: message`` otherwise."""
+    try:
+        return MainScenario.model_validate(data)
+    except ValidationError as exc:
+        error = exc.errors()[0]
+        where = ".".join(str(part) for part in error["loc"]) or "scenario"
+        raise ConfigError(f"{source}: {where}: {error['msg']}") from None
+
+
 def load_scenario(path: str | Path | None) -> MainScenario:
     """The built-in scenario, or one read from a TOML file (errors name the key)."""
     if path is None:
         return MainScenario()
     path = Path(path)
     try:
+        if path.is_dir():
+            raise ConfigError(f"scenario file `{path}` is a directory, not a TOML file")
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(f"scenario file `{path}` does not exist") from None
+    except OSError as exc:  # no permission, a symlink loop, a name too long
+        raise ConfigError(f"scenario file `{path}` cannot be read: {os_reason(exc)}") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"scenario file `{path}` is not UTF-8 text (a TOML file)") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"scenario file `{path}` is not valid TOML: {exc}") from None
+    except ConfigError:
+        raise
+    except ValueError as exc:  # a NUL byte in the name
+        raise ConfigError(f"scenario file {str(path)!r} is not a valid file name: {exc}") from None
+    return _validated(data, str(path))
+
+
+def scenario_with(scenario: MainScenario, source: str, **updates: Any) -> MainScenario:
+    """``scenario`` with ``updates`` (say command-line options), validated as a file's values
+    are (``model_copy(update=...)`` would not validate); errors start with ``source``."""
+    return _validated({**scenario.model_dump(), **updates}, source)
+
+
+def check_scenario(scenario: MainScenario) -> None:
+    """What the scenario's fields do not check alone, before a run writes anything: the
+    arm parameters can be read, the region map's grid is within its limit."""
     try:
-        return MainScenario.model_validate(data)
-    except ValidationError as exc:
-        error = exc.errors()[0]
-        where = ".".join(str(part) for part in error["loc"]) or "scenario"
-        raise ConfigError(f"{path}: {where}: {error['msg']}") from None
-
-
-def write_json_atomic(path: Path, data: Any) -> Path:
-    """Write JSON through a temporary file and an atomic rename: readers never see half a file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(
-        "w", dir=path.parent, suffix=".tmp", delete=False, encoding="utf-8"
-    ) as handle:
-        json.dump(data, handle, indent=1)
-        temporary = Path(handle.name)
-    os.replace(temporary, path)
-    return path
+        ArmParameters.named(scenario.params)
+    except OSError as exc:
+        raise ConfigError(f"params: cannot read `{scenario.params}`: {os_reason(exc)}") from None
+    except ConfigError as exc:
+        raise ConfigError(f"params: {exc}") from None
+    if "stability" in scenario.parts:
+        check_limit(scenario.region_grid**2, "grid", "region_grid x region_grid")
 
 
 def _versions() -> dict[str, str]:
@@ -142,17 +179,25 @@ def run_main_job(
     *,
     progress: Callable[[str], None] | None = None,
 ) -> MainJobResult:
-    """Run the scenario and write everything into ``out``; returns where the report is."""
+    """Run the scenario and write everything into ``out``; returns where the report is.
+
+    Everything is checked before any work: the scenario (``check_scenario``) and ``out``
+    (``RunFolder.prepare``: a new or empty folder, or an earlier run's, whose files are
+    removed first; never a file that robotmpc did not write).
+    """
     from robotmpc.experiments.reproduction import reproduce_closed_loop, reproduce_open_loop
     from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
 
     say = progress or (lambda message: logger.info("%s", message))
+    check_scenario(scenario)
     out = Path(out)
     data = out / "data"
     figures = out / "figures"
-    data.mkdir(parents=True, exist_ok=True)
     wall: dict[str, float] = {}
     manifest: dict[str, Any] = {
+        "written_by": WRITTEN_BY,
+        "parts": list(scenario.parts),
+        "files": [],
         "scenario": scenario.model_dump(mode="json"),
         "versions": _versions(),
         "git_revision": _git_revision(),
@@ -165,9 +210,14 @@ def run_main_job(
     def finish(part: str, started: float) -> None:
         wall[part] = time.perf_counter() - started
         manifest["parts_done"].append(part)
-        write_json_atomic(out / "manifest.json", manifest)
+        folder.save_manifest()
 
-    write_json_atomic(out / "manifest.json", manifest)
+    folder = RunFolder.prepare(out, manifest)
+    claim = folder.claim
+
+    def store(path: Path, value: Any) -> None:
+        write_json_atomic(claim(path), value)
+
     trajectories: dict[str, dict[str, Any]] = {}
 
     if "open_loop" in scenario.parts:
@@ -179,8 +229,8 @@ def run_main_job(
             min_time_n=scenario.min_time_n,
             progress=lambda message: say(f"  {message}"),
         )
-        write_json_atomic(data / "open_loop_rows.json", {"rows": [row.to_dict() for row in open_loop.rows]})
-        write_open_loop_figures(open_loop, figures)
+        store(data / "open_loop_rows.json", {"rows": [row.to_dict() for row in open_loop.rows]})
+        write_open_loop_figures(open_loop, figures, before_write=claim)
         best = open_loop.solutions.get("exact terminal, best of starts") or open_loop.solutions.get(
             "exact terminal"
         )
@@ -195,7 +245,7 @@ def run_main_job(
             trajectories["minimum_time"] = _trajectory_record(
                 fastest.t, fastest.x, fastest.u, f"minimum time, tf = {fastest.tf:.3f} s"
             )
-        write_json_atomic(data / "trajectories.json", trajectories)
+        store(data / "trajectories.json", trajectories)
         finish("open_loop", started)
 
     if "closed_loop" in scenario.parts:
@@ -204,49 +254,67 @@ def run_main_job(
         closed_loop = reproduce_closed_loop(
             seeds=scenario.seeds, progress=lambda message: say(f"  {message}")
         )
-        write_json_atomic(
-            data / "closed_loop_rows.json", {"rows": [row.to_dict() for row in closed_loop.rows]}
-        )
-        write_closed_loop_figures(closed_loop, figures)
+        store(data / "closed_loop_rows.json", {"rows": [row.to_dict() for row in closed_loop.rows]})
+        write_closed_loop_figures(closed_loop, figures, before_write=claim)
         run = closed_loop.table3["robotmpc (exact terminal)"]["closed loop, mismatched, 0.1 s"]
         trajectories["closed_loop"] = _trajectory_record(
             run.t_dense, run.x_dense, run.u, "closed loop, mismatched model, delta = 0.1 s"
         )
-        write_json_atomic(data / "trajectories.json", trajectories)
+        store(data / "trajectories.json", trajectories)
         finish("closed_loop", started)
 
     if "stability" in scenario.parts:
         started = time.perf_counter()
         say("section 3e: terminal cost and region after Chen and Allgower, receding-horizon NMPC")
-        record, receding = stability_part(scenario, figures, progress=lambda message: say(f"  {message}"))
-        write_json_atomic(data / "stability.json", record)
+        record, receding = stability_part(
+            scenario, figures, progress=lambda message: say(f"  {message}"), before_write=claim
+        )
+        store(data / "stability.json", record)
         trajectories["receding_horizon"] = _trajectory_record(
             receding.t,
             receding.x,
             receding.u,
             f"receding horizon T = {scenario.horizon:g} s, terminal region",
         )
-        write_json_atomic(data / "trajectories.json", trajectories)
+        store(data / "trajectories.json", trajectories)
         finish("stability", started)
 
     if "animations" in scenario.parts:
         started = time.perf_counter()
         say("animations of the arm")
-        write_animations(out)
+        write_animations(out, before_write=claim)
         finish("animations", started)
 
     from robotmpc.reports.html import build_report
 
     started = time.perf_counter()
+    claim(out / "report.html")
     report = build_report(out)
     wall["report"] = time.perf_counter() - started
-    write_json_atomic(out / "manifest.json", manifest)
+    folder.save_manifest()
     build_report(out)  # once more, so that the page shows the report's own wall time
     return MainJobResult(out=out, report=report, wall_times_s=dict(wall))
 
 
+def rebuild_report(out: str | Path) -> Path:
+    """Rebuild ``out/report.html`` from a run's stored data (``robotmpc report``), only in a
+    folder that ``robotmpc run`` wrote and never over a report.html it did not write."""
+    from robotmpc.reports.html import build_report
+
+    folder = RunFolder.existing(out)
+    folder.claim(folder.out / "report.html")
+    try:
+        return build_report(folder.out)
+    except OSError as exc:
+        raise ConfigError(f"cannot write the report in `{folder.out}`: {os_reason(exc)}") from None
+
+
 def stability_part(
-    scenario: MainScenario, figures: Path, *, progress: Callable[[str], None]
+    scenario: MainScenario,
+    figures: Path,
+    *,
+    progress: Callable[[str], None],
+    before_write: Callable[[Path], object] | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Terminal ingredients, their sampling check, a receding-horizon loop and a region map."""
     import numpy as np
@@ -284,7 +352,7 @@ def stability_part(
     }
     save_figure(
         plot_receding_horizon(receding, title=f"Receding-horizon NMPC, T = {scenario.horizon:g} s"),
-        figures / "stability_receding_horizon.png",
+        _before(before_write, figures / "stability_receding_horizon.png"),
     )
     progress(f"region of attraction on a {scenario.region_grid}x{scenario.region_grid} grid")
     q1 = ingredients.x_target[0] + np.linspace(-12.0, 12.0, scenario.region_grid)
@@ -297,13 +365,20 @@ def stability_part(
     }
     save_figure(
         plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=REPORT_START),
-        figures / "stability_region_of_attraction.png",
+        _before(before_write, figures / "stability_region_of_attraction.png"),
     )
     return record, receding
 
 
-def write_animations(out: Path) -> list[Path]:
-    """GIFs of the stored trajectories (``data/trajectories.json``) into ``out/animations``."""
+def _before(before_write: Callable[[Path], object] | None, path: Path) -> Path:
+    if before_write is not None:
+        before_write(path)
+    return path
+
+
+def write_animations(out: Path, *, before_write: Callable[[Path], object] | None = None) -> list[Path]:
+    """GIFs of the stored trajectories (``data/trajectories.json``) into ``out/animations``;
+    ``before_write(path)`` is called before each file is written."""
     from robotmpc.reports.animation import animate_arm
 
     path = out / "data" / "trajectories.json"
@@ -316,7 +391,7 @@ def write_animations(out: Path) -> list[Path]:
             animate_arm(
                 record["t"],
                 record["x"],
-                out / "animations" / f"{name}.gif",
+                _before(before_write, out / "animations" / f"{name}.gif"),
                 title=record["label"],
                 target=REPORT_TARGET,
             )

@@ -23,8 +23,10 @@ import numpy as np
 from robotmpc.control.loop import ClosedLoopResult
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
+from robotmpc.errors import ConfigError
 from robotmpc.experiments.reproduction.table import ComparisonRow
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
+from robotmpc.limits import check_limit
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
@@ -140,6 +142,9 @@ def reproduce_closed_loop(
     progress: Callable[[str], None] | None = None,
 ) -> ClosedLoopReproduction:
     """Run Table 3 (both settings), the figure-10 check and ``seeds`` draws of each noisy case."""
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ConfigError(f"`seeds` must be an integer >= 1, got {seeds!r}")
+    check_limit(seeds * max(1, len(configurations)), "runs", "seeds x noisy configurations")
     say = progress or (lambda message: logger.info("%s", message))
     benchmark, mismatched = arm_model(ArmParameters.benchmark()), arm_model(ArmParameters.mismatched())
     states = tuple(zip(benchmark.x_names, benchmark.x_units, strict=True))

@@ -30,6 +30,20 @@ all; the resolved study (``Study.resolved``, which the fingerprint hashes) spell
 value that the model implies, so that a study reads the same before and after models had a
 dimension of their own.
 
+Files: every file a study reads (``controller_params``/``plant_params`` files and ``model``/
+``plant_model`` specs ``FILE.toml`` or ``file.py:callable``) may lie anywhere, also outside the
+study file's folder (a relative path is relative to the study file). Their content is part of
+the study: the resolved parameter values of a TOML file and the SHA-256 of a Python file's
+bytes (``Study.files``) enter the fingerprint and the manifest (``files``, with each file's
+absolute path), so that ``--resume`` refuses, naming the file, when one has changed.
+A ``module:callable`` spec is installed code, which the manifest's versions and git revision
+record, not hashed. ``description`` and ``chunk`` do not change results: a resume may change
+them (``RESULT_NEUTRAL_KEYS``).
+
+Limits (``robotmpc.limits``): configurations x seeds at most ``limit("runs")``, each
+configuration's ``tf / h`` at most ``limit("intervals")`` and ``tf / delta`` at most
+``limit("steps")``; a study beyond one is refused when it is loaded.
+
 Seeds: ``numpy.random.SeedSequence(seed).spawn(seeds)`` gives one integer seed per replicate
 index; replicate j of every configuration uses the same seed (common random numbers, so
 configurations are compared on the same noise draws as far as they consume it alike).
@@ -43,12 +57,13 @@ import difflib
 import hashlib
 import itertools
 import json
+import logging
 import math
 import tomllib
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal, cast
 
@@ -58,6 +73,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator
+from robotmpc.limits import check_limit
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import integrator_from_name
@@ -73,6 +89,7 @@ from robotmpc.ocp.problems import (
 __all__ = [
     "AXIS_NAMES",
     "RESERVED_COLUMNS",
+    "RESULT_NEUTRAL_KEYS",
     "BaseScenario",
     "Configuration",
     "RunSpec",
@@ -81,7 +98,10 @@ __all__ = [
     "StudySection",
     "load_study",
     "parse_study",
+    "results_definition",
 ]
+
+logger = logging.getLogger(__name__)
 
 _MODEL_CONFIG = ConfigDict(extra="forbid", frozen=True, strict=True, allow_inf_nan=False)
 
@@ -236,14 +256,46 @@ class Configuration:
         return " ".join(f"{key}={_format_value(value)}" for key, value in self.settings.items()) or "base"
 
 
+RESULT_NEUTRAL_KEYS: tuple[tuple[str, str], ...] = (("study", "description"), ("study", "chunk"))
+"""Keys of the resolved study that do not change any run's result: a resume may change them."""
+
+FILE_RECORD_INFO = ("path", "keys")
+"""Entries of a ``Study.files`` record that say where a file is, not what it holds (not fingerprinted)."""
+
+
+def results_definition(resolved: Mapping[str, Any]) -> dict[str, Any]:
+    """A resolved study (``Study.resolved``, or a manifest's ``config``) without the keys that
+    do not change results (``RESULT_NEUTRAL_KEYS``), as plain JSON data."""
+    data = json.loads(json.dumps(resolved))
+    for table, key in RESULT_NEUTRAL_KEYS:
+        if isinstance(data.get(table), dict):
+            data[table].pop(key, None)
+    return data
+
+
+def file_contents(files: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, Any]]:
+    """What the files hold (the fingerprinted part of ``Study.files`` records)."""
+    return {
+        spec: {key: value for key, value in record.items() if key not in FILE_RECORD_INFO}
+        for spec, record in files.items()
+    }
+
+
 @dataclass(frozen=True)
 class Study:
-    """A validated, resolved study: the file, its configurations and the replicate seeds."""
+    """A validated, resolved study: the file, its configurations and the replicate seeds.
+
+    ``files`` holds one record per file the study reads, by its spec as written (e.g.
+    ``"plant.toml"``): ``kind`` (``two-link parameters`` or ``python``), ``values`` (the
+    eight parameters) or ``sha256`` (of a Python file's bytes), ``path`` (absolute) and
+    ``keys`` (the study keys that name it).
+    """
 
     spec: StudyFile
     source: str
     configurations: tuple[Configuration, ...]
     replicate_seeds: tuple[int, ...]
+    files: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -277,8 +329,14 @@ class Study:
         return self.spec.model_dump(mode="json", exclude_none=True)
 
     def fingerprint(self) -> str:
-        """SHA-256 of the resolved definition: a study directory belongs to one fingerprint."""
-        text = json.dumps(self.resolved(), sort_keys=True, separators=(",", ":"))
+        """SHA-256 of the resolved definition and of what its files hold (``files``): a study
+        directory belongs to one fingerprint. A study that reads no file (only ``benchmark``
+        and ``mismatched`` arms, ``module:callable`` models) has the fingerprint of its
+        resolved definition alone, as before files were fingerprinted."""
+        data = self.resolved()
+        if self.files:
+            data["files"] = file_contents(self.files)
+        text = json.dumps(data, sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
 
@@ -291,15 +349,36 @@ def replicate_seeds(study_seed: int, count: int) -> tuple[int, ...]:
 # -- reading ---------------------------------------------------------------------------------
 
 
+MAX_STUDY_FILE_BYTES = 1_000_000
+"""A study file is a small TOML file; anything larger is refused unread."""
+
+
 def load_study(path: str | Path) -> Study:
-    """Read and validate a study file; ``ConfigError`` (one line, naming the key) on any problem."""
+    """Read and validate a study file; ``ConfigError`` (one line, naming the key) on any problem
+    (also a folder, a device, a symlink loop, a binary or huge file)."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        status = path.stat()
+        if path.is_dir():
+            raise ConfigError(f"{path}: is a folder, not a study file")
+        if not path.is_file():
+            raise ConfigError(f"{path}: not a regular file")
+        if status.st_size > MAX_STUDY_FILE_BYTES:
+            raise ConfigError(
+                f"{path}: {status.st_size:,} bytes is too large for a study file "
+                f"(at most {MAX_STUDY_FILE_BYTES:,})"
+            )
+        data = path.read_bytes()
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such study file") from None
     except OSError as exc:
-        raise ConfigError(f"{path}: cannot be read: {exc.strerror}") from None
+        raise ConfigError(f"{path}: cannot be read: {exc.strerror or exc}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (not UTF-8); a study file is TOML") from None
+    if "\x00" in text:
+        raise ConfigError(f"{path}: not a text file (it holds NUL bytes); a study file is TOML")
     return parse_study(text, source=str(path), base_dir=path.parent)
 
 
@@ -321,13 +400,26 @@ def study_from_mapping(
     except ValidationError as exc:
         raise ConfigError(f"{source}: {_first_error(exc, data)}") from None
     axis_order = [key for key in dict(data.get("axes", {})) if getattr(spec.axes, key, None) is not None]
-    configurations, resolved = _configurations(spec, axis_order, source=source, base_dir=Path(base_dir))
+    # refused before anything is built: the axes' product (an upper bound of the configurations)
+    product = math.prod(len(getattr(spec.axes, name)) for name in axis_order)
+    _check_runs(product, spec.study.seeds, source)
+    models = _Models(Path(base_dir))
+    configurations, resolved = _configurations(spec, axis_order, source=source, models=models)
+    _check_runs(len(configurations), spec.study.seeds, source)
     return Study(
         spec=resolved,
         source=source,
         configurations=configurations,
         replicate_seeds=replicate_seeds(spec.study.seed, spec.study.seeds),
+        files=models.files(),
     )
+
+
+def _check_runs(configurations: int, seeds: int, source: str) -> None:
+    try:
+        check_limit(configurations * seeds, "runs", "configurations x seeds")
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
 
 
 # -- resolving: the models, and every value that they imply ------------------------------------
@@ -340,12 +432,61 @@ _IMPLIED = ("R", "u_max", "dq_max", "controller_params", "plant_params", "x0", "
 
 
 class _Models:
-    """The models a study's specs name, each loaded once (files relative to the study file)."""
+    """The models a study's specs name, each loaded once (files relative to the study file),
+    and a record of every file they read (``Study.files``)."""
 
     def __init__(self, base_dir: Path) -> None:
         self.base_dir = base_dir
         self._models: dict[str, Model] = {}
         self._arms: dict[str, TwoLinkArm] = {}
+        self._files: dict[str, dict[str, Any]] = {}
+
+    def files(self) -> dict[str, dict[str, Any]]:
+        """Each file read, by spec: what it holds, its absolute path and the keys that name it."""
+        return {
+            spec: {**record, "keys": sorted(record["keys"])} for spec, record in sorted(self._files.items())
+        }
+
+    def note(self, spec: str, key: str, model: Model) -> None:
+        """Record the file behind ``spec`` (if any), named by the study key ``key``."""
+        record = self._files.get(spec)
+        if record is None:
+            record = self._file_record(spec, model)
+            if record is None:
+                return
+            self._files[spec] = record
+        record["keys"].add(key)
+
+    def _file_record(self, spec: str, model: Model) -> dict[str, Any] | None:
+        record = self._content(spec, model)
+        if record is not None and not Path(record["path"]).is_relative_to(self.base_dir.resolve()):
+            logger.info(
+                "the study reads `%s` from outside its folder (%s); its content is recorded in the "
+                "manifest and checked on --resume",
+                spec,
+                record["path"],
+            )
+        return record
+
+    def _content(self, spec: str, model: Model) -> dict[str, Any] | None:
+        if spec.endswith(".toml"):
+            assert isinstance(model, TwoLinkArm)
+            path = Path(self.path(spec))
+            return {
+                "kind": "two-link parameters",
+                "values": model.params.as_dict(),
+                "path": str(path.resolve()),
+                "keys": set(),
+            }
+        where, colon, _ = spec.rpartition(":")
+        if colon and where.endswith(".py"):
+            path = Path(self.path(spec).rpartition(":")[0])
+            try:
+                digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            except OSError as exc:
+                raise ConfigError(f"model file `{path}` cannot be read: {exc.strerror or exc}") from None
+            return {"kind": "python", "sha256": digest, "path": str(path.resolve()), "keys": set()}
+        return None  # benchmark, mismatched, module:callable: no file of the study
 
     def path(self, spec: str) -> str:
         """``spec`` with a relative file (``FILE.toml``, ``file.py:callable``) made relative to the study."""
@@ -428,9 +569,16 @@ def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> 
 
     def loaded(name: str, spec: str, make: Callable[[str], Model]) -> Model:
         try:
-            return make(spec)
+            model = make(spec)
+            models.note(spec, key(name), model)
         except ConfigError as exc:
             raise ConfigError(f"{key(name)}: {exc}") from None
+        return model
+
+    intervals = base.tf / base.h
+    check_limit(intervals, "intervals", f"{key('tf')} / {key('h')}")
+    if not base.open_loop:
+        check_limit(base.tf / base.delta, "steps", f"{key('tf')} / {key('delta')}")
 
     update: dict[str, Any] = {}
     if base.model is not None:
@@ -492,12 +640,11 @@ def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> 
 
 
 def _configurations(
-    spec: StudyFile, axis_order: Sequence[str], *, source: str, base_dir: Path
+    spec: StudyFile, axis_order: Sequence[str], *, source: str, models: _Models
 ) -> tuple[tuple[Configuration, ...], StudyFile]:
     """The configurations of the axes' product, and the study file with the implied values
     that every configuration shares spelled out (what ``Study.resolved`` shows)."""
     values = [getattr(spec.axes, name) for name in axis_order]
-    models = _Models(base_dir)
     seen: dict[str, int] = {}
     configurations: list[Configuration] = []
     points: list[tuple[tuple[int, ...], BaseScenario]] = []

@@ -11,15 +11,25 @@ Executors are strategies with one method, ``map_unordered(fn, tasks)``:
 Results do not depend on the executor or the number of workers: every run's seed comes
 from the study seed (``SeedSequence``), every run is computed by the same code path, and
 the table is sorted by run id.
+
+No process is left behind: the local pool's workers ignore Ctrl-C (the parent handles it)
+and watch their parent (a daemon thread compares ``os.getppid()`` with the parent's pid
+every ``PARENT_POLL_S`` and ends the worker when the parent is gone, e.g. after a kill -9);
+when the parent stops early (an exception, Ctrl-C, or SIGTERM, which ``run_study`` and
+``multistart`` turn into ``KeyboardInterrupt``) the pool is shut down and its workers are
+terminated. ``run_study`` holds the study folder's lock (``locking``) while it writes it.
 """
 
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import dataclasses
 import logging
 import multiprocessing
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -52,7 +62,9 @@ __all__ = [
     "LocalExecutor",
     "StudyProgress",
     "StudyRun",
+    "check_interrupted",
     "default_workers",
+    "interrupt_on_sigterm",
     "plan_chunks",
     "run_chunk",
     "run_study",
@@ -84,9 +96,81 @@ class Executor(Protocol):
     def close(self) -> None: ...
 
 
-def _quiet_worker() -> None:
-    """Process-pool initializer: the pool's workers are ours, and their warnings go to the run records."""
+PARENT_POLL_S = 0.25
+"""How often a pool worker checks that its parent still runs (s)."""
+
+
+def _alive(process: Any) -> bool:
+    """True while a worker process runs (False for one that cannot be asked)."""
+    try:
+        return bool(process.is_alive())
+    except Exception:
+        return False
+
+
+def _watch_parent(parent_pid: int) -> None:
+    while True:
+        time.sleep(PARENT_POLL_S)
+        if os.getppid() != parent_pid:  # reparented: the parent died (kill -9); so does this worker
+            os._exit(1)
+
+
+def _init_worker(parent_pid: int) -> None:
+    """Process-pool initializer: warnings go to the run records, Ctrl-C to the parent (which
+    ends the pool), and the worker ends when its parent dies."""
     logging.getLogger("robotmpc").addHandler(logging.NullHandler())
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if os.getppid() != parent_pid:  # the parent died while this worker started
+        os._exit(1)
+    threading.Thread(
+        target=_watch_parent, args=(parent_pid,), name="robotmpc-parent-watch", daemon=True
+    ).start()
+
+
+_interrupted: list[int] = []
+"""The signals that ``interrupt_on_sigterm``'s handler has received (empty: none)."""
+
+
+def check_interrupted() -> None:
+    """Raise ``KeyboardInterrupt`` when Ctrl-C or SIGTERM came within ``interrupt_on_sigterm``:
+    the solver may have swallowed the first one (CasADi turns it into a failed solve)."""
+    if _interrupted:
+        raise KeyboardInterrupt(f"signal {_interrupted[0]}")
+
+
+@contextlib.contextmanager
+def interrupt_on_sigterm() -> Iterator[None]:
+    """Within the block, SIGTERM raises ``KeyboardInterrupt`` like Ctrl-C (so that ``finally``
+    blocks end the pool and release the study folder), and both are remembered for
+    ``check_interrupted`` (a solve that runs in this process may swallow the exception and
+    report a failed solve instead; that run must not be stored). Only in the main thread, and
+    only for signals with their default handler (an application's own handler is kept)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: Any) -> None:
+        _interrupted.append(signum)
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    defaults: dict[signal.Signals, Any] = {
+        signal.SIGTERM: signal.SIG_DFL,
+        signal.SIGINT: signal.default_int_handler,
+    }
+    installed: dict[signal.Signals, Any] = {}
+    for signum, default in defaults.items():
+        if signal.getsignal(signum) is default:
+            installed[signum] = signal.signal(signum, interrupt)
+    outermost = bool(installed)
+    if outermost:
+        _interrupted.clear()
+    try:
+        yield
+    finally:
+        for number, previous in installed.items():
+            signal.signal(number, previous)
+        if outermost:
+            _interrupted.clear()
 
 
 class LocalExecutor:
@@ -116,18 +200,45 @@ class LocalExecutor:
             self._pool = concurrent.futures.ProcessPoolExecutor(
                 max_workers=self.workers,
                 mp_context=multiprocessing.get_context("spawn"),
-                initializer=_quiet_worker,
+                initializer=_init_worker,
+                initargs=(os.getpid(),),
             )
         futures = {self._pool.submit(fn, task): index for index, task in enumerate(tasks)}
+        finished = False
         try:
             for future in concurrent.futures.as_completed(futures):
                 error = future.exception()
                 if isinstance(error, concurrent.futures.process.BrokenProcessPool):
                     raise error
                 yield futures[future], error if error is not None else future.result()
+            finished = True
         finally:
             for future in futures:
                 future.cancel()
+            if not finished:  # stopped early (an error, Ctrl-C, SIGTERM, the caller left): end the workers
+                self.terminate()
+
+    def terminate(self) -> None:
+        """Shut the pool down now: cancel what waits, terminate the workers (running tasks are lost)."""
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for process in processes:
+            with contextlib.suppress(Exception):
+                process.terminate()
+        # A worker that is still starting may miss SIGTERM: poll, then SIGKILL what is left.
+        deadline = time.monotonic() + 2.0
+        while any(_alive(p) for p in processes) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        for process in processes:
+            if _alive(process):
+                with contextlib.suppress(Exception):
+                    process.kill()
+        deadline = time.monotonic() + 5.0
+        while any(_alive(p) for p in processes) and time.monotonic() < deadline:
+            time.sleep(0.02)
 
     def close(self) -> None:
         if self._pool is not None:
@@ -336,6 +447,7 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     records: list[RunRecord] = []
     trajectories: list[RunTrajectory] = []
     for run in task.runs:
+        check_interrupted()  # in this process (serial): stop between runs, store nothing half-made
         started = time.perf_counter()
         try:
             result = run_scenario(dataclasses.replace(task.scenario, seed=run.seed), controller)
@@ -424,6 +536,7 @@ def run_study(
     resume: bool = False,
     limit: int | None = None,
     on_progress: Callable[[StudyProgress], None] | None = None,
+    repair: bool = False,
 ) -> StudyRun:
     """Run the study into the directory ``out``; with ``resume`` only the runs not stored yet.
 
@@ -432,18 +545,41 @@ def run_study(
     study: a validated study (``load_study``).
     out: the study directory (created; must be new unless ``resume``).
     executor: where the chunks run (default ``LocalExecutor()``, all cores). Not closed here.
-    resume: continue a directory of the same study (same resolved definition).
+    resume: continue a directory of the same study (same resolved definition and file
+        contents; ``description`` and ``chunk`` may differ); corrupted or foreign chunks are
+        moved to ``quarantine/`` and their runs run again.
     limit: run only the first ``limit`` runs by run id (stored ones count).
     on_progress: called once before the first chunk (done = 0) and after every finished chunk.
+    repair: resume, and also keep one copy of every run stored twice.
+
+    The directory is locked while the study runs (a second session refuses); SIGTERM stops
+    the study like Ctrl-C (``KeyboardInterrupt``), after which it can be resumed.
     """
     if limit is not None and (isinstance(limit, bool) or not isinstance(limit, int) or limit < 1):
         raise ConfigError(f"`limit` must be an integer >= 1, got {limit!r}")
-    store = StudyStore(out)
-    manifest = store.prepare(study, resume=resume)
+    with interrupt_on_sigterm():
+        store = StudyStore(out)
+        manifest = store.prepare(study, resume=resume or repair, repair=repair)
+        try:
+            return _run_prepared(study, store, manifest, executor, resume or repair, limit, on_progress)
+        finally:
+            store.release()
+
+
+def _run_prepared(
+    study: Study,
+    store: StudyStore,
+    manifest: dict[str, Any],
+    executor: Executor | None,
+    resume: bool,
+    limit: int | None,
+    on_progress: Callable[[StudyProgress], None] | None,
+) -> StudyRun:
+    out = store.directory
     runs = study.runs()
     if limit is not None:
         runs = runs[:limit]
-    done = store.done_run_ids()
+    done = store.stored_run_ids
     pending = [run for run in runs if run.run_id not in done]
     tasks = plan_chunks(study, pending)
     own_executor = executor is None
@@ -458,6 +594,10 @@ def run_study(
         "git": git_revision(),
         "versions": package_versions(),
     }
+    if store.changed:
+        session["changed"] = list(store.changed)
+    if store.repairs:
+        session["repairs"] = list(store.repairs)
     if (
         pending
         and done
@@ -474,8 +614,10 @@ def run_study(
     completed = failed = 0
     if on_progress is not None:
         on_progress(StudyProgress(0, len(pending), 0, 0.0))
+    outcomes = executor.map_unordered(run_chunk, tasks)
     try:
-        for index, outcome in executor.map_unordered(run_chunk, tasks):
+        for index, outcome in outcomes:
+            check_interrupted()  # a chunk during which Ctrl-C or SIGTERM came is not stored
             if isinstance(outcome, BaseException):
                 message = f"task failed: {_describe(outcome)}"
                 logger.warning("chunk of configuration %d: %s", tasks[index].config_id, message)
@@ -492,6 +634,7 @@ def run_study(
                 on_progress(StudyProgress(completed, len(pending), failed, time.perf_counter() - started))
     finally:
         wall = time.perf_counter() - started
+        _close(outcomes)  # a pool stopped early ends its workers now, not when garbage is collected
         session.update(finished=_now(), completed=completed, failed=failed, wall_time_s=round(wall, 3))
         store.write_manifest(manifest)
         if own_executor:
@@ -506,6 +649,12 @@ def run_study(
         wall_time_s=wall,
         executor=executor.description,
     )
+
+
+def _close(iterator: Iterator[Any]) -> None:
+    close = getattr(iterator, "close", None)
+    if close is not None:
+        close()
 
 
 def _now() -> str:

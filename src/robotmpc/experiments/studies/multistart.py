@@ -37,7 +37,13 @@ from scipy.interpolate import CubicSpline
 
 from robotmpc._cache import worker_cache
 from robotmpc.errors import ConfigError
-from robotmpc.experiments.studies.execution import Executor, LocalExecutor
+from robotmpc.experiments.studies.execution import (
+    Executor,
+    LocalExecutor,
+    check_interrupted,
+    interrupt_on_sigterm,
+)
+from robotmpc.limits import check_limit
 from robotmpc.models.base import inverse_dynamics, inverse_dynamics_function
 from robotmpc.models.two_link import joint_order, offers_joint_order
 from robotmpc.ocp.problems import FixedTimeProblem
@@ -204,6 +210,7 @@ def diverse_guesses(problem: FixedTimeProblem, starts: int, *, seed: int = 0) ->
         raise ConfigError(f"multi-start needs a FixedTimeProblem, got {type(problem).__name__}")
     if isinstance(starts, bool) or not isinstance(starts, int) or starts < 1:
         raise ConfigError(f"`starts` must be an integer >= 1, got {starts!r}")
+    check_limit(starts, "starts", "starts")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(f"`seed` must be an integer >= 0, got {seed!r}")
     children = np.random.SeedSequence(seed).spawn(starts)
@@ -423,19 +430,30 @@ def multistart(
     own = executor is None
     executor = executor or LocalExecutor(1)
     outcomes: list[StartOutcome] = []
-    try:
-        for index, outcome in executor.map_unordered(_solve_starts, tasks):
-            if isinstance(outcome, BaseException):
-                outcomes.extend(
-                    StartOutcome(
-                        g.index, g.kind, SolveStatus.FAILED, float("nan"), None, 0, 0.0, None, str(outcome)
-                    )
-                    for g in tasks[index].guesses
-                )
-            else:
-                outcomes.extend(outcome)
-    finally:
-        if own:
-            executor.close()
+    with interrupt_on_sigterm():
+        results = executor.map_unordered(_solve_starts, tasks)
+        try:
+            _collect(results, tasks, outcomes)
+        finally:
+            close = getattr(results, "close", None)
+            if close is not None:
+                close()  # a pool stopped early ends its workers now
+            if own:
+                executor.close()
     outcomes.sort(key=lambda o: o.index)
     return MultistartResult(tuple(outcomes), group_optima(outcomes, rtol=rtol), float(rtol))
+
+
+def _collect(results: Any, tasks: Sequence[_StartTask], outcomes: list[StartOutcome]) -> None:
+    """Every start's outcome; a task that raised fails each of its starts."""
+    for index, outcome in results:
+        check_interrupted()  # a solve in this process may have swallowed Ctrl-C or SIGTERM
+        if isinstance(outcome, BaseException):
+            outcomes.extend(
+                StartOutcome(
+                    g.index, g.kind, SolveStatus.FAILED, float("nan"), None, 0, 0.0, None, str(outcome)
+                )
+                for g in tasks[index].guesses
+            )
+        else:
+            outcomes.extend(outcome)
