@@ -393,3 +393,18 @@ def test_an_error_quoting_a_line_break_stays_one_line(capsys, no_solving):
 
 def test_an_os_error_no_check_caught_is_one_line(tmp_path, capsys):
     _one_line_error(capsys, ["study-report", "a" * 300], "File name too long")
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["stability", "--Q", "1e308"], "`Q` is too large to decide its definiteness"),
+        (["stability", "--R", "1e-300"], "the LQR design fails for these `Q` and `R`"),
+        (["stability", "--R", "1e308"], "the LQR design fails for these `Q` and `R`"),
+        (["stability", "--u-max", "1e308"], "`u_max` must be at most 1e+150 in magnitude"),
+    ],
+)
+def test_badly_scaled_weights_and_bounds_of_the_terminal_design(capsys, argv, fragment):
+    """Found by the slow fuzz run: LinAlgError and OverflowError from the LQR, Lyapunov and
+    alpha_1 computations of ``robotmpc stability`` are one-line errors now."""
+    _one_line_error(capsys, [*argv, "--samples", "10"], fragment)

@@ -265,7 +265,7 @@ class TerminalDesign:
             smallest = float(np.linalg.eigvalsh(q).min())
         except np.linalg.LinAlgError:
             raise ConfigError(
-                f"`Q` is too badly scaled to decide its definiteness (largest |Q_ij| {np.abs(q).max():g})"
+                "`Q` is too large to decide its definiteness: keep its entries at most 1e150"
             ) from None
         if smallest <= 0:
             raise ConfigError(
