@@ -29,6 +29,7 @@ __all__ = [
     "RunFolder",
     "check_output_folder",
     "os_reason",
+    "read_json_object",
     "read_manifest",
     "unwritable_folder",
     "write_json_atomic",
@@ -106,10 +107,9 @@ def write_json_atomic(path: Path, data: Any) -> Path:
     return path
 
 
-def read_manifest(folder: Path) -> dict[str, Any] | None:
-    """The manifest of the run in ``folder`` (None when there is none); ConfigError when it
-    cannot be read or is not a JSON object."""
-    path = folder / MANIFEST
+def read_json_object(path: Path, what: str = "a JSON object") -> dict[str, Any] | None:
+    """The JSON object stored in ``path`` (None when the file is missing); ConfigError when it
+    cannot be read or is not ``what`` (a JSON object)."""
     try:
         if not path.exists():
             return None
@@ -118,10 +118,16 @@ def read_manifest(folder: Path) -> dict[str, Any] | None:
         reason = os_reason(exc) if isinstance(exc, OSError) else "not UTF-8 text"
         raise ConfigError(f"`{path}` cannot be read: {reason}") from None
     except json.JSONDecodeError as exc:
-        raise ConfigError(f"`{path}` is not valid JSON ({exc}); it is not a run's manifest") from None
+        raise ConfigError(f"`{path}` is not valid JSON ({exc}); it is not {what}") from None
     if not isinstance(data, dict):
-        raise ConfigError(f"`{path}` is not a run's manifest (a JSON object)")
+        raise ConfigError(f"`{path}` is not {what} (a JSON object)")
     return data
+
+
+def read_manifest(folder: Path) -> dict[str, Any] | None:
+    """The manifest of the run in ``folder`` (None when there is none); ConfigError when it
+    cannot be read or is not a JSON object."""
+    return read_json_object(folder / MANIFEST, "a run's manifest")
 
 
 def _written_by_robotmpc(manifest: dict[str, Any] | None) -> bool:

@@ -15,7 +15,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from robotmpc.errors import ConfigError
+from robotmpc.reports.files import read_json_object
 
 __all__ = ["build_report"]
 
@@ -118,21 +118,6 @@ window.addEventListener('load', function () {
   document.body.setAttribute('data-checked', 'yes');
 });
 """
-
-
-def _load_json(path: Path) -> dict[str, Any] | None:
-    """A stored JSON object (None when the file is missing); ConfigError when it is not one."""
-    if not path.exists():
-        return None
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"`{path}` cannot be read: {exc}") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigError(f"`{path}` is not valid JSON: {exc}") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"`{path}` must hold a JSON object, got {type(data).__name__}")
-    return data
 
 
 def _number(value: Any) -> str:
@@ -309,10 +294,10 @@ def _stability_section(record: dict[str, Any] | None, figures: Path) -> str:
 def build_report(out: str | Path) -> Path:
     """Write ``out/report.html`` from the data a run stored in ``out``; returns its path."""
     out = Path(out)
-    manifest = _load_json(out / "manifest.json") or {}
-    open_rows = (_load_json(out / "data" / "open_loop_rows.json") or {}).get("rows", [])
-    closed_rows = (_load_json(out / "data" / "closed_loop_rows.json") or {}).get("rows", [])
-    stability = _load_json(out / "data" / "stability.json")
+    manifest = read_json_object(out / "manifest.json") or {}
+    open_rows = (read_json_object(out / "data" / "open_loop_rows.json") or {}).get("rows", [])
+    closed_rows = (read_json_object(out / "data" / "closed_loop_rows.json") or {}).get("rows", [])
+    stability = read_json_object(out / "data" / "stability.json")
     figures = out / "figures"
     parts = [
         "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
