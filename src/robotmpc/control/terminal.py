@@ -210,7 +210,7 @@ def _weight_matrix(value: Any, n: int, name: str) -> NDArray[np.float64]:
         )
     if not np.allclose(array, array.T, rtol=1e-10, atol=1e-12):
         raise ConfigError(f"`{name}` must be symmetric")
-    return 0.5 * (array + array.T)
+    return 0.5 * array + 0.5 * array.T  # (halved first: no overflow for entries near the float limit)
 
 
 @dataclass(frozen=True)
