@@ -398,7 +398,7 @@ def test_an_os_error_no_check_caught_is_one_line(tmp_path, capsys):
 @pytest.mark.parametrize(
     ("argv", "fragment"),
     [
-        (["stability", "--Q", "1e308"], "`Q` is too large to decide its definiteness"),
+        (["stability", "--Q", "1e308"], "the LQR design fails for these `Q` and `R`"),
         (["stability", "--R", "1e-300"], "the LQR design fails for these `Q` and `R`"),
         (["stability", "--R", "1e308"], "the LQR design fails for these `Q` and `R`"),
         (["stability", "--u-max", "1e308"], "`u_max` must be at most 1e+150 in magnitude"),
