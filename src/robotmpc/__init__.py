@@ -15,6 +15,8 @@ circle (``tests/test_layers.py`` walks the imports)::
 This module re-exports the public names of every layer.
 """
 
+from importlib import metadata as _metadata
+
 from robotmpc.control.estimators import ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, simulate_closed_loop
 from robotmpc.control.plant import InputHold, Plant, TorqueDisturbance
@@ -39,7 +41,10 @@ from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
 from robotmpc.ocp.transcription import MultipleShooting
 
-__version__ = "0.1.0"
+try:
+    __version__ = _metadata.version("robotmpc")  # pyproject.toml is the one place that says it
+except _metadata.PackageNotFoundError:  # pragma: no cover - running from a source tree
+    __version__ = "unknown"
 
 __all__ = [
     "RK4",

@@ -15,6 +15,7 @@ import os
 import pkgutil
 import sys
 from collections.abc import Callable, Sequence
+from importlib import metadata
 
 from robotmpc.cli.common import EXIT_FAILED, EXIT_USAGE, UsageError, _Parser
 from robotmpc.errors import ConfigError
@@ -22,9 +23,18 @@ from robotmpc.errors import ConfigError
 __all__ = ["build_parser", "main"]
 
 
+def installed_version() -> str:
+    """robotmpc's version as installed (pyproject.toml is the one place that says it)."""
+    try:
+        return metadata.version("robotmpc")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every command module's subcommands."""
     parser = _Parser(prog="robotmpc", description="Optimal control and NMPC of robot arms.")
+    parser.add_argument("--version", action="version", version=f"robotmpc {installed_version()}")
     commands = parser.add_subparsers(dest="command", required=True, parser_class=_Parser, metavar="COMMAND")
     modules = []
     for info in pkgutil.iter_modules(__path__):
