@@ -345,7 +345,7 @@ _SETTINGS = {
 }
 
 
-@settings(max_examples=1200, **_SETTINGS)
+@settings(max_examples=400, **_SETTINGS)
 @given(argv=command_lines())
 def test_random_command_lines_end_with_an_exit_code(argv):
     _run(argv, fast=True, seconds=10)

@@ -408,3 +408,43 @@ def test_badly_scaled_weights_and_bounds_of_the_terminal_design(capsys, argv, fr
     """Found by the slow fuzz run: LinAlgError and OverflowError from the LQR, Lyapunov and
     alpha_1 computations of ``robotmpc stability`` are one-line errors now."""
     _one_line_error(capsys, [*argv, "--samples", "10"], fragment)
+
+
+def test_a_folder_of_an_earlier_robotmpc_is_adopted(tmp_path, capsys):
+    """A results folder written before folders were marked (its manifest has the old keys) is
+    robotmpc's: ``report`` rebuilds it, and its files count as the earlier run's."""
+    out = tmp_path / "robotmpc-results"
+    (out / "data").mkdir(parents=True)
+    (out / "manifest.json").write_text('{"scenario": {}, "versions": {}, "parts_done": []}', encoding="utf-8")
+    (out / "data" / "open_loop_rows.json").write_text('{"rows": []}', encoding="utf-8")
+    assert main(["report", str(out)]) == 0, capsys.readouterr().err
+    assert (out / "report.html").is_file()
+
+
+def test_clearing_an_earlier_run_keeps_a_users_empty_folder(tmp_path):
+    from robotmpc.reports.files import _remove_empty_folders
+
+    figures = tmp_path / "figures"
+    (figures / "mine").mkdir(parents=True)
+    (figures / "mine" / "keep.txt").write_text("mine", encoding="utf-8")
+    (figures / "empty").mkdir()
+    _remove_empty_folders(figures)
+    assert (figures / "mine" / "keep.txt").is_file() and not (figures / "empty").exists()
+
+
+def test_a_write_that_fails_after_the_work_exits_1(tmp_path, capsys, monkeypatch):
+    """Inputs are checked before any work (exit 2); a result that cannot be written afterwards
+    (a full disk) is exit 1 with one line."""
+    from matplotlib.figure import Figure
+
+    from robotmpc.errors import OutputError
+
+    def full_disk(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", full_disk)
+    with pytest.raises(OutputError, match="No space left"):
+        save_figure(Figure(), tmp_path / "f.png")
+    code = main(["ocp", "--N", "10", "--plot", str(tmp_path / "f.png")])
+    err = capsys.readouterr().err
+    assert code == 1 and "No space left" in err and len(err.strip().splitlines()) == 1, err

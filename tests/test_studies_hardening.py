@@ -4,6 +4,7 @@ and no process left behind after kill -9, SIGTERM or an early stop."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -320,11 +321,17 @@ def test_a_second_session_is_refused_and_sigterm_stops_the_first_cleanly(tmp_pat
 @pytest.mark.skipif(not LINUX, reason="finds processes through /proc")
 def test_kill_9_of_a_study_leaves_no_worker_and_the_stale_lock_is_taken_over(tmp_path, caplog):
     process, out, marker = _start_study(tmp_path, 2)
+    killed = False
     try:
         workers = [pid for pid in _marked_processes(marker) if pid != process.pid]
         assert len(workers) >= 2
         os.kill(process.pid, signal.SIGKILL)
+        killed = True
     finally:
+        if not killed:  # an assertion failed before the kill: leave nothing running
+            for pid in _marked_processes(marker):
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
         process.wait(timeout=30)
     assert _wait_gone(marker) == [], "workers (or the resource tracker) outlived their parent"
     assert (out / LOCK_NAME).is_file()  # left by the kill: stale

@@ -9,6 +9,7 @@ from __future__ import annotations
 __all__ = [
     "ConfigError",
     "InfeasibleProblemError",
+    "OutputError",
     "RobotMpcError",
     "SolveFailedError",
 ]
@@ -20,6 +21,11 @@ class RobotMpcError(Exception):
 
 class ConfigError(RobotMpcError, ValueError):
     """A parameter, option or file is invalid; the message names the field."""
+
+
+class OutputError(RobotMpcError, OSError):
+    """Writing a result failed after the work ran (a full disk, a folder removed meanwhile);
+    the command line exits 1, not 2: the input was good."""
 
 
 class SolveFailedError(RobotMpcError, RuntimeError):

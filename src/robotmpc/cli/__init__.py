@@ -78,9 +78,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return EXIT_FAILED
-    except OSError as exc:  # a file that cannot be read or written, not checked beforehand
+    except OSError as exc:  # inputs are checked before any work: this is a write that failed after it
         print(_os_error_line(exc), file=sys.stderr)
-        return EXIT_USAGE
+        return EXIT_FAILED
     except KeyboardInterrupt:
         print("robotmpc: interrupted", file=sys.stderr)
         return 130

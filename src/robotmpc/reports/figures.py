@@ -28,7 +28,7 @@ from matplotlib.legend import Legend
 from matplotlib.lines import Line2D
 from numpy.typing import NDArray
 
-from robotmpc.errors import ConfigError
+from robotmpc.errors import ConfigError, OutputError
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
 from robotmpc.ocp.results import OcpResult
@@ -663,7 +663,9 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 120) ->
     Raises
     ------
     ConfigError
-        If ``path`` does not end in ``.png``, is a directory or cannot be written.
+        If ``path`` does not end in ``.png`` or is a directory.
+    OutputError
+        If the file cannot be written.
     """
     target = Path(path)
     if target.suffix.lower() != ".png":
@@ -674,7 +676,7 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 120) ->
         target.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(target, format="png", dpi=dpi)
     except OSError as exc:
-        raise ConfigError(f"cannot write the figure {str(target)!r}: {exc.strerror or exc}") from None
+        raise OutputError(f"cannot write the figure {str(target)!r}: {exc.strerror or exc}") from None
     return target
 
 

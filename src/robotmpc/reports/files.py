@@ -12,14 +12,14 @@ would need its place is refused before any work.
 
 from __future__ import annotations
 
+import contextlib
 import json
-import os
-import shutil
 import tempfile
 from collections.abc import Iterable
 from pathlib import Path, PurePosixPath
 from typing import Any
 
+from robotmpc._files import atomic_write_text
 from robotmpc.errors import ConfigError
 
 __all__ = [
@@ -89,21 +89,7 @@ def write_json_atomic(path: Path, data: Any) -> Path:
     The temporary file (``.NAME.*.tmp`` beside ``path``) is removed when writing fails.
     """
     path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile(
-        "w", dir=path.parent, prefix=f".{path.name}.", suffix=".tmp", delete=False, encoding="utf-8"
-    ) as handle:
-        temporary = Path(handle.name)
-        try:
-            json.dump(data, handle, indent=1)
-        except BaseException:
-            handle.close()
-            temporary.unlink(missing_ok=True)
-            raise
-    try:
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, json.dumps(data, indent=1), prefix=f".{path.name}.", suffix=".tmp")
     return path
 
 
@@ -132,6 +118,26 @@ def read_manifest(folder: Path) -> dict[str, Any] | None:
 
 def _written_by_robotmpc(manifest: dict[str, Any] | None) -> bool:
     return manifest is not None and manifest.get("written_by") == WRITTEN_BY
+
+
+LEGACY_KEYS = ("scenario", "versions", "parts_done")
+"""The keys of the manifest that ``robotmpc run`` wrote before it marked its folders."""
+
+
+def _adopted(out: Path, manifest: dict[str, Any] | None) -> dict[str, Any] | None:
+    """``manifest``, or, for a folder of an earlier robotmpc (its manifest has ``LEGACY_KEYS``
+    and no marker), the manifest with the marker and the files it holds in robotmpc's own
+    places (``data/``, ``figures/``, ``animations/``, ``report.html``) as the run's files."""
+    if manifest is None or "written_by" in manifest or not all(key in manifest for key in LEGACY_KEYS):
+        return manifest
+    files = [
+        path.relative_to(out).as_posix()
+        for name in OWN_ENTRIES
+        if name != MANIFEST
+        for path in ([out / name] if (out / name).is_file() else sorted((out / name).rglob("*")))
+        if path.is_file() and not path.is_symlink()
+    ]
+    return {**manifest, "written_by": WRITTEN_BY, "files": files}
 
 
 def _recorded(manifest: dict[str, Any]) -> list[str]:
@@ -201,7 +207,7 @@ class RunFolder:
         except OSError as exc:
             raise ConfigError(f"{option}: `{out}` cannot be read: {os_reason(exc)}") from None
         if used:
-            earlier = read_manifest(out) if (out / MANIFEST).is_file() else None
+            earlier = _adopted(out, read_manifest(out) if (out / MANIFEST).is_file() else None)
             if not _written_by_robotmpc(earlier):
                 raise ConfigError(
                     f"{option}: `{out}` is not empty and was not written by `robotmpc run`; "
@@ -234,7 +240,7 @@ class RunFolder:
         holds no run that robotmpc wrote."""
         out = Path(out)
         try:
-            manifest = read_manifest(out) if out.is_dir() else None
+            manifest = _adopted(out, read_manifest(out)) if out.is_dir() else None
         except OSError as exc:  # a name too long, a symlink loop
             raise ConfigError(f"`{out}`: {os_reason(exc)}") from None
         if manifest is None:
@@ -271,6 +277,17 @@ class RunFolder:
             raise ConfigError(f"cannot write `{self.out / MANIFEST}`: {os_reason(exc)}") from None
 
 
+def _remove_empty_folders(entry: Path) -> None:
+    """Remove ``entry`` and the folders below it that are empty, bottom up; a folder that holds
+    anything else (a file, a link, a folder of the user's with content) stays."""
+    if not entry.is_dir() or entry.is_symlink():
+        return
+    for child in entry.iterdir():
+        _remove_empty_folders(child)
+    with contextlib.suppress(OSError):  # not empty: something of the user's is in it
+        entry.rmdir()
+
+
 def _clear(out: Path, manifest: dict[str, Any]) -> None:
     """Remove the files of the earlier run recorded in ``manifest``, then the manifest and the
     run's folders left empty."""
@@ -285,8 +302,6 @@ def _clear(out: Path, manifest: dict[str, Any]) -> None:
                 leftover.unlink()
         (out / MANIFEST).unlink(missing_ok=True)
         for name in OWN_ENTRIES:
-            entry = out / name
-            if entry.is_dir() and not entry.is_symlink() and not any(p.is_file() for p in entry.rglob("*")):
-                shutil.rmtree(entry)
+            _remove_empty_folders(out / name)
     except OSError as exc:
         raise ConfigError(f"cannot clear the earlier run in `{out}`: {os_reason(exc)}") from None

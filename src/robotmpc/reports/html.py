@@ -15,6 +15,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
+from robotmpc._files import atomic_write_text
 from robotmpc.reports.files import read_json_object
 
 __all__ = ["build_report"]
@@ -333,11 +334,5 @@ def build_report(out: str | Path) -> Path:
         "</body></html>",
     ]
     path = out / "report.html"
-    temporary = path.with_suffix(".html.tmp")
-    try:
-        temporary.write_text("\n".join(parts), encoding="utf-8")
-        temporary.replace(path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, "\n".join(parts), prefix=f".{path.name}.", suffix=".tmp")
     return path

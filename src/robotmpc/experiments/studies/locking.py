@@ -97,21 +97,28 @@ class StudyLock:
             "started": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
             "command": " ".join(sys.argv)[:500],
         }
-        for _ in range(50):
-            try:
-                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-            except FileExistsError:
-                self._handle_existing()
-                continue
-            except OSError as exc:
-                raise ConfigError(f"{self.directory}: cannot create its lock file: {exc.strerror}") from None
-            try:
-                os.write(fd, (json.dumps(record) + "\n").encode("utf-8"))
-                os.fsync(fd)
-            finally:
-                os.close(fd)
-            self._token = token
-            return
+        # The record is written whole to a private file first, then linked to the lock's name:
+        # os.link fails if the lock exists, and a lock file is never seen half-written.
+        draft = self.path.with_name(f".{self.path.name}.{token}")
+        try:
+            draft.write_text(json.dumps(record) + "\n", encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"{self.directory}: cannot create its lock file: {exc.strerror}") from None
+        try:
+            for _ in range(50):
+                try:
+                    os.link(draft, self.path)
+                except FileExistsError:
+                    self._handle_existing()
+                    continue
+                except OSError as exc:
+                    raise ConfigError(
+                        f"{self.directory}: cannot create its lock file: {exc.strerror}"
+                    ) from None
+                self._token = token
+                return
+        finally:
+            draft.unlink(missing_ok=True)
         raise ConfigError(
             f"{self.directory}: could not take its lock {self.path} (other sessions keep taking it)"
         )

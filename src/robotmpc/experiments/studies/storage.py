@@ -36,14 +36,12 @@ Columns are named after the study model's states and inputs (``err_<state>``,
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import importlib.metadata
 import json
 import logging
 import os
 import platform
-import secrets
 import subprocess
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -56,6 +54,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
+from robotmpc._files import atomic_write, atomic_write_text, fsync_directory
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies.config import (
     RESULT_NEUTRAL_KEYS,
@@ -215,44 +214,12 @@ def _variables_record(variables: Variables) -> dict[str, Any]:
     }
 
 
-def _fsync_directory(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def _temporary(folder: Path) -> Path:
-    """A new, empty hidden file in ``folder`` with the mode the umask gives (not mkstemp's 0600)."""
-    for _ in range(100):
-        candidate = folder / f"{_TMP_PREFIX}{secrets.token_hex(8)}"
-        try:
-            fd = os.open(candidate, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
-        except FileExistsError:
-            continue
-        os.close(fd)
-        return candidate
-    raise FileExistsError(f"no free temporary name in {folder}")
-
-
 def _atomic_write(path: Path, write: Any) -> None:
-    """Call ``write(temporary_path)``, then move the finished file to ``path``."""
-    temporary = _temporary(path.parent)
-    try:
-        write(temporary)
-        with open(temporary, "rb+") as handle:
-            os.fsync(handle.fileno())
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
-    _fsync_directory(path.parent)
+    atomic_write(path, write, prefix=_TMP_PREFIX)
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    _atomic_write(path, lambda temporary: temporary.write_text(text, encoding="utf-8"))
+    atomic_write_text(path, text, prefix=_TMP_PREFIX)
 
 
 @dataclass(frozen=True)
@@ -504,7 +471,7 @@ class StudyStore:
                 count += 1
             os.replace(path, target)
             moved.append(_relative(target, self.directory))
-        _fsync_directory(self.runs_dir)
+        fsync_directory(self.runs_dir)
         return moved
 
     def _deduplicate(self, scan: _Scan) -> None:
