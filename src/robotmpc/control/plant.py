@@ -227,11 +227,6 @@ class _IntegrationStopped(Exception):
     """Raised from solve_ivp's right-hand side to end an integration (caught by the plant)."""
 
 
-def _check_finite(x: NDArray[np.float64]) -> None:
-    if not np.isfinite(x).all():
-        raise _IntegrationStopped("the state (or its derivative) is no longer finite")
-
-
 class _Evaluator:
     """f(x, u) and df/dx(x, u) through CasADi FunctionBuffers bound to fixed numpy arrays.
 
@@ -270,17 +265,16 @@ class _Evaluator:
                 f"the integrator needed more than {self.budget} evaluations of the right-hand side "
                 "(the plant's `max_evaluations`): the motion is far faster than the interval"
             )
-        _check_finite(x)
+        # A non-finite value at a trial point is the solver's to reject (it shrinks the step);
+        # the budget above ends an integration that cannot get on, the interval check below
+        # one whose accepted states are not finite.
         self.x[:] = x
         self._f_eval()
-        _check_finite(self._xdot)
         return self._xdot.copy()
 
     def dfdx(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
-        _check_finite(x)
         self.x[:] = x
         self._j_eval()
-        _check_finite(self._dfdx)
         return self._dfdx.reshape(self.nx, self.nx).T.copy()  # CasADi is column-major
 
 
@@ -601,6 +595,9 @@ class Plant:
             if sol.status < 0:
                 message = f"interval {k} (t = {t_eval[0]:g} s) failed: {sol.message}"
                 return np.concatenate(pieces), nfev, njev, message
+            if not np.isfinite(sol.y).all():
+                message = f"interval {k} (t = {t_eval[0]:g} s) failed: the state is not finite"
+                return np.concatenate(pieces), nfev, njev, message
             x = sol.y[:, -1]
         return np.concatenate(pieces), nfev, njev, None
 
@@ -644,4 +641,6 @@ class Plant:
             reached = float(t_dense[x_dense.shape[0] - 1])
             message = f"failed after t = {reached:g} s: {sol.message}"
             return x_dense, int(sol.nfev), int(sol.njev), message
+        if not np.isfinite(x_dense).all():
+            return x_dense, int(sol.nfev), int(sol.njev), "failed: the state is not finite"
         return x_dense, int(sol.nfev), int(sol.njev), None
