@@ -154,17 +154,17 @@ def test_a_folder_made_before_files_were_recorded_resumes_and_records_them(tmp_p
 
 
 def test_a_parameter_file_outside_the_study_folder_is_allowed_and_fingerprinted(tmp_path):
-    outside = tmp_path / "shared"
+    outside = tmp_path / "elsewhere"
     outside.mkdir()
     _write(outside, "plant.toml", PLANT)
     (tmp_path / "studies").mkdir()
     path = _write(
         tmp_path / "studies",
         "s.toml",
-        TINY.replace("[base]", '[base]\nplant_params = "../shared/plant.toml"'),
+        TINY.replace("[base]", '[base]\nplant_params = "../elsewhere/plant.toml"'),
     )
     study = load_study(path)
-    assert study.files["../shared/plant.toml"]["path"] == str((outside / "plant.toml").resolve())
+    assert study.files["../elsewhere/plant.toml"]["path"] == str((outside / "plant.toml").resolve())
 
 
 # -- 5. description and chunk do not change results --------------------------------------------
