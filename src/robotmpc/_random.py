@@ -11,7 +11,13 @@ from numpy.typing import NDArray
 from robotmpc._validation import std_vector
 from robotmpc.errors import ConfigError
 
-__all__ = ["RngLike", "as_generator", "noise_std", "std_for"]
+__all__ = [
+    "RngLike",
+    "StdSpec",
+    "as_generator",
+    "noise_std",
+    "std_for",
+]
 
 RngLike: TypeAlias = np.random.Generator | int | None
 """A seed as SciPy's SPEC 7 has it: a ``Generator``, an integer seed, or ``None`` (fresh entropy)."""
@@ -60,3 +66,30 @@ def std_for(std: float | tuple[float, ...], length: int, name: str, what: str) -
             )
         return np.asarray(std, dtype=float)
     return np.full(length, float(std))
+
+
+class StdSpec:
+    """``size``, ``std_vector`` and ``std_for`` of a record whose standard deviation is a
+    scalar (any count) or a tuple (which fixes the count); the record names its value in
+    ``_std_value`` and what it counts in ``_STD_WHAT`` (state, input)."""
+
+    _STD_WHAT = "entry"
+
+    @property
+    def _std_value(self) -> float | tuple[float, ...]:
+        raise NotImplementedError
+
+    @property
+    def size(self) -> int | None:
+        """The count the std fixes, or None for a scalar (any count)."""
+        value = self._std_value
+        return len(value) if isinstance(value, tuple) else None
+
+    @property
+    def std_vector(self) -> NDArray[np.float64]:
+        """The standard deviations as an array: shape (count,), or () for a scalar (broadcasts)."""
+        return np.asarray(self._std_value, dtype=float)
+
+    def _std_for(self, count: int, name: str) -> NDArray[np.float64]:
+        value = self._std_value
+        return std_for(value if isinstance(value, tuple) else float(value), count, name, self._STD_WHAT)

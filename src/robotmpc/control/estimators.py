@@ -35,8 +35,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from robotmpc._random import RngLike, as_generator, noise_std
-from robotmpc._random import std_for as _std_for
+from robotmpc._random import RngLike, StdSpec, as_generator, noise_std
 from robotmpc._validation import MAX_TIME_S
 from robotmpc._validation import finite_array as _finite_array
 from robotmpc._validation import positive_number as _positive_float
@@ -85,7 +84,7 @@ def _applied_inputs(u_applied: ArrayLike, nu: int | None) -> NDArray[np.float64]
 
 
 @dataclass(frozen=True)
-class Sensor:
+class Sensor(StdSpec):
     """Full-state measurement ``y = x + v``, ``v ~ N(0, diag(noise_std^2))``.
 
     Parameters
@@ -100,24 +99,19 @@ class Sensor:
 
     noise_std: float | Sequence[float] = 0.0
 
+    _STD_WHAT = "state"
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "noise_std", noise_std(self.noise_std, "noise_std"))
 
     @property
-    def size(self) -> int | None:
-        """The state count the std fixes, or None for a scalar (any count)."""
-        return len(self.noise_std) if isinstance(self.noise_std, tuple) else None
-
-    @property
-    def std_vector(self) -> NDArray[np.float64]:
-        """The standard deviations as an array: shape (nx,), or () for a scalar (broadcasts)."""
-        return np.asarray(self.noise_std, dtype=float)
+    def _std_value(self) -> float | tuple[float, ...]:
+        return cast(float | tuple[float, ...], self.noise_std)
 
     def std_for(self, nx: int, name: str = "noise_std") -> NDArray[np.float64]:
         """The standard deviations for nx states, shape (nx,); a ``ConfigError`` naming
         ``name`` when the sensor fixes another count."""
-        std = self.noise_std if isinstance(self.noise_std, tuple) else float(cast(float, self.noise_std))
-        return _std_for(std, nx, name, "state")
+        return self._std_for(nx, name)
 
     def covariance_for(self, nx: int) -> NDArray[np.float64]:
         """The noise covariance diag(noise_std^2) for nx states, shape (nx, nx)."""

@@ -43,8 +43,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.integrate import BDF, LSODA, OdeSolver, Radau, solve_ivp
 
-from robotmpc._random import RngLike, as_generator, noise_std
-from robotmpc._random import std_for as _std_for
+from robotmpc._random import RngLike, StdSpec, as_generator, noise_std
 from robotmpc._validation import MAX_TIME_S, integer_count, within_limit
 from robotmpc._validation import finite_array as _finite_array
 from robotmpc._validation import finite_number as _finite_float
@@ -86,7 +85,7 @@ class InputHold(enum.Enum):
 
 
 @dataclass(frozen=True)
-class TorqueDisturbance:
+class TorqueDisturbance(StdSpec):
     """Additive Gaussian torque noise on the plant input, constant over each hold interval.
 
     Parameters
@@ -100,24 +99,19 @@ class TorqueDisturbance:
 
     std: float | Sequence[float] = 0.0
 
+    _STD_WHAT = "input"
+
     def __post_init__(self) -> None:
         object.__setattr__(self, "std", noise_std(self.std, "std"))
 
     @property
-    def size(self) -> int | None:
-        """The input count the std fixes, or None for a scalar (any count)."""
-        return len(self.std) if isinstance(self.std, tuple) else None
-
-    @property
-    def std_vector(self) -> NDArray[np.float64]:
-        """The standard deviations as an array: shape (nu,), or () for a scalar (broadcasts)."""
-        return np.asarray(self.std, dtype=float)
+    def _std_value(self) -> float | tuple[float, ...]:
+        return cast(float | tuple[float, ...], self.std)
 
     def std_for(self, nu: int, name: str = "disturbance.std") -> NDArray[np.float64]:
         """The standard deviations for a model with nu inputs, shape (nu,); a ``ConfigError``
         naming ``name`` when the record fixes another count."""
-        std = self.std if isinstance(self.std, tuple) else float(cast(float, self.std))
-        return _std_for(std, nu, name, "input")
+        return self._std_for(nu, name)
 
     def sample(self, n: int, rng: np.random.Generator, nu: int | None = None) -> NDArray[np.float64]:
         """``n`` input offsets, shape (n, nu).
