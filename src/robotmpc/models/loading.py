@@ -8,24 +8,32 @@ import sys
 from pathlib import Path
 
 from robotmpc.errors import ConfigError
+from robotmpc.models.arms.loading import is_arm_spec, is_arm_toml, load_arm
 from robotmpc.models.base import Model
 from robotmpc.models.two_link import ArmParameters, arm_model, as_model
 
 __all__ = ["MODEL_SPEC_HELP", "load"]
 
-MODEL_SPEC_HELP = "benchmark, mismatched, FILE.toml (two-link parameters) or module:callable"
+MODEL_SPEC_HELP = (
+    "benchmark, mismatched, FILE.toml (two-link parameters or an [arm] table), an arm name "
+    "(robotmpc robots), FILE.urdf, FILE.xml (MJCF) or module:callable"
+)
 
 
 def load(spec: str) -> Model:
     """The model that ``spec`` names.
 
     - ``benchmark``, ``mismatched``: the report's two-link arms;
-    - ``FILE.toml``: a two-link parameter file (eight parameters or a ``[physical]`` table);
+    - ``FILE.toml``: a two-link parameter file (eight parameters or a ``[physical]`` table),
+      or an arm file (an ``[arm]`` table, see ``robotmpc.models.arms.loading``);
+    - an arm name (``robotmpc robots``), ``FILE.urdf`` or ``FILE.xml`` (MJCF): a real arm;
     - ``module:callable`` or ``path/to/file.py:callable``: a Python callable that takes no
       argument and returns a model (an ``OdeModel``, a ``TwoLinkArm`` or ``ArmParameters``).
     """
     if not isinstance(spec, str) or not spec:
         raise ConfigError(f"model must be {MODEL_SPEC_HELP}, got {spec!r}")
+    if is_arm_spec(spec) or (spec.endswith(".toml") and is_arm_toml(Path(spec))):
+        return load_arm(spec)
     if spec in ("benchmark", "mismatched") or spec.endswith(".toml"):
         return arm_model(ArmParameters.named(spec))
     if ":" in spec:
