@@ -168,7 +168,9 @@ class StudyStatistics:
             f"study {self.name}: {self.stored_runs} of {self.n_runs} runs stored, "
             f"{len(self.rows)} configurations"
         ]
-        head = f"  {'metric':<13}{'unit':<11}" + "".join(f"{name:>12}" for name in STATISTICS)
+        width = max([len("metric"), *(len(name) for name in metrics)]) + 2  # joint names are long
+        unit_width = max([len("unit"), *(len(units[name]) for name in metrics)]) + 2
+        head = f"  {'metric':<{width}}{'unit':<{unit_width}}" + "".join(f"{name:>12}" for name in STATISTICS)
         for row in self.rows:
             lines.append("")
             lines.append(
@@ -179,7 +181,7 @@ class StudyStatistics:
             for name in metrics:
                 summary = row.metrics[name]
                 cells = "".join(f"{_cell(getattr(summary, s)):>12}" for s in STATISTICS)
-                lines.append(f"  {name:<13}{units[name]:<11}{cells}")
+                lines.append(f"  {name:<{width}}{units[name]:<{unit_width}}{cells}")
         return "\n".join(lines)
 
 
