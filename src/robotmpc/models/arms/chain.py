@@ -174,9 +174,30 @@ class Chain:
         for i, joint in enumerate(self.joints):
             if not -1 <= joint.parent < i:
                 raise ConfigError(f"arm `{self.name}`: joint `{joint.name}` comes before its parent")
+        joint_names = [j.name for j in self.joints]
+        repeated = sorted({n for n in joint_names if joint_names.count(n) > 1})
+        if repeated:
+            raise ConfigError(f"arm `{self.name}`: joint names must be unique, repeated: {repeated}")
+        self._check_moved_inertia()
         names = [f.name for f in self.frames]
         if self.tip and self.tip not in names:
             raise ConfigError(f"arm `{self.name}`: tip frame `{self.tip}` is not one of its frames")
+
+    def _check_moved_inertia(self) -> None:
+        """Every joint must move some mass, inertia or armature: a massless subtree makes the
+        mass matrix singular (NaN accelerations)."""
+        moved = [
+            j.body.mass + float(np.abs(np.array(j.body.inertia)).sum()) + j.armature for j in self.joints
+        ]
+        for i in reversed(range(len(self.joints))):
+            if self.joints[i].parent >= 0:
+                moved[self.joints[i].parent] += moved[i]
+        for joint, amount in zip(self.joints, moved, strict=True):
+            if amount <= 0.0:
+                raise ConfigError(
+                    f"arm `{self.name}`: joint `{joint.name}` moves no mass (no link below it has an "
+                    "inertial); its acceleration is undefined: lock it or give its links inertia"
+                )
 
     @property
     def dof(self) -> int:

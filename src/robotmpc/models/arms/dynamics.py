@@ -69,7 +69,9 @@ class _Transform:
     def matrix(self) -> Sym:
         """The 6x6 motion transform."""
         et = self.rotation.T
-        zero = ca.SX(3, 3) if isinstance(et, ca.SX) else ca.MX(3, 3)
+        # a prismatic joint's rotation is a constant DM: the symbol type comes from either part
+        symbolic_mx = isinstance(self.rotation, ca.MX) or isinstance(self.origin, ca.MX)
+        zero = ca.MX(3, 3) if symbolic_mx else ca.SX(3, 3)
         return ca.vertcat(ca.horzcat(et, zero), ca.horzcat(-et @ _skew(self.origin), et))
 
 

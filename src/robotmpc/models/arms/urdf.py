@@ -37,10 +37,14 @@ def _numbers(element: ET.Element | None, attribute: str, count: int, default: st
     try:
         values = [float(v) for v in text.split()]
     except ValueError:
-        raise ConfigError(f"{where}: `{attribute}` must be {count} numbers, got {text!r}") from None
+        raise ConfigError(f"{where}: `{attribute}` must be {_count(count)}, got {text!r}") from None
     if len(values) != count or not all(math.isfinite(v) for v in values):
-        raise ConfigError(f"{where}: `{attribute}` must be {count} finite numbers, got {text!r}")
+        raise ConfigError(f"{where}: `{attribute}` must be {_count(count, 'finite ')}, got {text!r}")
     return values
+
+
+def _count(count: int, kind: str = "") -> str:
+    return f"{count} {kind}number" + ("s" if count > 1 else "")
 
 
 def _origin(element: ET.Element | None, where: str) -> Placement:
@@ -99,7 +103,9 @@ def _joint(element: ET.Element) -> _UrdfJoint:
     lower, upper = (
         (bound("lower", "0"), bound("upper", "0")) if kind in ("revolute", "prismatic") else (0.0, 0.0)
     )
-    if kind == "continuous" or lower >= upper:  # equal limits (as in double_pendulum.urdf): none
+    if lower > upper:
+        raise ConfigError(f"{where}: limit `lower` ({lower}) must not exceed `upper` ({upper})")
+    if kind == "continuous" or lower == upper:  # equal limits (as in double_pendulum.urdf): none
         lower, upper = -math.inf, math.inf
     velocity = bound("velocity", "0") or math.inf
     effort = bound("effort", "0") or math.inf
@@ -142,9 +148,13 @@ def chain_from_urdf(
     Links beside the base-to-tip path that hang on a locked or fixed joint are merged; any
     other moving joint off the path must be locked (ConfigError naming it).
     """
+    for key, value in (("base", base), ("tip", tip)):
+        if value is not None and not isinstance(value, str):
+            raise ConfigError(f"`{key}` must be a link name, got {value!r}")
     locked = dict(locked or {})
     links = {link.get("name", ""): link for link in robot.findall("link")}
     joints = [_joint(j) for j in robot.findall("joint")]
+    _check_tree(robot, links, joints)
     by_child = {j.child: j for j in joints}
     unknown = sorted(set(locked) - {j.name for j in joints})
     if unknown:
@@ -175,6 +185,26 @@ def chain_from_urdf(
         tip=chain_tip,
         source=source,
     )
+
+
+def _check_tree(robot: ET.Element, links: dict[str, ET.Element], joints: list[_UrdfJoint]) -> None:
+    """Unique link and joint names, every joint between defined links, one parent per link."""
+    where = f"`{robot.get('name')}`"
+    for kind, names in (
+        ("link", [link.get("name", "") for link in robot.findall("link")]),
+        ("joint", [j.name for j in joints]),
+    ):
+        repeated = sorted({n for n in names if names.count(n) > 1})
+        if repeated:
+            raise ConfigError(f"{where}: {kind} names must be unique, repeated: {repeated}")
+    children: set[str] = set()
+    for joint in joints:
+        for role, link in (("parent", joint.parent), ("child", joint.child)):
+            if link not in links:
+                raise ConfigError(f"joint `{joint.name}`: {role} link `{link}` is not a link of {where}")
+        if joint.child in children:
+            raise ConfigError(f"{where}: link `{joint.child}` is the child of more than one joint")
+        children.add(joint.child)
 
 
 def _root(links: dict[str, ET.Element], by_child: dict[str, _UrdfJoint], robot: ET.Element) -> str:
