@@ -7,7 +7,9 @@ worker processes alike. ``save_figure`` writes a figure to a PNG file.
 The figures work for any model: the states are drawn in one row per unit (in order of first
 appearance: for the two-link arm angles in rad, then velocities in rad/s), the inputs in one
 row per unit (torques in N m); names, units and counts come from the results' ``names``
-(``robotmpc.models.Variables``) or the controller's model.
+(``robotmpc.models.Variables``) or the controller's model. A real arm (``RobotArm``, names
+``q:JOINT``) gets one row per joint instead, with the columns position, velocity and input
+(``robotmpc.reports.arm_figures``; ``layout=`` chooses).
 """
 
 from __future__ import annotations
@@ -32,6 +34,12 @@ from robotmpc.errors import ConfigError, OutputError
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
 from robotmpc.ocp.results import OcpResult
+from robotmpc.reports.arm_figures import (
+    joint_layout_applies,
+    plot_joint_closed_loop,
+    plot_joint_trajectories,
+    results_target,
+)
 
 if TYPE_CHECKING:
     from robotmpc.control.loop import ClosedLoopResult
@@ -240,6 +248,12 @@ class _Names:
         return symbol.label() if symbol is not None else _plain(self.variables.u_names[i])
 
 
+def _panel_labels(names: _Names) -> tuple[list[str], list[str]]:
+    """The states' and the inputs' labels (for the joint layout's panel titles)."""
+    variables = names.variables
+    return [names.x_label(i) for i in range(variables.nx)], [names.u_label(j) for j in range(variables.nu)]
+
+
 def _variables(value: Variables | None, nx: int, nu: int) -> Variables:
     """``value`` if it matches the arrays' dimensions, else generic names."""
     if value is not None and (value.nx, value.nu) == (nx, nu):
@@ -446,6 +460,7 @@ def plot_trajectories(
     bounds: Bounds | None = None,
     x_target: Sequence[float] | None = None,
     title: str | None = None,
+    layout: str = "auto",
 ) -> Figure:
     """States and inputs of open-loop solutions over time, one row per unit.
 
@@ -470,11 +485,19 @@ def plot_trajectories(
         The results' common target state, shape (nx,); drawn as dotted lines on every state row.
     title:
         Figure title.
+    layout:
+        ``"units"``: the rows described above. ``"joints"`` (an arm, x = [q, dq]): one row
+        per joint, the columns position, velocity and input
+        (``robotmpc.reports.arm_figures``); without ``x_target`` the results' own target
+        (x(tf) - terminal_error) is drawn when they share it. ``"auto"`` (default): joints
+        for an arm whose names follow the joint convention (``q:NAME``, a ``RobotArm``),
+        else units.
 
     Returns
     -------
     matplotlib.figure.Figure
-        With one axes per row, top to bottom (states, then inputs).
+        With one axes per row, top to bottom (states, then inputs); in the joint layout
+        nq x 3 axes, row by row.
 
     Raises
     ------
@@ -488,6 +511,16 @@ def plot_trajectories(
     nx, nu = names.variables.nx, names.variables.nu
     limits = _check_bounds(bounds, nx, nu)
     target = _check_target(x_target, nx)
+    if joint_layout_applies(names.variables, layout):
+        return plot_joint_trajectories(
+            checked,
+            legend_names,
+            names.variables,
+            _panel_labels(names),
+            bounds=limits,
+            target=target if target is not None else results_target(checked),
+            title=title,
+        )
 
     x_rows, u_rows = names.x_rows, names.u_rows
     rows = [*x_rows, *u_rows]
@@ -697,6 +730,7 @@ def plot_closed_loop(
     bounds: Bounds | None = None,
     x_target: Sequence[float] | None = None,
     title: str | None = None,
+    layout: str = "auto",
 ) -> Figure:
     """The report's closed-loop layout (figures 10 to 12), one row per unit.
 
@@ -712,6 +746,9 @@ def plot_closed_loop(
     bounds: the bounds to draw (default the controller's, ``result.settings.bounds``).
     x_target: the target state, shape (nx,) (default the controller's, ``settings.x_target``).
     title: figure title.
+    layout: ``"units"`` (the rows above), ``"joints"`` (an arm: one row per joint, columns
+        position, velocity and input, the plans drawn with the applied input) or
+        ``"auto"`` (default: joints for an arm in the joint convention, a ``RobotArm``).
     """
     from robotmpc.control.loop import ClosedLoopResult as _ClosedLoopResult
 
@@ -722,6 +759,10 @@ def plot_closed_loop(
     names = _Names.of(_model_variables(settings.model, nx, nu))
     limits = _check_bounds(bounds if bounds is not None else settings.bounds, nx, nu)
     target = _check_target(x_target if x_target is not None else settings.x_target, nx)
+    if joint_layout_applies(names.variables, layout):
+        return plot_joint_closed_loop(
+            result, names.variables, _panel_labels(names), bounds=limits, target=target, title=title
+        )
 
     x_rows, u_rows = names.x_rows, names.u_rows
     fig = _new_figure((8.0, _figure_height(len(x_rows) + 2 * len(u_rows))))

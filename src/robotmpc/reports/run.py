@@ -34,6 +34,18 @@ from robotmpc.errors import ConfigError
 from robotmpc.limits import check_limit
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import REPORT_TARGET
+from robotmpc.reports.arm_run import (
+    ARM_PARTS,
+    SKIPPED_FOR_ARMS,
+    ArmLoop,
+    ArmRun,
+    ArmTask,
+    arm_description,
+    resolve_model_path,
+    run_closed_loop,
+    run_open_loop,
+    write_arm_animations,
+)
 from robotmpc.reports.files import WRITTEN_BY, RunFolder, os_reason, write_json_atomic
 
 __all__ = [
@@ -56,6 +68,11 @@ class MainScenario(BaseModel):
     """What ``robotmpc run`` does; the defaults are the built-in scenario.
 
     TOML form: top-level keys ``parts``, ``seeds``, ``n_sweep``, ``min_time_n``, ``params``.
+    With ``model`` (an arm: a catalogue name, a URDF or MJCF file, an arm TOML) the run is
+    about that arm instead of the report's benchmark: its task is the table ``[task]``, its
+    closed loop ``[loop]`` (``robotmpc.reports.arm_run``), and the benchmark's keys
+    (``params``, ``seeds``, ``n_sweep``, ``min_time_n``, ``horizon``, ``region_grid``) do
+    not apply.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -67,6 +84,9 @@ class MainScenario(BaseModel):
     params: str = Field(default="benchmark", description="benchmark, mismatched or FILE.toml (open loop)")
     horizon: float = Field(default=3.0, gt=0, le=20, description="receding-horizon T in s (stability part)")
     region_grid: int = Field(default=7, ge=2, le=101, description="region-of-attraction grid points per axis")
+    model: str | None = Field(default=None, min_length=1, description="an arm: the run is about it")
+    task: ArmTask = Field(default_factory=ArmTask, description="the arm's task (with `model`)")
+    loop: ArmLoop = Field(default_factory=ArmLoop, description="the arm's closed loop (with `model`)")
 
     def model_post_init(self, context: Any) -> None:
         unknown = [part for part in self.parts if part not in PARTS]
@@ -75,6 +95,31 @@ class MainScenario(BaseModel):
         for name in ("n_sweep", "min_time_n"):
             if any(n < 1 or n > 2000 for n in getattr(self, name)):
                 raise ValueError(f"{name} values must lie in 1..2000")
+
+    @property
+    def is_arm(self) -> bool:
+        """True when the run is about an arm (``model`` set), not the report's benchmark."""
+        return self.model is not None
+
+    @property
+    def run_parts(self) -> tuple[str, ...]:
+        """The parts that run: ``parts``, without those that do not apply to an arm."""
+        if not self.is_arm:
+            return self.parts
+        return tuple(part for part in self.parts if part in ARM_PARTS)
+
+    def record(self) -> dict[str, Any]:
+        """The scenario as the manifest stores it: the benchmark's keys for the benchmark
+        (as before arms existed), the arm's for an arm."""
+        data = self.model_dump(mode="json")
+        drop = BENCHMARK_KEYS if self.is_arm else ARM_KEYS
+        return {key: value for key, value in data.items() if key not in drop}
+
+
+BENCHMARK_KEYS = ("seeds", "n_sweep", "min_time_n", "params", "horizon", "region_grid")
+"""The keys of a scenario that only the report's benchmark uses."""
+ARM_KEYS = ("model", "task", "loop")
+"""The keys of a scenario that only an arm's run uses."""
 
 
 def _validated(data: Any, source: str) -> MainScenario:
@@ -108,6 +153,8 @@ def load_scenario(path: str | Path | None) -> MainScenario:
         raise
     except ValueError as exc:  # a NUL byte in the name
         raise ConfigError(f"scenario file {str(path)!r} is not a valid file name: {exc}") from None
+    if "model" in data:
+        data["model"] = resolve_model_path(data["model"], path.parent)
     return _validated(data, str(path))
 
 
@@ -117,9 +164,13 @@ def scenario_with(scenario: MainScenario, source: str, **updates: Any) -> MainSc
     return _validated({**scenario.model_dump(), **updates}, source)
 
 
-def check_scenario(scenario: MainScenario) -> None:
+def check_scenario(scenario: MainScenario) -> ArmRun | None:
     """What the scenario's fields do not check alone, before a run writes anything: the
-    arm parameters can be read, the region map's grid is within its limit."""
+    arm parameters can be read, the region map's grid is within its limit; for an arm, the
+    arm loads, the benchmark's keys keep their defaults and the task and loop can be posed
+    (the resolved ``ArmRun`` is returned, None for the benchmark)."""
+    if scenario.is_arm:
+        return _check_arm_scenario(scenario)
     try:
         ArmParameters.named(scenario.params)
     except OSError as exc:
@@ -128,6 +179,26 @@ def check_scenario(scenario: MainScenario) -> None:
         raise ConfigError(f"params: {exc}") from None
     if "stability" in scenario.parts:
         check_limit(scenario.region_grid**2, "grid", "region_grid x region_grid")
+    return None
+
+
+def _check_arm_scenario(scenario: MainScenario) -> ArmRun:
+    defaults = MainScenario()
+    for key in BENCHMARK_KEYS:
+        if getattr(scenario, key) != getattr(defaults, key):
+            raise ConfigError(
+                f"{key}: applies to the report's two-link benchmark, not to an arm run "
+                f"(model = {scenario.model!r}); the arm's task is [task], its closed loop [loop]"
+            )
+    if scenario.parts != PARTS:
+        skipped = [part for part in scenario.parts if part not in ARM_PARTS]
+        if skipped:
+            raise ConfigError(
+                f"parts: `{skipped[0]}` does not run for an arm ({SKIPPED_FOR_ARMS[skipped[0]]}); "
+                f"an arm run has: {', '.join(ARM_PARTS)}"
+            )
+    assert scenario.model is not None
+    return ArmRun.of(scenario.model, scenario.task, scenario.loop)
 
 
 def _versions() -> dict[str, str]:
@@ -189,16 +260,16 @@ def run_main_job(
     from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
 
     say = progress or (lambda message: logger.info("%s", message))
-    check_scenario(scenario)
+    arm_run = check_scenario(scenario)
     out = Path(out)
     data = out / "data"
     figures = out / "figures"
     wall: dict[str, float] = {}
     manifest: dict[str, Any] = {
         "written_by": WRITTEN_BY,
-        "parts": list(scenario.parts),
+        "parts": list(scenario.run_parts),
         "files": [],
-        "scenario": scenario.model_dump(mode="json"),
+        "scenario": scenario.record(),
         "versions": _versions(),
         "git_revision": _git_revision(),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
@@ -219,6 +290,15 @@ def run_main_job(
         write_json_atomic(claim(path), value)
 
     trajectories: dict[str, dict[str, Any]] = {}
+
+    if arm_run is not None:
+        manifest["arm"] = {"name": arm_run.arm.name, "spec": arm_run.spec}
+        manifest["skipped_parts"] = {
+            part: SKIPPED_FOR_ARMS[part] for part in scenario.parts if part in SKIPPED_FOR_ARMS
+        }
+        store(data / "arm.json", arm_description(arm_run))
+        _run_arm_parts(arm_run, scenario, out, claim, trajectories, say, finish)
+        return _write_report(out, claim, folder, wall)
 
     if "open_loop" in scenario.parts:
         started = time.perf_counter()
@@ -285,6 +365,12 @@ def run_main_job(
         write_animations(out, before_write=claim)
         finish("animations", started)
 
+    return _write_report(out, claim, folder, wall)
+
+
+def _write_report(
+    out: Path, claim: Callable[[Path], Path], folder: RunFolder, wall: dict[str, float]
+) -> MainJobResult:
     from robotmpc.reports.html import build_report
 
     started = time.perf_counter()
@@ -294,6 +380,40 @@ def run_main_job(
     folder.save_manifest()
     build_report(out)  # once more, so that the page shows the report's own wall time
     return MainJobResult(out=out, report=report, wall_times_s=dict(wall))
+
+
+def _run_arm_parts(
+    run: ArmRun,
+    scenario: MainScenario,
+    out: Path,
+    claim: Callable[[Path], Path],
+    trajectories: dict[str, dict[str, Any]],
+    say: Callable[[str], None],
+    finish: Callable[[str, float], None],
+) -> None:
+    """The parts of an arm run (``robotmpc.reports.arm_run``), each finished as it is done."""
+    name = run.arm.name
+    steps: dict[str, tuple[str, Callable[[], object]]] = {
+        "open_loop": (
+            f"{name}: open-loop optimal control" + (" and minimum time" if run.task.minimum_time else ""),
+            lambda: run_open_loop(run, out, claim, trajectories, say),
+        ),
+        "closed_loop": (
+            f"{name}: closed-loop NMPC",
+            lambda: run_closed_loop(run, out, claim, trajectories, say),
+        ),
+        "animations": (
+            f"{name}: animations in 3D",
+            lambda: write_arm_animations(run, trajectories, out, claim),
+        ),
+    }
+    for part in ARM_PARTS:
+        if part in scenario.run_parts:
+            started = time.perf_counter()
+            message, step = steps[part]
+            say(message)
+            step()
+            finish(part, started)
 
 
 def rebuild_report(out: str | Path) -> Path:
