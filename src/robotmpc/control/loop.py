@@ -8,21 +8,45 @@ and the receding horizon's (``robotmpc.control.receding.run_receding_horizon``).
 from __future__ import annotations
 
 import logging
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robotmpc._export import (
+    Column,
+    Kind,
+    error_number,
+    number,
+    record_repr,
+    sample_rows,
+    text_table,
+    write_csv,
+    write_parquet,
+)
+from robotmpc._export import shape as shape_text
 from robotmpc.control.estimators import Estimator, EstimatorState, MeasuredState, Sensor
 from robotmpc.control.plant import Plant, RngLike, as_generator
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
+from robotmpc.models.base import Variables
 from robotmpc.ocp.problems import (
+    SoftTerminal,
     _vector,
 )
-from robotmpc.ocp.results import OcpResult, SolveStatus
+from robotmpc.ocp.results import (
+    OcpResult,
+    SolveStatus,
+    abs_max,
+    input_columns,
+    input_table,
+    state_columns,
+    state_table,
+)
 
 __all__ = [
     "ClosedLoopResult",
@@ -88,6 +112,10 @@ class ClosedLoopResult:
     terminal_error: x(tf) - x_target, signed, shape (nx,).
     energy: integral of u'Ru dt of the commanded input (the report's "energy").
     plant_ok: False when the plant integration failed (the run then stops early).
+
+    ``repr`` is one line (model, status, steps, failures, tf, the largest terminal error,
+    shapes); ``summary()`` a short table with units; ``to_csv`` and ``to_parquet`` write the
+    run (one row per OCP grid point, the per-step records on the sampling rows).
     """
 
     settings: ShrinkingHorizonSettings
@@ -144,6 +172,177 @@ class ClosedLoopResult:
             if common.shape == later.u.shape and common.size:
                 worst = max(worst, float(np.max(np.abs(common - later.u))))
         return worst
+
+    @property
+    def variables(self) -> Variables:
+        """Names and units of the controller model's states and inputs."""
+        return Variables.of(self.settings.model)
+
+    @property
+    def outcome(self) -> str:
+        """``ok``; ``plant_failed`` when the plant integration failed; ``solve_failures`` when
+        a step's solve did not succeed."""
+        if not self.plant_ok:
+            return "plant_failed"
+        return "solve_failures" if self.failures else "ok"
+
+    def __repr__(self) -> str:
+        s = self.settings
+        items = [
+            f"model={s.model.name!r}",
+            f"status={self.outcome}",
+            f"steps={len(self.steps)}",
+            f"failures={self.failures}",
+            f"tf={number(s.tf)} s",
+            f"delta={number(s.delta)} s",
+            f"terminal_error_max={error_number(abs_max(self.terminal_error))}",
+            f"energy={number(self.energy)}",
+            f"x {shape_text(self.x)}",
+            f"u {shape_text(self.u)}",
+        ]
+        return record_repr(type(self).__name__, items)
+
+    def _terminal_text(self) -> str:
+        s = self.settings
+        if isinstance(s.terminal, SoftTerminal):
+            return f"soft, w = {number(s.terminal.weight)}, {s.schedule.value}"
+        fallback = "" if s.fallback_weight is None else f", soft retry w = {number(s.fallback_weight)}"
+        return f"exact{fallback}"
+
+    def summary(self) -> str:
+        """A short text: the outcome, the key figures with units, and per state its start,
+        end and terminal error, per commanded input its range."""
+        s, times = self.settings, self.solve_times
+        head = f"{type(self).__name__} of model {s.model.name!r}: {self.outcome}"
+        if not self.plant_ok:
+            head += f" ({self.plant_message})"
+        figures = [
+            ("end time tf", number(s.tf), "s"),
+            ("OCP interval h", number(s.h), "s"),
+            ("sampling interval delta", number(s.delta), "s"),
+            ("terminal", self._terminal_text(), ""),
+            ("steps", number(len(self.steps)), ""),
+            ("failed solves", number(self.failures), ""),
+            ("fallback solves", number(sum(step.used_fallback for step in self.steps)), ""),
+            ("max |x(tf) - x_target|", error_number(abs_max(self.terminal_error)), "(state units)"),
+            ("energy, integral of u'Ru dt", number(self.energy), ""),
+            ("solve time, median", number(float(np.median(times)) if times.size else None, 3), "s"),
+            ("solve time, max", number(float(np.max(times)) if times.size else None, 3), "s"),
+        ]
+        names = self.variables
+        parts = [
+            head,
+            text_table(("quantity", "value", "unit"), figures),
+            state_table(names, self.x[0], self.x[-1], self.terminal_error),
+            input_table(names, self.u),
+        ]
+        return "\n".join(parts)
+
+    def _columns(self) -> list[Column]:
+        """One row per OCP grid point: t, the plant's states, the commanded and the received
+        inputs (NaN at the last point); on the sampling rows the measurement, the estimate
+        and the step's solver record (NaN or empty on the other rows)."""
+        names, h = self.variables, self.settings.h
+        rows = max(self.x.shape[0], self.u.shape[0] + 1)
+        t = np.concatenate([self.t, h * np.arange(self.t.shape[0], rows)])[:rows]
+        ts = self.t_samples
+
+        def at_samples(values: list[Any], kind: Kind = "float") -> Any:
+            return sample_rows(ts, h, rows, values, kind)
+
+        steps = self.steps
+        columns = [Column("t", "s", t, description="time")]
+        columns += state_columns(names, self.x, rows, what="plant state")
+        columns += input_columns(names, self.u, rows, what="commanded input")
+        columns += input_columns(names, self.u_plant, rows, "_plant", "input the plant received")
+        columns.append(
+            Column("sample", "", at_samples(list(range(ts.shape[0])), "int"), "int", "sample index k")
+        )
+        for label, data, what in (("_measured", self.y, "measured"), ("_estimate", self.x_hat, "estimated")):
+            for i, (name, unit) in enumerate(zip(names.x_names, names.x_units, strict=True)):
+                values = list(np.asarray(data, dtype=float).reshape(-1, names.nx)[:, i])
+                columns.append(
+                    Column(f"{name}{label}", unit, at_samples(values), description=f"{what} {name}")
+                )
+        columns += [
+            Column(
+                "status",
+                "",
+                at_samples([st.status.value for st in steps], "str"),
+                "str",
+                "the solve's outcome",
+            ),
+            Column(
+                "solver_status",
+                "",
+                at_samples([st.solver_status for st in steps], "str"),
+                "str",
+                "the solver's status",
+            ),
+            Column(
+                "iterations",
+                "",
+                at_samples([st.iterations for st in steps], "int"),
+                "int",
+                "solver iterations",
+            ),
+            Column(
+                "solve_time",
+                "s",
+                at_samples([st.solve_time_s for st in steps]),
+                description="wall time of the step's solve",
+            ),
+            Column(
+                "terminal_weight",
+                "",
+                at_samples([st.terminal_weight for st in steps]),
+                description="the soft terminal weight (NaN: exact)",
+            ),
+            Column(
+                "used_fallback",
+                "",
+                at_samples([st.used_fallback for st in steps], "bool"),
+                "bool",
+                "the soft retry was used",
+            ),
+            Column(
+                "applied_previous",
+                "",
+                at_samples([st.applied_previous for st in steps], "bool"),
+                "bool",
+                "the previous plan was applied",
+            ),
+        ]
+        return columns
+
+    def _metadata(self) -> dict[str, Any]:
+        arrays = ("t", "x", "u", "t_samples", "x_hat", "step_records")
+        record = {k: v for k, v in self.to_dict().items() if k not in arrays}
+        s = self.settings
+        settings = {"tf": s.tf, "h": s.h, "delta": s.delta, "terminal": self._terminal_text()}
+        return {"record": type(self).__name__, "model": s.model.name, "settings": settings, **record}
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write the run as CSV, one row per OCP grid point (t = 0, h, ..., tf):
+
+        ``t [s]``; the plant's states by name with unit (``q1 [rad]``, ...); the commanded
+        inputs (``u1 [N m]``) and those the plant received (``u1_plant [N m]``), ``nan`` at
+        the last point; then, on the rows of the sampling times (every delta / h rows) and
+        ``nan`` or empty on the others: ``sample`` (k), the measurement (``q1_measured``) and
+        the estimate (``q1_estimate``) the controller planned from, and the step's record:
+        ``status``, ``solver_status``, ``iterations``, ``solve_time [s]``,
+        ``terminal_weight`` (``nan`` for an exact terminal), ``used_fallback``,
+        ``applied_previous`` (True/False). Written atomically; returns the path.
+        ``ConfigError`` for a path that cannot be a ``.csv`` file, ``OutputError`` when
+        writing fails."""
+        return write_csv(path, self._columns(), "the closed-loop run")
+
+    def to_parquet(self, path: str | os.PathLike[str]) -> Path:
+        """Write the run as Parquet: the columns and rows of ``to_csv`` (nulls where the CSV
+        has empty cells), each field's metadata with its ``name``, ``unit`` and
+        ``description``, the schema's metadata ``robotmpc`` the run's scalars (settings,
+        terminal error, energy, failures, solve times) as JSON. Written atomically."""
+        return write_parquet(path, self._columns(), self._metadata(), "the closed-loop run")
 
     def to_dict(self, *, include_plans: bool = False) -> dict[str, Any]:
         """A JSON-ready record."""

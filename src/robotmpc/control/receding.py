@@ -46,12 +46,25 @@ import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from robotmpc._cache import worker_cache
+from robotmpc._export import (
+    Column,
+    Kind,
+    error_number,
+    number,
+    record_repr,
+    sample_rows,
+    text_table,
+    write_csv,
+    write_parquet,
+)
+from robotmpc._export import shape as shape_text
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import time_span, within_limit
 from robotmpc.control.loop import Decision, drive_loop
@@ -68,7 +81,15 @@ from robotmpc.ocp.problems import (
     grid_count,
     whole_multiple,
 )
-from robotmpc.ocp.results import OcpResult, SolveStatus
+from robotmpc.ocp.results import (
+    OcpResult,
+    SolveStatus,
+    abs_max,
+    input_columns,
+    input_table,
+    state_columns,
+    state_table,
+)
 from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
 from robotmpc.ocp.transcription import MultipleShooting
 
@@ -331,6 +352,11 @@ class RecedingHorizonResult:
     entered_index: the first sample inside Omega_alpha (None if never).
     steps: per-sample solver records.
     plant_ok, plant_message: the plant integration's outcome.
+
+    ``repr`` is one line (model, status, steps, failures, horizon, entry into Omega_alpha, the
+    largest final error, shapes); ``summary()`` a short table with units; ``to_csv`` and
+    ``to_parquet`` write the run (one row per OCP grid point, the per-sample records on the
+    sampling rows).
     """
 
     settings: RecedingHorizonSettings
@@ -387,6 +413,170 @@ class RecedingHorizonResult:
     @property
     def x_final(self) -> NDArray[np.float64]:
         return self.x[-1]
+
+    @property
+    def variables(self) -> Variables:
+        """Names and units of the controller model's states and inputs."""
+        return Variables.of(self.settings.model)
+
+    @property
+    def error_final(self) -> NDArray[np.float64]:
+        """x(end) - x_f, signed, (nx,)."""
+        return self.x_final - np.asarray(self.settings.terminal.x_target)
+
+    @property
+    def outcome(self) -> str:
+        """``ok``; ``plant_failed`` when the plant integration failed; ``solve_failures`` when
+        a sample found no feasible plan."""
+        if not self.plant_ok:
+            return "plant_failed"
+        return "solve_failures" if self.failures else "ok"
+
+    def __repr__(self) -> str:
+        s = self.settings
+        entered = self.entered_time
+        items = [
+            f"model={s.model.name!r}",
+            f"status={self.outcome}",
+            f"steps={len(self.steps)}",
+            f"failures={self.failures}",
+            f"horizon={number(s.horizon)} s",
+            f"delta={number(s.delta)} s",
+            f"entered={'never' if entered is None else number(entered) + ' s'}",
+            f"error_final_max={error_number(abs_max(self.error_final))}",
+            f"x {shape_text(self.x)}",
+            f"u {shape_text(self.u)}",
+        ]
+        return record_repr(type(self).__name__, items)
+
+    def summary(self) -> str:
+        """A short text: the outcome, the key figures with units, and per state its start,
+        end and final error, per input its range."""
+        s = self.settings
+        times = np.array([step.solve_time_s for step in self.steps])
+        entered = self.entered_time
+        head = f"{type(self).__name__} of model {s.model.name!r}: {self.outcome}"
+        if not self.plant_ok:
+            head += f" ({self.plant_message})"
+        figures = [
+            ("duration", number(float(self.t[-1]) if self.t.size else None), "s"),
+            ("horizon T", number(s.horizon), "s"),
+            ("OCP interval h", number(s.h), "s"),
+            ("sampling interval delta", number(s.delta), "s"),
+            ("terminal level alpha", number(s.terminal.alpha), ""),
+            ("steps", number(len(self.steps)), ""),
+            ("failed samples", number(self.failures), ""),
+            (
+                "entered Omega_alpha at",
+                "never" if entered is None else number(entered),
+                "" if entered is None else "s",
+            ),
+            ("stays inside", number(self.stays_inside), ""),
+            (
+                "worst decrease margin / V_k",
+                number(self.worst_relative_margin, 3),
+                f"(allowed >= -{DECREASE_RTOL:g})",
+            ),
+            ("max |x(end) - x_target|", error_number(abs_max(self.error_final)), "(state units)"),
+            ("solve time, median", number(float(np.median(times)) if times.size else None, 3), "s"),
+            ("solve time, max", number(float(np.max(times)) if times.size else None, 3), "s"),
+        ]
+        names = self.variables
+        return "\n".join(
+            [
+                head,
+                text_table(("quantity", "value", "unit"), figures),
+                state_table(names, self.x[0], self.x[-1], self.error_final),
+                input_table(names, self.u),
+            ]
+        )
+
+    def _columns(self) -> list[Column]:
+        """One row per OCP grid point: t, the plant's states, the applied inputs (NaN at the
+        last point); on the sampling rows the sample's value, stage cost, decrease margin,
+        level and solver record (NaN or empty on the other rows)."""
+        names, h = self.variables, self.settings.h
+        rows = max(self.x.shape[0], self.u.shape[0] + 1)
+        t = np.concatenate([self.t, h * np.arange(self.t.shape[0], rows)])[:rows]
+        steps = self.steps
+
+        def at_samples(values: Sequence[Any], kind: Kind = "float") -> Any:
+            return sample_rows(self.t_samples, h, rows, values, kind)
+
+        def sample_column(
+            name: str, values: Sequence[Any], kind: Kind, description: str, unit: str = ""
+        ) -> Column:
+            return Column(name, unit, at_samples(values, kind), kind, description)
+
+        columns = [Column("t", "s", t, description="time")]
+        columns += state_columns(names, self.x, rows, what="plant state")
+        columns += input_columns(names, self.u, rows, what="applied input")
+        columns += [
+            sample_column("sample", list(range(len(steps))), "int", "sample index k"),
+            sample_column("value", list(self.values), "float", "optimal value V_k (NaN: no feasible plan)"),
+            sample_column(
+                "stage_cost", list(self.stage_costs), "float", "stage cost l_k accrued until the next sample"
+            ),
+            sample_column("decrease_margin", list(self.decrease_margins), "float", "V_k - V_k+1 - l_k"),
+            sample_column("level", list(self.levels), "float", "(x - x_f)'P(x - x_f) of the plant's state"),
+            sample_column("status", [st.status.value for st in steps], "str", "the solve's outcome"),
+            sample_column("solver_status", [st.solver_status for st in steps], "str", "the solver's status"),
+            sample_column("iterations", [st.iterations for st in steps], "int", "solver iterations"),
+            sample_column(
+                "solve_time",
+                [st.solve_time_s for st in steps],
+                "float",
+                "wall time of the sample's solves",
+                "s",
+            ),
+            sample_column(
+                "terminal_level",
+                [st.terminal_level for st in steps],
+                "float",
+                "level of the plan's end state",
+            ),
+            sample_column("retried", [st.retried for st in steps], "bool", "the solve needed a second guess"),
+            sample_column(
+                "applied_candidate",
+                [st.applied_candidate for st in steps],
+                "bool",
+                "the shifted candidate was applied",
+            ),
+        ]
+        return columns
+
+    def _metadata(self) -> dict[str, Any]:
+        arrays = (
+            "t_samples",
+            "values",
+            "stage_costs",
+            "decrease_margins",
+            "levels",
+            "t",
+            "x",
+            "u",
+            "step_records",
+        )
+        record = {k: v for k, v in self.to_dict().items() if k not in arrays}
+        return {"record": type(self).__name__, "model": self.settings.model.name, **record}
+
+    def to_csv(self, path: str | os.PathLike[str]) -> Path:
+        """Write the run as CSV, one row per OCP grid point: ``t [s]``; the plant's states by
+        name with unit (``q1 [rad]``, ...); the applied inputs (``u1 [N m]``), ``nan`` at the
+        last point; then, on the rows of the sampling times and ``nan`` or empty on the
+        others: ``sample``, ``value`` (V_k), ``stage_cost`` (l_k), ``decrease_margin``
+        (V_k - V_k+1 - l_k, ``nan`` at the last sample), ``level``, ``status``,
+        ``solver_status``, ``iterations``, ``solve_time [s]``, ``terminal_level``,
+        ``retried``, ``applied_candidate``. Written atomically; returns the path.
+        ``ConfigError`` for a path that cannot be a ``.csv`` file, ``OutputError`` when
+        writing fails."""
+        return write_csv(path, self._columns(), "the receding-horizon run")
+
+    def to_parquet(self, path: str | os.PathLike[str]) -> Path:
+        """Write the run as Parquet: the columns and rows of ``to_csv`` (nulls where the CSV
+        has empty cells), each field's metadata with its ``name``, ``unit`` and
+        ``description``, the schema's metadata ``robotmpc`` the run's scalars as JSON."""
+        return write_parquet(path, self._columns(), self._metadata(), "the receding-horizon run")
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready record."""

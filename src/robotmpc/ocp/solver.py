@@ -190,6 +190,7 @@ class OcpSolver:
             terminal_error=x[-1] - target,
             stats=plain_stats(stats),
             variables=Variables.of(problem.model),
+            model_name=problem.model.name,
             warm_start=WarmStart(
                 w=w,
                 lam_w=np.asarray(solution["lam_x"]).ravel(),

@@ -132,6 +132,7 @@ def tail_result(
         stats=raw.stats,
         warm_start=WarmStart(w=raw.w, lam_w=raw.lam_w, lam_g=raw.lam_g),
         variables=Variables.of(problem.model),
+        model_name=problem.model.name,
     )
 
 

@@ -73,6 +73,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator
+from robotmpc.experiments.studies.shipped import shipped_name, shipped_study
 from robotmpc.limits import check_limit
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
@@ -354,9 +355,19 @@ MAX_STUDY_FILE_BYTES = 1_000_000
 
 
 def load_study(path: str | Path) -> Study:
-    """Read and validate a study file; ``ConfigError`` (one line, naming the key) on any problem
-    (also a folder, a device, a symlink loop, a binary or huge file)."""
-    path = Path(path)
+    """Read and validate a study file, or a study shipped with robotmpc by its name
+    (``"figure12"``, ``"mismatch"``: ``robotmpc.experiments.studies.shipped_studies()``; a bare
+    name that is no file here); ``ConfigError`` (one line, naming the key) on any problem
+    (also a folder, a device, a symlink loop, a binary or huge file, an unknown name).
+
+    A shipped study's ``source`` is its name (messages and manifests say ``figure12``)."""
+    name = shipped_name(path)
+    if name is not None:
+        return _read_study(shipped_study(name), source=name)
+    return _read_study(Path(path), source=str(path))
+
+
+def _read_study(path: Path, *, source: str) -> Study:
     try:
         status = path.stat()
         if path.is_dir():
@@ -379,7 +390,7 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"{path}: not a text file (not UTF-8); a study file is TOML") from None
     if "\x00" in text:
         raise ConfigError(f"{path}: not a text file (it holds NUL bytes); a study file is TOML")
-    return parse_study(text, source=str(path), base_dir=path.parent)
+    return parse_study(text, source=source, base_dir=path.parent)
 
 
 def parse_study(text: str, *, source: str = "<study>", base_dir: str | Path = ".") -> Study:

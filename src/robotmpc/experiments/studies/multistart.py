@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 
 from robotmpc._cache import worker_cache
+from robotmpc._export import error_number, number, record_repr, text_table
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.studies.execution import (
     Executor,
@@ -335,11 +336,53 @@ class LocalOptimum:
 
 @dataclass(frozen=True)
 class MultistartResult:
-    """Every start's outcome and the distinct optima, lowest cost first."""
+    """Every start's outcome and the distinct optima, lowest cost first.
+
+    ``model_name`` names the problem's model (None when not known; not compared by ``==``).
+    ``repr`` is one line (model, starts, failures, optima, best cost); ``summary()`` a table
+    of the optima.
+    """
 
     outcomes: tuple[StartOutcome, ...]
     optima: tuple[LocalOptimum, ...]
     rtol: float
+    model_name: str | None = field(default=None, compare=False)
+
+    def __repr__(self) -> str:
+        items = [f"model={self.model_name!r}"] if self.model_name is not None else []
+        items += [
+            f"starts={len(self.outcomes)}",
+            f"failures={self.failures}",
+            f"optima={len(self.optima)}",
+            f"best_cost={number(self.optima[0].cost) if self.optima else None}",
+            f"rtol={self.rtol:g}",
+        ]
+        return record_repr(type(self).__name__, items)
+
+    def summary(self) -> str:
+        """A short text: how many starts converged, and per distinct optimum (lowest cost
+        first) its cost, joint order, how often it was found, its largest terminal error and
+        when each joint's speed peaks (s)."""
+        converged = len(self.outcomes) - self.failures
+        model = f" of model {self.model_name!r}" if self.model_name is not None else ""
+        head = (
+            f"{type(self).__name__}{model}: {len(self.outcomes)} "
+            f"start{'s' if len(self.outcomes) != 1 else ''}, {converged} converged, {len(self.optima)} "
+            f"distinct optim{'a' if len(self.optima) != 1 else 'um'} (cost rtol {self.rtol:g})"
+        )
+        rows = [
+            (
+                str(rank),
+                number(optimum.cost),
+                optimum.joint_order,
+                str(optimum.count),
+                error_number(float(np.max(np.abs(optimum.result.terminal_error)))),
+                ", ".join(number(t, 3) for t in optimum.peak_times) or "-",
+            )
+            for rank, optimum in enumerate(self.optima, start=1)
+        ]
+        header = ("optimum", "cost", "joint order", "found", "max |x(tf) - x_target|", "speed peaks [s]")
+        return "\n".join([head, text_table(header, rows)] if rows else [head])
 
     @property
     def best(self) -> OcpResult | None:
@@ -441,7 +484,9 @@ def multistart(
             if own:
                 executor.close()
     outcomes.sort(key=lambda o: o.index)
-    return MultistartResult(tuple(outcomes), group_optima(outcomes, rtol=rtol), float(rtol))
+    return MultistartResult(
+        tuple(outcomes), group_optima(outcomes, rtol=rtol), float(rtol), model_name=problem.model.name
+    )
 
 
 def _collect(results: Any, tasks: Sequence[_StartTask], outcomes: list[StartOutcome]) -> None:
