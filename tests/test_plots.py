@@ -4,6 +4,7 @@ and labels, for the two-link arm and for models of other dimensions (names and u
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from pathlib import Path
 
@@ -252,8 +253,79 @@ def test_plot_series_takes_category_names() -> None:
     fig = plot_series(["Euler", "RK4"], {"cost": [2.0, 1.0]}, xlabel="integrator", ylabel="cost")
     labels = [tick.get_text() for tick in fig.axes[0].get_xticklabels()]
     assert labels == ["Euler", "RK4"]
+    # Categories are not joined by lines as if continuous: markers only.
+    (line,) = fig.axes[0].get_lines()
+    assert line.get_linestyle() == "None" and line.get_marker() == "o"
     with pytest.raises(ConfigError, match=r"`logx=True` needs numeric `x_values`"):
         plot_series(["Euler", "RK4"], {"cost": [2.0, 1.0]}, xlabel="integrator", ylabel="cost", logx=True)
+
+
+def test_long_category_names_do_not_overlap() -> None:
+    names = ["euler", "heun", "rk4", "collocation-legendre-3", "collocation-radau-3"]
+    fig = plot_series(
+        names, {"cost": [5.96e6, 6.22e6, 6.15e6, 6.15e6, 6.15e6]}, xlabel="integrator", ylabel="cost"
+    )
+    (ax,) = fig.axes
+    assert [tick.get_text() for tick in ax.get_xticklabels()][3:] == [
+        "collocation-\nlegendre-3",
+        "collocation-\nradau-3",
+    ]
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    boxes = [tick.get_window_extent(renderer) for tick in ax.get_xticklabels()]
+    assert all(a.x1 < b.x0 for a, b in itertools.pairwise(boxes))
+    assert boxes[0].x0 >= 0 and boxes[-1].x1 <= fig.bbox.x1
+
+
+def _inside_the_figure(fig: Figure) -> list[str]:
+    """The texts of the figure's title and legends that reach beyond its edges once drawn."""
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()  # type: ignore[attr-defined]
+    outside = []
+    artists = [*fig.findobj(Legend), *([fig._suptitle] if fig._suptitle is not None else [])]
+    for artist in artists:
+        box = artist.get_window_extent(renderer)
+        if box.x0 < -0.5 or box.x1 > fig.bbox.x1 + 0.5 or box.y1 > fig.bbox.y1 + 0.5:
+            outside.append(str(getattr(artist, "get_text", lambda: "legend")()))
+    return outside
+
+
+def test_overlaid_results_fit_their_legend_and_show_a_hidden_result(result: OcpResult) -> None:
+    """Figure 3's defects: the results' legend clipped at both edges, the exact-terminal
+    solution hidden under a soft one that coincides with it."""
+    near = dataclasses.replace(result, x=result.x + 1e-3)
+    far = dataclasses.replace(result, x=result.x[::-1].copy())
+    labels = [
+        "exact terminal state",
+        "soft terminal, w = 1e6",
+        "soft terminal, w = 1e8",
+        "a fourth result, longer",
+    ]
+    fig = plot_trajectories(
+        [result, far, near, far],
+        labels=labels,
+        bounds=REPORT_BOUNDS,
+        x_target=REPORT_TARGET,
+        title="Figure 3",
+    )
+    assert _inside_the_figure(fig) == []
+    assert set(labels) <= set(_legend_texts(fig))
+    lines = fig.axes[0].get_lines()  # q1 and q2 of each result, in order
+    widths = [lines[2 * i].get_linewidth() for i in range(4)]
+    # The first is drawn wide under the third, which follows it; the second under the fourth.
+    assert widths[0] == widths[1] > 2 * widths[2] and widths[2] == widths[3]
+
+
+def test_long_titles_are_broken_into_lines_that_fit(result: OcpResult) -> None:
+    """Figure 10's defect: a long title clipped at both edges."""
+    model = arm_model(ArmParameters.benchmark())
+    title = (
+        "Figure 10: plans coincide without noise or mismatch (report's settings (w = 1e7)), "
+        "max deviation 0.055 N m and some more words to make it long"
+    )
+    fig = plot_closed_loop(_closed_loop(model, result, REPORT_TARGET), title=title)
+    assert "\n" in fig.get_suptitle() and " ".join(fig.get_suptitle().split()) == title
+    assert _inside_the_figure(fig) == []
 
 
 def test_plot_series_checks_lengths() -> None:
@@ -458,6 +530,21 @@ def test_closed_loop_of_the_two_link_arm_keeps_its_layout(result: OcpResult) -> 
         plot_closed_loop(result)  # type: ignore[arg-type]
 
 
+def test_an_open_loop_lists_no_estimate_and_the_target_comes_from_the_result(result: OcpResult) -> None:
+    """Figure 11's defect: an open loop (one sample, its start) listed an "estimate" that was
+    not drawn; the target lines come from the result's settings without ``x_target``."""
+    model = arm_model(ArmParameters.benchmark())
+    loop = _closed_loop(model, result, REPORT_TARGET)
+    single = dataclasses.replace(loop, t_samples=loop.t_samples[:1], y=loop.y[:1], x_hat=loop.x_hat[:1])
+    fig = plot_closed_loop(single)
+    assert "estimate" not in _legend_texts(fig)
+    markers = [line for line in fig.axes[0].get_lines() if line.get_marker() == "o"]
+    assert markers == []
+    assert _horizontal_lines(fig.axes[0], ":") == pytest.approx([0.0, math.pi / 2])
+    assert _horizontal_lines(fig.axes[1], ":") == pytest.approx([0.0, 0.0])
+    assert "estimate" in _legend_texts(plot_closed_loop(loop))
+
+
 def test_region_of_attraction_map_names_the_arms_angles() -> None:
     q1, q2 = np.linspace(0.0, 3.0, 4), np.linspace(-1.0, 1.0, 3)
     feasible = np.zeros((3, 4), dtype=bool)
@@ -479,7 +566,9 @@ def test_region_of_attraction_map_names_the_arms_angles() -> None:
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("$q_1$ (rad)", "$q_2$ (rad)")
     assert "rest states (q1, q2, 0, 0)" in ax.get_title()
     assert "2 of 12 grid points feasible" in ax.get_title()
-    assert {"target", "report's start (-5, -4)"} <= set(_legend_texts(fig))
+    assert {"target", "start (-5, -4)"} <= set(_legend_texts(fig))
+    fig = plot_region_of_attraction(region, start=REPORT_START, start_label="report's start")
+    assert "report's start (-5, -4)" in _legend_texts(fig)
 
 
 def test_receding_horizon_rows_follow_the_model() -> None:

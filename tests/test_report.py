@@ -62,7 +62,7 @@ def test_report_is_self_contained(small_run):
     assert len(sources) == 2  # the figure and the animation
     assert all(source.startswith(("data:image/png;base64,", "data:image/gif;base64,")) for source in sources)
     assert "http://" not in page and "https://" not in page
-    assert "6.5404e+06" in page and "exact terminal, N=30" in page
+    assert "6.5404e6" in page and "exact terminal, N=30" in page
 
 
 def test_animation_is_a_real_gif(small_run):
@@ -175,3 +175,17 @@ def test_the_browser_check_catches_a_broken_image_and_a_script_error(small_run, 
     verdict = _verdict(_browse(path, tmp_path)[0])
     assert verdict["broken-images"] == "1"
     assert verdict["errors"] == "1"
+    assert verdict["too-wide"] == "0"
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)")
+def test_the_browser_check_catches_an_element_wider_than_the_window(small_run, tmp_path):
+    page = (small_run / "report.html").read_text(encoding="utf-8")
+    wide = page.replace(
+        "</body>", "<table><tr><td style='white-space: nowrap'>" + "9" * 400 + "</td></tr></table></body>"
+    )
+    path = tmp_path / "wide.html"
+    path.write_text(wide, encoding="utf-8")
+    verdict = _verdict(_browse(path, tmp_path)[0])
+    assert int(verdict["too-wide"]) >= 1 and "9999" in verdict["too-wide-first"]
+    assert int(verdict["scroll-width"]) > int(verdict["viewport-width"])

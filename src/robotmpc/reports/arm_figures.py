@@ -300,12 +300,15 @@ def plot_joint_closed_loop(
     x_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nx)]
     u_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nu)]
     applied = result.u.shape[0]
+    estimates = result.t_samples.shape[0] > 1  # an open loop's one sample is its start
     for j in range(nq):
         for column, i in ((0, j), (1, nq + j)):
             ax = grid[j, column]
             ax.plot(result.t_dense, result.x_dense[:, i], color="C0", linewidth=1.6)
-            ax.plot(result.t_samples, result.x_hat[:, i], "o", ms=3, color="C1", alpha=0.7)
-            x_data[i] += [result.x_dense[:, i], result.x_hat[:, i]]
+            x_data[i].append(result.x_dense[:, i])
+            if estimates:
+                ax.plot(result.t_samples, result.x_hat[:, i], "o", ms=3, color="C1", alpha=0.7)
+                x_data[i].append(result.x_hat[:, i])
         ax = grid[j, 2]
         for plan in result.plans:
             ax.stairs(plan.u[:, j], plan.t, baseline=None, color="0.55", alpha=0.45, linewidth=0.8)
@@ -324,7 +327,11 @@ def plot_joint_closed_loop(
     grid[-1, 0].set_xlim(0.0, float(result.settings.tf))
     handles = [
         Line2D([], [], color="C0", linewidth=2.0, label="plant (states, applied input)"),
-        Line2D([], [], color="C1", marker="o", ms=4, linestyle="none", label="estimate"),
+        *(
+            [Line2D([], [], color="C1", marker="o", ms=4, linestyle="none", label="estimate")]
+            if estimates
+            else []
+        ),
         Line2D([], [], color="0.55", alpha=0.6, linewidth=1.0, label="plans"),
         *_guides(bounds, target),
     ]

@@ -52,6 +52,7 @@ __all__ = [
     "ArmLoop",
     "ArmRun",
     "ArmTask",
+    "RestToRestRun",
     "arm_description",
     "load_scenario_arm",
     "resolve_model_path",
@@ -153,29 +154,26 @@ def _pose(
     return tuple(float(q) for q in value)
 
 
-@dataclass(frozen=True)
-class ArmRun:
-    """An arm scenario resolved: the arm, its start and target states (nx,), the problems'
-    records; built (and so checked) before any work."""
+class RestToRestRun:
+    """The problems of a rest-to-rest scenario, posed from its fields (``ArmRun``,
+    ``robotmpc.reports.two_link_run.TwoLinkRun``): ``arm`` (the model), ``task``, ``loop``,
+    the start and target states ``x0``, ``x_target`` (nx,), ``bounds`` and the plant."""
 
     spec: str
-    arm: RobotArm
+    arm: Any
     task: ArmTask
     loop: ArmLoop
     x0: tuple[float, ...]
     x_target: tuple[float, ...]
 
-    @classmethod
-    def of(cls, spec: str, task: ArmTask, loop: ArmLoop) -> ArmRun:
-        arm = load_scenario_arm(spec)
-        start = _pose(task.start, arm.home, arm, "task.start")
-        target = _pose(task.target, arm.target, arm, "task.target")
-        rest = (0.0,) * arm.nq
-        run = cls(spec, arm, task, loop, start + rest, target + rest)
-        run.fixed_time_problem()
-        run.minimum_time_problem()
-        run.closed_loop_scenario()
-        return run
+    @property
+    def bounds(self) -> Any:
+        """The bounds of every problem (``robotmpc.models.bounds.Bounds``)."""
+        raise NotImplementedError
+
+    def plant_model(self) -> Any:
+        """The model the closed loop's plant simulates."""
+        raise NotImplementedError
 
     @property
     def h(self) -> float:
@@ -186,6 +184,12 @@ class ArmRun:
         from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
         return ExactTerminal() if self.task.terminal == "hard" else SoftTerminal(self.task.weight)
+
+    def check(self) -> None:
+        """Pose every problem once (each raises ConfigError ``task: ...`` or ``loop: ...``)."""
+        self.fixed_time_problem()
+        self.minimum_time_problem()
+        self.closed_loop_scenario()
 
     def fixed_time_problem(self) -> Any:
         from robotmpc.ocp.problems import FixedTimeProblem
@@ -199,7 +203,7 @@ class ArmRun:
                 N=self.task.N,
                 R=self.task.R,
                 terminal=self._terminal(),
-                bounds=self.arm.bounds,
+                bounds=self.bounds,
             )
         except ConfigError as exc:
             raise ConfigError(f"task: {exc}") from None
@@ -214,7 +218,7 @@ class ArmRun:
                 x_target=self.x_target,
                 N=self.task.N,
                 R=self.task.minimum_time_R,
-                bounds=self.arm.bounds,
+                bounds=self.bounds,
                 tf_guess=min(max(self.task.tf, 0.1), 20.0),
             )
         except ConfigError as exc:
@@ -237,12 +241,11 @@ class ArmRun:
                 R=self.task.R,
                 terminal=terminal,
                 fallback_weight=1e10 if isinstance(terminal, ExactTerminal) else None,
-                bounds=self.arm.bounds,
+                bounds=self.bounds,
             )
-            plant = self.arm.with_payload(loop.plant_payload_kg) if loop.plant_payload_kg > 0 else self.arm
             return ClosedLoopScenario(
                 settings=settings,
-                plant_model=plant,
+                plant_model=self.plant_model(),
                 x0=self.x0,
                 estimator=EstimatorKind(loop.estimator),
                 noise_std=loop.noise_std,
@@ -252,6 +255,39 @@ class ArmRun:
             )
         except ConfigError as exc:
             raise ConfigError(f"loop: {exc}") from None
+
+
+@dataclass(frozen=True)
+class ArmRun(RestToRestRun):
+    """An arm scenario resolved: the arm, its start and target states (nx,), the problems'
+    records; built (and so checked) before any work."""
+
+    spec: str
+    arm: RobotArm
+    task: ArmTask
+    loop: ArmLoop
+    x0: tuple[float, ...]
+    x_target: tuple[float, ...]
+
+    @classmethod
+    def of(cls, spec: str, task: ArmTask, loop: ArmLoop) -> ArmRun:
+        arm = load_scenario_arm(spec)
+        start = _pose(task.start, arm.home, arm, "task.start")
+        target = _pose(task.target, arm.target, arm, "task.target")
+        rest = (0.0,) * arm.nq
+        run = cls(spec, arm, task, loop, start + rest, target + rest)
+        run.check()
+        return run
+
+    @property
+    def bounds(self) -> Any:
+        """The arm file's limits."""
+        return self.arm.bounds
+
+    def plant_model(self) -> Any:
+        """The arm, carrying ``loop.plant_payload_kg`` at its tip when that is > 0."""
+        payload = self.loop.plant_payload_kg
+        return self.arm.with_payload(payload) if payload > 0 else self.arm
 
 
 def arm_description(run: ArmRun) -> dict[str, Any]:
@@ -349,7 +385,7 @@ def _save(figure: Any, path: Path, claim: Claim) -> None:
 
 
 def run_open_loop(
-    run: ArmRun, out: Path, claim: Claim, trajectories: dict[str, Any], say: Callable[[str], None]
+    run: RestToRestRun, out: Path, claim: Claim, trajectories: dict[str, Any], say: Callable[[str], None]
 ) -> None:
     """Solve the fixed-time (and minimum-time) problems; store their records, figures and
     trajectories (``trajectories`` is updated and written)."""
@@ -393,7 +429,7 @@ def run_open_loop(
 
 
 def run_closed_loop(
-    run: ArmRun, out: Path, claim: Claim, trajectories: dict[str, Any], say: Callable[[str], None]
+    run: RestToRestRun, out: Path, claim: Claim, trajectories: dict[str, Any], say: Callable[[str], None]
 ) -> None:
     """One shrinking-horizon closed loop; its record, figure and trajectory."""
     from robotmpc.control.shrinking import ShrinkingHorizonMpc
@@ -423,19 +459,26 @@ def run_closed_loop(
     write_json_atomic(_claimed(out / "data" / "trajectories.json", claim), trajectories)
 
 
-def write_arm_animations(run: ArmRun, trajectories: dict[str, Any], out: Path, claim: Claim) -> list[Path]:
-    """3D GIFs of the stored motions into ``out/animations``."""
-    from robotmpc.reports.animation import animate_arm_3d
+def write_arm_animations(
+    run: RestToRestRun, trajectories: dict[str, Any], out: Path, claim: Claim
+) -> list[Path]:
+    """GIFs of the stored motions into ``out/animations``: a real arm in 3D, a planar arm
+    (the two-link arm of a scenario's parameters) in its plane with its own link lengths."""
+    from robotmpc.reports.animation import animate_arm, animate_arm_3d
 
     written = []
     for key, record in trajectories.items():
         path = out / "animations" / f"{key}.gif"
         claim(path)
-        written.append(
+        if isinstance(run.arm, RobotArm):
             animate_arm_3d(
                 record["t"], record["x"], path, arm=run.arm, title=record["label"], target=run.x_target
             )
-        )
+        else:
+            animate_arm(
+                record["t"], record["x"], path, model=run.arm, title=record["label"], target=run.x_target
+            )
+        written.append(path)
     return written
 
 

@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import textwrap
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -44,7 +45,7 @@ from robotmpc.reports.arm_figures import (
 if TYPE_CHECKING:
     from robotmpc.control.loop import ClosedLoopResult
 
-__all__ = ["plot_closed_loop", "plot_series", "plot_trajectories", "save_figure"]
+__all__ = ["plot_closed_loop", "plot_series", "plot_trajectories", "save_figure", "set_title"]
 
 _LineStyle = Literal["-", "--", "-.", ":"] | tuple[float, tuple[float, ...]]
 _BOUND_COLOUR = "0.35"
@@ -123,6 +124,22 @@ def _new_figure(figsize: tuple[float, float]) -> Figure:
     fig = Figure(figsize=figsize, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
+
+
+def _fitting_lines(text: str, width_in: float, points: float) -> str:
+    """``text`` broken into lines that fit ``width_in`` inches at ``points`` pt (its own line
+    breaks kept): about 0.55 em per character of a sans-serif font."""
+    chars = max(20, int(width_in * 72 / (0.55 * points)))
+    return "\n".join(textwrap.fill(line, chars) for line in text.split("\n"))
+
+
+def set_title(fig: Figure, title: str, *, fontsize: float | str = "large") -> None:
+    """The figure's title, broken into lines that fit its width (a long title is never
+    clipped at the figure's edges)."""
+    from matplotlib.font_manager import FontProperties
+
+    points = FontProperties(size=fontsize).get_size_in_points()
+    fig.suptitle(_fitting_lines(title, 0.96 * fig.get_figwidth(), points), fontsize=fontsize)
 
 
 def _row_axes(fig: Figure, rows: int) -> list[Axes]:
@@ -535,6 +552,8 @@ def plot_trajectories(
             return f"C{k % 10}", "-"
         return f"C{i % 10}", _VARIABLE_STYLES[k % len(_VARIABLE_STYLES)]
 
+    widths = _overlay_widths(checked)
+
     for i, result in enumerate(checked):
         for ax, row in zip(x_axes, x_rows, strict=True):
             for k, j in enumerate(row.indices):
@@ -544,7 +563,7 @@ def plot_trajectories(
                     result.x[:, j],
                     color=colour,
                     linestyle=style,
-                    linewidth=1.6,
+                    linewidth=widths[i],
                     label=names.x_label(j) if single else "_nolegend_",
                 )
         for ax, row in zip(u_axes, u_rows, strict=True):
@@ -556,7 +575,7 @@ def plot_trajectories(
                     baseline=None,
                     color=colour,
                     linestyle=style,
-                    linewidth=1.6,
+                    linewidth=widths[i],
                     label=names.u_label(j) if single else "_nolegend_",
                 )
 
@@ -589,8 +608,10 @@ def plot_trajectories(
     if single:
         result_handles = [Line2D([], [], linestyle="none")]
     else:
-        result_handles = [Line2D([], [], color=f"C{i % 10}", linewidth=2.0) for i in range(len(checked))]
-    # The results' legend sits above the first row, beside that row's legend of the variables.
+        result_handles = [
+            Line2D([], [], color=f"C{i % 10}", linewidth=widths[i]) for i in range(len(checked))
+        ]
+    # The results' legend sits above the first row, in as many columns as fit the figure.
     top = axes[0]
     results_legend = Legend(
         top,
@@ -598,7 +619,7 @@ def plot_trajectories(
         legend_names,
         loc="lower center",
         bbox_to_anchor=(0.5, 1.0),
-        ncols=min(len(legend_names), 4),
+        ncols=_legend_columns(legend_names, 0.8 * fig.get_figwidth()),
         handlelength=0.0 if single else 2.0,
         frameon=False,
     )
@@ -616,8 +637,44 @@ def plot_trajectories(
     for ax in axes:
         ax.grid(True, alpha=0.4)
     if title is not None:
-        fig.suptitle(title)
+        set_title(fig, title)
     return fig
+
+
+def _overlay_widths(results: Sequence[OcpResult]) -> list[float]:
+    """Line widths of overlaid results: 1.6, and 3.6 for a result whose states a later one
+    (drawn over it) follows within 2 % of each state's range, so that it still shows on
+    both sides of that one."""
+    widths = [1.6] * len(results)
+    for i, result in enumerate(results):
+        for later in results[i + 1 :]:
+            if later.x.shape != result.x.shape or not np.allclose(later.t, result.t):
+                continue
+            span = np.ptp(np.concatenate([result.x, later.x]), axis=0)
+            if np.all(np.abs(later.x - result.x).max(axis=0) <= 0.02 * np.maximum(span, 1e-12)):
+                widths[i] = 3.6
+                break
+    return widths
+
+
+def _legend_columns(labels: Sequence[str], width_in: float) -> int:
+    """How many legend entries fit side by side in ``width_in`` inches (10 pt text, a 2 em
+    handle and spacing each)."""
+    room = width_in * 72 / (0.55 * 10)  # characters of 10 pt text across the figure
+    longest = max(len(label) for label in labels) + 7
+    return max(1, min(len(labels), int(room // longest)))
+
+
+def _category_label(name: str, width: int = 12) -> str:
+    """A category's tick label, broken at a ``-`` or a space near its middle when long."""
+    if len(name) <= width:
+        return name
+    breaks = [i for i, c in enumerate(name) if c in "- "]
+    if not breaks:
+        return name
+    at = min(breaks, key=lambda i: abs(i - len(name) / 2))
+    head, tail = name[: at + 1].rstrip(), name[at + 1 :]
+    return f"{head}\n{_category_label(tail, width)}"
 
 
 def plot_series(
@@ -677,16 +734,24 @@ def plot_series(
     fig = _new_figure((7.0, 4.5))
     ax = fig.subplots()
     markers = ("o", "s", "^", "D", "v", "P", "X", "*")
-    for k, (name, array) in enumerate(data.items()):
-        ax.plot(xs, array, marker=markers[k % len(markers)], linewidth=1.5, label=name)
+    if categorical:
+        # Categories have no order or distance between them: markers only, one per category.
+        positions = np.arange(len(xs), dtype=float)
+        for k, (name, array) in enumerate(data.items()):
+            ax.plot(positions, array, marker=markers[k % len(markers)], ms=8, linestyle="none", label=name)
+        ax.set_xticks(positions, [_category_label(str(x)) for x in xs])
+        ax.set_xlim(-0.5, len(xs) - 0.5)
+    else:
+        for k, (name, array) in enumerate(data.items()):
+            ax.plot(xs, array, marker=markers[k % len(markers)], linewidth=1.5, label=name)
     if logx:
         ax.set_xscale("log")
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
-    ax.grid(True, alpha=0.4)
+    ax.grid(True, axis="y" if categorical else "both", alpha=0.4)
     ax.legend()
     if title is not None:
-        ax.set_title(title)
+        ax.set_title(_fitting_lines(title, 0.9 * fig.get_figwidth(), 12.0))
     return fig
 
 
@@ -770,12 +835,15 @@ def plot_closed_loop(
     x_axes = axes[: len(x_rows)]
     applied_axes = axes[len(x_rows) : len(x_rows) + len(u_rows)]
     planned_axes = axes[len(x_rows) + len(u_rows) :]
+    # An open loop (one sample, at the start) has no estimate to show: its x0 is the start.
+    estimates = result.t_samples.shape[0] > 1
     for ax, row in zip(x_axes, x_rows, strict=True):
         for k, j in enumerate(row.indices):
             colour = f"C{k % 10}"
             ax.plot(result.t_dense, result.x_dense[:, j], color=colour, label=names.x_label(j))
-            ax.plot(result.t_samples, result.x_hat[:, j], "o", ms=3, color=colour, alpha=0.6)
-    if x_axes:
+            if estimates:
+                ax.plot(result.t_samples, result.x_hat[:, j], "o", ms=3, color=colour, alpha=0.6)
+    if x_axes and estimates:
         x_axes[0].plot([], [], "o", ms=3, color="0.4", label="estimate")
     for ax, row in zip(applied_axes, u_rows, strict=True):
         for k, j in enumerate(row.indices):
@@ -813,7 +881,7 @@ def plot_closed_loop(
     axes[-1].set_xlabel("time t (s)")
     axes[-1].set_xlim(0.0, float(settings.tf))
     if title:
-        fig.suptitle(title)
+        set_title(fig, title)
     return fig
 
 
@@ -830,6 +898,7 @@ def plot_region_of_attraction(
     *,
     x_target: Sequence[float] | None = None,
     start: Sequence[float] | None = None,
+    start_label: str = "start",
     title: str | None = None,
 ) -> Figure:
     """The region-of-attraction map of the receding-horizon controller over rest states.
@@ -845,6 +914,7 @@ def plot_region_of_attraction(
     region: the map (``robotmpc.control.receding.region_of_attraction``).
     x_target: the target state, shape (nx,); its swept entries are marked with a star.
     start: a start state to mark (its swept entries), e.g. the report's x0.
+    start_label: its legend entry, followed by its swept entries (``"report's start"``).
     title: figure title (default: the horizon and the count of feasible points).
     """
     from matplotlib.colors import ListedColormap
@@ -905,7 +975,7 @@ def plot_region_of_attraction(
                 color="black",
                 mec="white",
                 linestyle="none",
-                label=f"report's start ({', '.join(f'{v:g}' for v in x0)})",
+                label=f"{start_label} ({', '.join(f'{v:g}' for v in x0)})",
             )
         )
     x_label, y_label = (

@@ -1,65 +1,128 @@
-"""Parts shared by robotmpc's self-contained HTML pages: the style, the page's own checks
-(read by the browser tests), numbers as text, and figures embedded as data URIs."""
+"""Parts shared by robotmpc's self-contained HTML pages: numbers as text for reading, figures
+embedded as data URIs, and the jinja2 templates (``robotmpc/reports/templates``) that hold
+the pages' words, their style and their own checks (read by the browser tests).
+
+A page is ``render_page(template, **context)``: the context holds only this run's data
+(numbers, names, embedded images); every sentence lives in the template. Autoescaping is on:
+text from the data is escaped, and an undefined name is an error, not an empty string.
+"""
 
 from __future__ import annotations
 
 import base64
-import html
 import math
-from collections.abc import Iterable
+import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-__all__ = ["SCRIPT", "STYLE", "embedded", "figures_html", "number"]
+import jinja2
+from markupsafe import Markup, escape
 
-STYLE = """
-body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 0 auto; max-width: 1100px;
-       padding: 1.5rem; color: #1d1d1f; line-height: 1.45; }
-h1 { margin-bottom: 0.2rem; } h2 { border-bottom: 2px solid #ddd; padding-bottom: 0.2rem; margin-top: 2.2rem; }
-.subtitle { color: #555; margin-top: 0; }
-.cards { display: flex; flex-wrap: wrap; gap: 0.8rem; margin: 1rem 0; }
-.card { border: 1px solid #ddd; border-radius: 8px; padding: 0.6rem 0.9rem; min-width: 11rem; background: #fafafa; }
-.card .value { font-size: 1.35rem; font-weight: 600; } .card .label { color: #555; font-size: 0.85rem; }
-table { border-collapse: collapse; width: 100%; font-size: 0.85rem; margin: 0.8rem 0; }
-th, td { border-bottom: 1px solid #e4e4e4; padding: 0.25rem 0.45rem; text-align: left; vertical-align: top; }
-th { background: #f2f2f2; position: sticky; top: 0; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
-td.better { color: #0a7a2f; } td.worse { color: #b3261e; }
-figure { margin: 1rem 0; } figure img { max-width: 100%; border: 1px solid #eee; }
-figcaption { color: #444; font-size: 0.9rem; }
-.animations { display: flex; flex-wrap: wrap; gap: 1rem; } .animations figure { flex: 1 1 300px; }
-.note { background: #f6f8fa; border-left: 4px solid #8ab; padding: 0.5rem 0.8rem; margin: 0.6rem 0; }
-code { background: #f2f2f2; padding: 0 0.2rem; border-radius: 3px; }
-"""
+__all__ = [
+    "compact",
+    "embedded",
+    "error_text",
+    "number",
+    "percent",
+    "readable",
+    "render_page",
+    "seconds",
+    "vector",
+]
 
-# Checks run by the page itself; a browser test reads their verdict from the body's attributes.
-SCRIPT = """
-window.robotmpcErrors = [];
-window.addEventListener('error', function (e) { window.robotmpcErrors.push(String(e.message || e)); });
-(function () {
-  var original = console.error;
-  console.error = function () { window.robotmpcErrors.push(Array.prototype.join.call(arguments, ' ')); original.apply(console, arguments); };
-})();
-window.addEventListener('load', function () {
-  var images = Array.prototype.slice.call(document.images);
-  var broken = images.filter(function (img) { return !(img.complete && img.naturalWidth > 0); });
-  document.body.setAttribute('data-images', String(images.length));
-  document.body.setAttribute('data-broken-images', String(broken.length));
-  document.body.setAttribute('data-errors', String(window.robotmpcErrors.length));
-  document.body.setAttribute('data-checked', 'yes');
-});
-"""
+TINY = 1e-12
+"""Errors below this magnitude are said as "below 1e-12" (a solver's round-off, not a result)."""
 
 
-def number(value: Any) -> str:
-    """A number for a table cell: 5 significant digits in [1e-3, 1e5), else scientific;
-    ``-`` for None; anything else as escaped text."""
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _scientific(value: float, digits: int) -> str:
+    """``6.1185e6``, ``-4.2585e-36``: a mantissa of ``digits`` significant digits, a bare exponent."""
+    mantissa, exponent = f"{value:.{digits - 1}e}".split("e")
+    return f"{mantissa}e{int(exponent)}"
+
+
+def number(value: Any, digits: int = 5) -> str:
+    """A number for reading: ``digits`` significant digits in [1e-3, 1e5), else scientific
+    (``6.1185e6``); integers as they are; ``-`` for None; anything else as text."""
     if value is None:
         return "-"
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if value == 0 or (math.isfinite(value) and 1e-3 <= abs(value) < 1e5):
-            return f"{value:.5g}"
-        return f"{value:.4e}"
-    return html.escape(str(value))
+    if not _is_number(value):
+        return str(value)
+    if isinstance(value, int):
+        return str(value)
+    if not math.isfinite(value):
+        return str(value)
+    if value == 0:
+        return "0"
+    if 1e-3 <= abs(value) < 1e5:
+        text = f"{value:.{digits}g}"
+        return _scientific(value, digits) if "e" in text else text
+    return _scientific(value, digits)
+
+
+def error_text(value: Any, digits: int = 4) -> str:
+    """An error or residual for reading: ``exact`` for 0, ``below 1e-12`` for round-off,
+    else ``number(value, digits)``."""
+    if _is_number(value) and math.isfinite(value):
+        if value == 0:
+            return "exact"
+        if abs(value) < TINY:
+            return "below 1e-12"
+    return number(value, digits)
+
+
+def compact(value: Any) -> str:
+    """A setting as short as it reads: ``1e-6``, ``0.0001``, ``10``; ``-`` for None."""
+    if not _is_number(value):
+        return "-" if value is None else str(value)
+    return readable(f"{value:g}")
+
+
+def percent(value: Any) -> str:
+    """A relative difference (a fraction) as ``-6.45 %``; ``-`` for None."""
+    if not _is_number(value) or not math.isfinite(value):
+        return "-"
+    return f"{100 * value:+.2f} %"
+
+
+def seconds(value: Any) -> str:
+    """A duration for reading: ``27.4 s``, ``0.044 s``, ``2 min 13 s``; ``-`` for None."""
+    if not _is_number(value) or not math.isfinite(value):
+        return "-"
+    if value >= 120:
+        minutes, rest = divmod(round(value), 60)
+        return f"{minutes} min {rest} s"
+    if value >= 10:
+        return f"{value:.1f} s"
+    return f"{value:.2g} s" if value < 1 else f"{value:.2f} s"
+
+
+def vector(values: Sequence[Any] | None, unit: str = "", digits: int = 5) -> str:
+    """``[0.8, -0.6] rad``; ``-`` for None."""
+    if values is None:
+        return "-"
+    text = "[" + ", ".join(number(v, digits) for v in values) + "]"
+    return f"{text} {unit}" if unit else text
+
+
+_SCIENTIFIC = re.compile(r"(?<![\w.])(-?\d+(?:\.\d+)?)e([+-]?)0*(\d+)(?![\w.])")
+_LONG_FLOAT = re.compile(r"(?<![\w.])-?\d+\.\d{6,}(?![\w.])")
+
+
+def readable(text: str) -> str:
+    """Stored text (a note, an experiment's name, an error message) with its numbers written
+    as on the page: ``6.11852e+06`` as ``6.11852e6``, ``33.692699416227924`` as ``33.693``."""
+
+    def exponent(match: re.Match[str]) -> str:
+        sign = "-" if match.group(2) == "-" else ""
+        return f"{match.group(1)}e{sign}{int(match.group(3))}"
+
+    text = _SCIENTIFIC.sub(exponent, text)
+    return _LONG_FLOAT.sub(lambda match: number(float(match.group(0))), text)
 
 
 def embedded(path: Path, mime: str) -> str:
@@ -67,14 +130,31 @@ def embedded(path: Path, mime: str) -> str:
     return f"data:{mime};base64," + base64.b64encode(path.read_bytes()).decode("ascii")
 
 
-def figures_html(folder: Path, entries: Iterable[tuple[str, str]], mime: str = "image/png") -> str:
-    """``<figure>`` elements of the files ``(name, caption)`` in ``folder`` that exist."""
-    parts = []
-    for name, caption in entries:
-        path = folder / name
-        if path.exists():
-            parts.append(
-                f"<figure><img src='{embedded(path, mime)}' alt='{html.escape(caption)}'>"
-                f"<figcaption>{html.escape(caption)}</figcaption></figure>"
-            )
-    return "\n".join(parts)
+def _nowrap(text: str) -> Markup:
+    """Text that a line never breaks inside (a number in a sentence)."""
+    return Markup('<span class="n">') + escape(text) + Markup("</span>")
+
+
+def _environment() -> jinja2.Environment:
+    environment = jinja2.Environment(
+        loader=jinja2.PackageLoader("robotmpc.reports", "templates"),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        lstrip_blocks=True,
+    )
+    environment.filters.update(
+        num=number,
+        g=compact,
+        err=error_text,
+        pct=percent,
+        readable=readable,
+        sec=seconds,
+        vec=vector,
+        nowrap=_nowrap,
+    )
+    return environment
+
+
+def render_page(template: str, **context: Any) -> str:
+    """The page ``template`` (a file of ``robotmpc/reports/templates``) filled with ``context``."""
+    return _environment().get_template(template).render(**context)

@@ -13,7 +13,7 @@ from robotmpc.experiments.reproduction.closed_loop import ClosedLoopReproduction
 from robotmpc.experiments.reproduction.open_loop import OpenLoopReproduction
 from robotmpc.models.two_link import REPORT_BOUNDS, ArmParameters, arm_model
 from robotmpc.ocp.problems import REPORT_TARGET
-from robotmpc.reports.figures import plot_closed_loop, plot_series, plot_trajectories, save_figure
+from robotmpc.reports.figures import plot_closed_loop, plot_series, plot_trajectories, save_figure, set_title
 
 __all__ = ["write_closed_loop_figures", "write_open_loop_figures"]
 
@@ -63,17 +63,20 @@ def write_open_loop_figures(
         return f"{key}: cost {result.cost:.4e}"
 
     guides = [key for key in ("guide joint2-earlier", "guide joint2-later") if key in solutions]
-    overlay(
-        "figure2_local_optima.png",
-        guides,
-        [optimum_label(key) for key in guides],
-        "Figure 2: two local optima of the fixed-end-time problem (tf = 3 s, N = 30)",
-    )
+    if guides:
+        first = solutions[guides[0]]
+        overlay(
+            "figure2_local_optima.png",
+            guides,
+            [optimum_label(key) for key in guides],
+            f"Figure 2: two local optima of the fixed-end-time problem (tf = {first.tf:g} s, "
+            f"N = {first.u.shape[0]})",
+        )
     soft = [key for key in solutions if key.startswith("soft terminal")]
     overlay(
         "figure3_soft_terminal.png",
         ["exact terminal", *soft],
-        ["exact terminal", *soft],
+        ["exact terminal state", *(_weight_label(key) for key in soft)],
         "Figure 3: terminal penalty weight w (P = I)",
     )
     if reproduction.cost_over_N:
@@ -123,6 +126,17 @@ def write_open_loop_figures(
     return written
 
 
+def _weight_label(key: str) -> str:
+    """``"soft terminal w=1e+06"`` as ``"soft terminal, w = 1e6"``."""
+    head, _, weight = key.partition("w=")
+    try:
+        mantissa, _, exponent = f"{float(weight):g}".partition("e")
+    except ValueError:
+        return key
+    compact = f"{mantissa}e{int(exponent)}" if exponent else mantissa
+    return f"{head.strip()}, w = {compact}"
+
+
 def write_closed_loop_figures(
     reproduction: ClosedLoopReproduction,
     folder: Path,
@@ -141,8 +155,8 @@ def write_closed_loop_figures(
         figure = plot_closed_loop(
             result,
             x_target=REPORT_TARGET,
-            title=f"Figure 10: plans coincide without noise or mismatch ({label}), "
-            f"max deviation {result.max_plan_deviation():.2g} N m",
+            title=f"Figure 10: plans coincide without noise or mismatch\n{label}; "
+            f"consecutive plans differ by at most {result.max_plan_deviation():.2g} N m",
         )
         written.append(save(figure, f"figure10_plans_{slug}.png"))
     for label, columns in reproduction.table3.items():
@@ -155,7 +169,9 @@ def write_closed_loop_figures(
                 result = columns[key]
                 error = ", ".join(f"{v:+.4f}" for v in result.terminal_error)
                 figure = plot_closed_loop(
-                    result, x_target=REPORT_TARGET, title=f"Figure 11: {key} ({label})\nerrors [{error}]"
+                    result,
+                    x_target=REPORT_TARGET,
+                    title=f"Figure 11: {key}; {label}\nx(tf) - xf = [{error}]",
                 )
                 written.append(save(figure, f"figure11{name}_{slug}.png"))
     if reproduction.noisy:
@@ -199,7 +215,7 @@ def _figure9() -> Figure:
         ax.grid(True, alpha=0.4)
         ax.legend(fontsize="small", loc="best")
     axes[-1].set_xlabel("time t (s)")
-    fig.suptitle("Figure 9: the OCP's inputs are stairs; only the zero-order hold reproduces its states")
+    set_title(fig, "Figure 9: the OCP's inputs are stairs; only the zero-order hold reproduces its states")
     return fig
 
 

@@ -26,9 +26,9 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from robotmpc.errors import ConfigError
 from robotmpc.limits import check_limit
@@ -47,6 +47,7 @@ from robotmpc.reports.arm_run import (
     write_arm_animations,
 )
 from robotmpc.reports.files import WRITTEN_BY, RunFolder, os_reason, write_json_atomic
+from robotmpc.reports.two_link_run import TwoLinkRun, TwoLinkTask, report_problem, two_link_description
 
 __all__ = [
     "MainJobResult",
@@ -67,12 +68,21 @@ PARTS = ("open_loop", "closed_loop", "stability", "animations")
 class MainScenario(BaseModel):
     """What ``robotmpc run`` does; the defaults are the built-in scenario.
 
-    TOML form: top-level keys ``parts``, ``seeds``, ``n_sweep``, ``min_time_n``, ``params``.
-    With ``model`` (an arm: a catalogue name, a URDF or MJCF file, an arm TOML) the run is
-    about that arm instead of the report's benchmark: its task is the table ``[task]``, its
-    closed loop ``[loop]`` (``robotmpc.reports.arm_run``), and the benchmark's keys
-    (``params``, ``seeds``, ``n_sweep``, ``min_time_n``, ``horizon``, ``region_grid``) do
-    not apply.
+    TOML form: top-level keys ``parts``, ``seeds``, ``n_sweep``, ``min_time_n``, ``params``,
+    ``horizon``, ``region_grid``, ``reference``; tables ``[task]`` and ``[loop]``. Three kinds
+    of run:
+
+    - the report's reproduction (``is_report``): ``params = "benchmark"`` (the default) and no
+      ``[task]`` or ``[loop]``, or a scenario that declares ``reference = "report"`` (its
+      parameters then replace the benchmark's in section 2); every number is compared with
+      the report's;
+    - a two-link problem of the user's (``is_two_link``): other ``params`` or a ``[task]`` /
+      ``[loop]`` (``robotmpc.reports.two_link_run``): its arm and task, no comparison;
+    - an arm (``is_arm``): with ``model`` (a catalogue name, a URDF or MJCF file, an arm
+      TOML), its task ``[task]`` and closed loop ``[loop]`` (``robotmpc.reports.arm_run``).
+
+    ``seeds``, ``n_sweep`` and ``min_time_n`` apply to the report's reproduction only;
+    ``horizon`` and ``region_grid`` to the stability part of a two-link run.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -81,12 +91,25 @@ class MainScenario(BaseModel):
     seeds: int = Field(default=20, ge=1, le=10_000, description="seeds per noisy closed-loop case")
     n_sweep: tuple[int, ...] = Field(default=(10, 20, 30, 60, 100, 200), min_length=1)
     min_time_n: tuple[int, ...] = Field(default=(30, 60, 120, 240), min_length=1)
-    params: str = Field(default="benchmark", description="benchmark, mismatched or FILE.toml (open loop)")
+    params: str = Field(default="benchmark", description="benchmark, mismatched or FILE.toml")
     horizon: float = Field(default=3.0, gt=0, le=20, description="receding-horizon T in s (stability part)")
     region_grid: int = Field(default=7, ge=2, le=101, description="region-of-attraction grid points per axis")
+    reference: Literal["report"] | None = Field(
+        default=None, description="`report`: compare with the report's values (the report's task only)"
+    )
     model: str | None = Field(default=None, min_length=1, description="an arm: the run is about it")
-    task: ArmTask = Field(default_factory=ArmTask, description="the arm's task (with `model`)")
-    loop: ArmLoop = Field(default_factory=ArmLoop, description="the arm's closed loop (with `model`)")
+    task: ArmTask | None = Field(default=None, description="the task (an arm's or a two-link problem's)")
+    loop: ArmLoop | None = Field(
+        default=None, description="the closed loop (an arm's or a two-link problem's)"
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _two_link_task(cls, data: Any) -> Any:
+        """A ``[task]`` without ``model`` is a two-link task (the report's defaults)."""
+        if isinstance(data, dict) and data.get("model") is None and isinstance(data.get("task"), dict):
+            data = {**data, "task": TwoLinkTask.model_validate(data["task"])}
+        return data
 
     def model_post_init(self, context: Any) -> None:
         unknown = [part for part in self.parts if part not in PARTS]
@@ -102,6 +125,18 @@ class MainScenario(BaseModel):
         return self.model is not None
 
     @property
+    def is_report(self) -> bool:
+        """True for the report's reproduction: compared with the report's values."""
+        if self.is_arm or self.task is not None or self.loop is not None:
+            return False
+        return self.params == "benchmark" or self.reference == "report"
+
+    @property
+    def is_two_link(self) -> bool:
+        """True for a two-link problem of the user's (not the report's, not an arm)."""
+        return not self.is_arm and not self.is_report
+
+    @property
     def run_parts(self) -> tuple[str, ...]:
         """The parts that run: ``parts``, without those that do not apply to an arm."""
         if not self.is_arm:
@@ -109,15 +144,26 @@ class MainScenario(BaseModel):
         return tuple(part for part in self.parts if part in ARM_PARTS)
 
     def record(self) -> dict[str, Any]:
-        """The scenario as the manifest stores it: the benchmark's keys for the benchmark
-        (as before arms existed), the arm's for an arm."""
+        """The scenario as the manifest stores it: the benchmark's keys for the report's
+        reproduction (as before arms existed), the keys that apply for the others."""
         data = self.model_dump(mode="json")
-        drop = BENCHMARK_KEYS if self.is_arm else ARM_KEYS
+        if self.is_arm:
+            drop: tuple[str, ...] = (*BENCHMARK_KEYS, "reference")
+            data["task"] = (self.task or ArmTask()).model_dump(mode="json")
+            data["loop"] = (self.loop or ArmLoop()).model_dump(mode="json")
+        elif self.is_two_link:
+            drop = ("seeds", "n_sweep", "min_time_n", "model", "reference")
+            data["task"] = (self.task or TwoLinkTask()).model_dump(mode="json")
+            data["loop"] = (self.loop or ArmLoop()).model_dump(mode="json")
+        else:
+            drop = ARM_KEYS if self.reference else (*ARM_KEYS, "reference")
         return {key: value for key, value in data.items() if key not in drop}
 
 
 BENCHMARK_KEYS = ("seeds", "n_sweep", "min_time_n", "params", "horizon", "region_grid")
 """The keys of a scenario that only the report's benchmark uses."""
+REPRODUCTION_KEYS = ("seeds", "n_sweep", "min_time_n")
+"""The keys that only the report's reproduction uses (not a two-link problem of the user's)."""
 ARM_KEYS = ("model", "task", "loop")
 """The keys of a scenario that only an arm's run uses."""
 
@@ -155,6 +201,8 @@ def load_scenario(path: str | Path | None) -> MainScenario:
         raise ConfigError(f"scenario file {str(path)!r} is not a valid file name: {exc}") from None
     if "model" in data:
         data["model"] = resolve_model_path(data["model"], path.parent)
+    if isinstance(data.get("params"), str) and data["params"].endswith(".toml"):
+        data["params"] = resolve_model_path(data["params"], path.parent)
     return _validated(data, str(path))
 
 
@@ -164,22 +212,48 @@ def scenario_with(scenario: MainScenario, source: str, **updates: Any) -> MainSc
     return _validated({**scenario.model_dump(), **updates}, source)
 
 
-def check_scenario(scenario: MainScenario) -> ArmRun | None:
+def check_scenario(scenario: MainScenario) -> ArmRun | TwoLinkRun | None:
     """What the scenario's fields do not check alone, before a run writes anything: the
     arm parameters can be read, the region map's grid is within its limit; for an arm, the
     arm loads, the benchmark's keys keep their defaults and the task and loop can be posed
-    (the resolved ``ArmRun`` is returned, None for the benchmark)."""
+    (the resolved ``ArmRun`` is returned); for a two-link problem of the user's, the
+    reproduction's keys keep their defaults and its task and loop can be posed (the
+    resolved ``TwoLinkRun``). None for the report's reproduction."""
     if scenario.is_arm:
+        if scenario.reference is not None:
+            raise ConfigError(
+                "reference: the report is the reference of its two-link benchmark, not of an arm"
+            )
         return _check_arm_scenario(scenario)
+    if scenario.reference is not None and (scenario.task is not None or scenario.loop is not None):
+        raise ConfigError(
+            "reference: the report's reproduction poses the report's task; a scenario with "
+            "[task] or [loop] is a problem of its own (remove `reference` or those tables)"
+        )
+    if "stability" in scenario.parts:
+        check_limit(scenario.region_grid**2, "grid", "region_grid x region_grid")
+    if scenario.is_two_link:
+        return _check_two_link_scenario(scenario)
     try:
         ArmParameters.named(scenario.params)
     except OSError as exc:
         raise ConfigError(f"params: cannot read `{scenario.params}`: {os_reason(exc)}") from None
     except ConfigError as exc:
         raise ConfigError(f"params: {exc}") from None
-    if "stability" in scenario.parts:
-        check_limit(scenario.region_grid**2, "grid", "region_grid x region_grid")
     return None
+
+
+def _check_two_link_scenario(scenario: MainScenario) -> TwoLinkRun:
+    defaults = MainScenario()
+    for key in REPRODUCTION_KEYS:
+        if getattr(scenario, key) != getattr(defaults, key):
+            raise ConfigError(
+                f"{key}: applies to the report's reproduction, not to a two-link problem of your own "
+                f"(params = {scenario.params!r}{', with [task] or [loop]' if scenario.task or scenario.loop else ''}); "
+                'its task is [task], its closed loop [loop] (or declare reference = "report" '
+                "without them to reproduce the report with these parameters)"
+            )
+    return TwoLinkRun.of(scenario.params, scenario.task, scenario.loop)
 
 
 def _check_arm_scenario(scenario: MainScenario) -> ArmRun:
@@ -198,7 +272,7 @@ def _check_arm_scenario(scenario: MainScenario) -> ArmRun:
                 f"an arm run has: {', '.join(ARM_PARTS)}"
             )
     assert scenario.model is not None
-    return ArmRun.of(scenario.model, scenario.task, scenario.loop)
+    return ArmRun.of(scenario.model, scenario.task or ArmTask(), scenario.loop or ArmLoop())
 
 
 def _versions() -> dict[str, str]:
@@ -256,14 +330,10 @@ def run_main_job(
     (``RunFolder.prepare``: a new or empty folder, or an earlier run's, whose files are
     removed first; never a file that robotmpc did not write).
     """
-    from robotmpc.experiments.reproduction import reproduce_closed_loop, reproduce_open_loop
-    from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
-
     say = progress or (lambda message: logger.info("%s", message))
-    arm_run = check_scenario(scenario)
+    task_run = check_scenario(scenario)
     out = Path(out)
     data = out / "data"
-    figures = out / "figures"
     wall: dict[str, float] = {}
     manifest: dict[str, Any] = {
         "written_by": WRITTEN_BY,
@@ -291,15 +361,40 @@ def run_main_job(
 
     trajectories: dict[str, dict[str, Any]] = {}
 
-    if arm_run is not None:
-        manifest["arm"] = {"name": arm_run.arm.name, "spec": arm_run.spec}
+    if isinstance(task_run, ArmRun):
+        manifest["arm"] = {"name": task_run.arm.name, "spec": task_run.spec}
         manifest["skipped_parts"] = {
             part: SKIPPED_FOR_ARMS[part] for part in scenario.parts if part in SKIPPED_FOR_ARMS
         }
-        store(data / "arm.json", arm_description(arm_run))
-        _run_arm_parts(arm_run, scenario, out, claim, trajectories, say, finish)
+        store(data / "arm.json", arm_description(task_run))
+    elif isinstance(task_run, TwoLinkRun):
+        manifest["two_link"] = {"name": task_run.arm.name, "params": task_run.spec}
+        store(data / "two_link.json", two_link_description(task_run))
+    else:
+        if scenario.parts:  # a run of no part writes its page only
+            store(data / "problem.json", report_problem(scenario.params))
+        _run_report_parts(scenario, out, store, claim, trajectories, say, finish)
         return _write_report(out, claim, folder, wall)
+    _run_task_parts(task_run, scenario, out, claim, trajectories, say, finish)
+    return _write_report(out, claim, folder, wall)
 
+
+def _run_report_parts(
+    scenario: MainScenario,
+    out: Path,
+    store: Callable[[Path, Any], None],
+    claim: Callable[[Path], Path],
+    trajectories: dict[str, dict[str, Any]],
+    say: Callable[[str], None],
+    finish: Callable[[str, float], None],
+) -> None:
+    """The report's reproduction: sections 2 and 3, stability and animations, each finished
+    (and stored) as it is done."""
+    from robotmpc.experiments.reproduction import reproduce_closed_loop, reproduce_open_loop
+    from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
+
+    data = out / "data"
+    figures = out / "figures"
     if "open_loop" in scenario.parts:
         started = time.perf_counter()
         say("section 2: open-loop optimal control and minimum time")
@@ -362,10 +457,8 @@ def run_main_job(
     if "animations" in scenario.parts:
         started = time.perf_counter()
         say("animations of the arm")
-        write_animations(out, before_write=claim)
+        write_animations(out, before_write=claim, model=arm_model(ArmParameters.named(scenario.params)))
         finish("animations", started)
-
-    return _write_report(out, claim, folder, wall)
 
 
 def _write_report(
@@ -382,8 +475,8 @@ def _write_report(
     return MainJobResult(out=out, report=report, wall_times_s=dict(wall))
 
 
-def _run_arm_parts(
-    run: ArmRun,
+def _run_task_parts(
+    run: ArmRun | TwoLinkRun,
     scenario: MainScenario,
     out: Path,
     claim: Callable[[Path], Path],
@@ -391,8 +484,10 @@ def _run_arm_parts(
     say: Callable[[str], None],
     finish: Callable[[str, float], None],
 ) -> None:
-    """The parts of an arm run (``robotmpc.reports.arm_run``), each finished as it is done."""
+    """The parts of an arm run (``robotmpc.reports.arm_run``) or a two-link problem's
+    (``robotmpc.reports.two_link_run``), each finished as it is done."""
     name = run.arm.name
+    planar = isinstance(run, TwoLinkRun)
     steps: dict[str, tuple[str, Callable[[], object]]] = {
         "open_loop": (
             f"{name}: open-loop optimal control" + (" and minimum time" if run.task.minimum_time else ""),
@@ -402,18 +497,47 @@ def _run_arm_parts(
             f"{name}: closed-loop NMPC",
             lambda: run_closed_loop(run, out, claim, trajectories, say),
         ),
+        "stability": (
+            f"{name}: terminal cost and region after Chen and Allgower, receding-horizon NMPC",
+            lambda: _two_link_stability(run, scenario, out, claim, trajectories, say),
+        ),
         "animations": (
-            f"{name}: animations in 3D",
+            f"{name}: animations" + ("" if planar else " in 3D"),
             lambda: write_arm_animations(run, trajectories, out, claim),
         ),
     }
-    for part in ARM_PARTS:
+    for part in PARTS:
         if part in scenario.run_parts:
             started = time.perf_counter()
             message, step = steps[part]
             say(message)
             step()
             finish(part, started)
+
+
+def _two_link_stability(
+    run: ArmRun | TwoLinkRun,
+    scenario: MainScenario,
+    out: Path,
+    claim: Callable[[Path], Path],
+    trajectories: dict[str, dict[str, Any]],
+    say: Callable[[str], None],
+) -> None:
+    """The stability part at a two-link problem's target; a design that cannot be made
+    (say, the target's holding torque beyond the bounds) is recorded as ``error``."""
+    assert isinstance(run, TwoLinkRun)  # check_scenario keeps this part from an arm
+    try:
+        record, receding = stability_part(
+            scenario, out / "figures", progress=lambda m: say(f"  {m}"), before_write=claim, run=run
+        )
+    except ConfigError as exc:
+        write_json_atomic(claim(out / "data" / "stability.json"), {"error": str(exc)})
+        return
+    write_json_atomic(claim(out / "data" / "stability.json"), record)
+    trajectories["receding_horizon"] = _trajectory_record(
+        receding.t, receding.x, receding.u, f"{run.arm.name}, receding horizon T = {scenario.horizon:g} s"
+    )
+    write_json_atomic(claim(out / "data" / "trajectories.json"), trajectories)
 
 
 def rebuild_report(out: str | Path) -> Path:
@@ -435,8 +559,11 @@ def stability_part(
     *,
     progress: Callable[[str], None],
     before_write: Callable[[Path], object] | None = None,
+    run: TwoLinkRun | None = None,
 ) -> tuple[dict[str, Any], Any]:
-    """Terminal ingredients, their sampling check, a receding-horizon loop and a region map."""
+    """Terminal ingredients, their sampling check, a receding-horizon loop and a region map:
+    for the report's benchmark (its target, start and bounds), or for the two-link problem
+    ``run`` (its arm, target, start, bounds and plant)."""
     import numpy as np
 
     from robotmpc.control.plant import Plant
@@ -446,45 +573,63 @@ def stability_part(
         region_of_attraction,
         run_receding_horizon,
     )
-    from robotmpc.control.terminal import design_terminal, sample_check
+    from robotmpc.control.terminal import TerminalDesign, design_terminal, sample_check
     from robotmpc.ocp.problems import REPORT_START
     from robotmpc.reports.figures import plot_receding_horizon, plot_region_of_attraction, save_figure
 
     progress("terminal cost, region and sampling check")
-    ingredients = design_terminal()
+    start: tuple[float, ...]
+    if run is None:
+        ingredients = design_terminal()
+        plant, start, start_label = (
+            Plant(arm_model(ArmParameters.benchmark())),
+            REPORT_START,
+            "report's start",
+        )
+    else:
+        ingredients = design_terminal(TerminalDesign(model=run.arm, x_target=run.x_target, bounds=run.bounds))
+        plant, start, start_label = Plant(run.plant_model()), run.x0, "start"
     check = sample_check(ingredients, 20_000, rng=0)
     record: dict[str, Any] = ingredients.to_dict()
     record["sample_check"] = check.to_dict()
-    settings = RecedingHorizonSettings(ingredients, horizon=scenario.horizon, h=0.1, delta=0.2)
-    progress(f"receding-horizon closed loop from the report's start, T = {scenario.horizon:g} s")
-    receding = run_receding_horizon(
-        RecedingHorizonMpc(settings), Plant(arm_model(ArmParameters.benchmark())), duration=6.0
-    )
+    h, delta = 0.1, 0.2
+    settings = RecedingHorizonSettings(ingredients, horizon=scenario.horizon, h=h, delta=delta)
+    progress(f"receding-horizon closed loop from the {start_label}, T = {scenario.horizon:g} s")
+    duration = 6.0
+    receding = run_receding_horizon(RecedingHorizonMpc(settings), plant, x0=start, duration=duration)
     record["receding_horizon"] = {
         "horizon_s": scenario.horizon,
+        "h_s": h,
+        "delta_s": delta,
+        "duration_s": duration,
+        "start": [float(v) for v in start],
         "entered_time_s": receding.entered_time,
         "stays_inside": receding.stays_inside,
         "value_decreasing": receding.value_decreasing,
         "worst_margin": receding.worst_margin,
         "worst_relative_margin": receding.worst_relative_margin,
         "failures": receding.failures,
-        "terminal_error": (receding.x_final - np.asarray(REPORT_TARGET)).tolist(),
+        "terminal_error": (receding.x_final - np.asarray(ingredients.x_target)).tolist(),
     }
     save_figure(
         plot_receding_horizon(receding, title=f"Receding-horizon NMPC, T = {scenario.horizon:g} s"),
         _before(before_write, figures / "stability_receding_horizon.png"),
     )
     progress(f"region of attraction on a {scenario.region_grid}x{scenario.region_grid} grid")
-    q1 = ingredients.x_target[0] + np.linspace(-12.0, 12.0, scenario.region_grid)
-    q2 = ingredients.x_target[1] + np.linspace(-12.0, 12.0, scenario.region_grid)
+    span = 12.0
+    q1 = ingredients.x_target[0] + np.linspace(-span, span, scenario.region_grid)
+    q2 = ingredients.x_target[1] + np.linspace(-span, span, scenario.region_grid)
     region = region_of_attraction(settings, q1, q2)
     record["region_of_attraction"] = {
         "feasible": region.count,
         "points": region.size,
+        "span_rad": span,
         "wall_time_s": region.wall_time_s,
     }
     save_figure(
-        plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=REPORT_START),
+        plot_region_of_attraction(
+            region, x_target=tuple(ingredients.x_target), start=start, start_label=start_label
+        ),
         _before(before_write, figures / "stability_region_of_attraction.png"),
     )
     return record, receding
@@ -496,9 +641,16 @@ def _before(before_write: Callable[[Path], object] | None, path: Path) -> Path:
     return path
 
 
-def write_animations(out: Path, *, before_write: Callable[[Path], object] | None = None) -> list[Path]:
-    """GIFs of the stored trajectories (``data/trajectories.json``) into ``out/animations``;
-    ``before_write(path)`` is called before each file is written."""
+def write_animations(
+    out: Path,
+    *,
+    before_write: Callable[[Path], object] | None = None,
+    model: Any = None,
+    target: Any = REPORT_TARGET,
+) -> list[Path]:
+    """GIFs of the stored trajectories (``data/trajectories.json``) into ``out/animations``,
+    of ``model`` (default the benchmark arm, drawn with nominal 1 m links) moving to
+    ``target``; ``before_write(path)`` is called before each file is written."""
     from robotmpc.reports.animation import animate_arm
 
     path = out / "data" / "trajectories.json"
@@ -513,7 +665,8 @@ def write_animations(out: Path, *, before_write: Callable[[Path], object] | None
                 record["x"],
                 _before(before_write, out / "animations" / f"{name}.gif"),
                 title=record["label"],
-                target=REPORT_TARGET,
+                target=target,
+                model=model,
             )
         )
     return written
