@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 
 import pytest
 
@@ -57,7 +58,12 @@ def test_open_loop_table_meets_the_report(open_loop):
     )
     assert open_loop.min_time_limit_s is not None and open_loop.min_time_limit_s < minimum.robotmpc
     text = format_table(rows)
-    assert "exact terminal, N=30, linear guess" in text and "6.5404e+06" in text
+    assert "exact terminal, N=30, linear guess" in text and "6.5404e6" in text
+    exact_line = next(
+        line for line in text.splitlines() if "linear guess" in line and "terminal error" in line
+    )
+    assert "below 1e-12" in exact_line or "exact" in exact_line  # not the solver's 1e-36 round-off
+    assert not re.search(r"[+-]\d{4,}\.\d\d %", text)  # no percentage against a tiny reference
 
 
 def test_richardson_extrapolation_recovers_a_known_limit():

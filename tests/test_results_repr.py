@@ -84,7 +84,7 @@ def receding(cart):
 
 def figure(summary: str, label: str) -> str:
     """The value that ``summary`` gives for the quantity ``label`` (the first token after it)."""
-    match = re.search(rf"^\s*{re.escape(label)}\s{{2,}}(\S+)", summary, flags=re.MULTILINE)
+    match = re.search(rf"^\s*{re.escape(label)}\s{{2,}}(\S+(?: \S+)*)", summary, flags=re.MULTILINE)
     assert match is not None, f"no line for {label!r} in\n{summary}"
     return match.group(1)
 
@@ -93,13 +93,14 @@ def table_row(summary: str, first: str, unit: str) -> list[str]:
     """The cells of the table row that starts with ``first`` followed by ``unit``."""
     match = re.search(rf"^\s*{re.escape(first)}\s+{re.escape(unit)}\s+(.*)$", summary, flags=re.MULTILINE)
     assert match is not None, f"no row {first!r} [{unit}] in\n{summary}"
-    return match.group(1).split()
+    return re.split(r"\s{2,}", match.group(1).strip())
 
 
 def agrees(text: str, value: float, rel: float = 1e-3) -> bool:
-    """``text`` states ``value`` (to ``rel``; ``<1e-12`` for a magnitude below 1e-12)."""
-    if text == "<1e-12":
-        return 0 < abs(value) < 1e-12
+    """``text`` states ``value`` (to ``rel``; ``below 1e-12`` for a magnitude below 1e-12,
+    ``exact`` for 0)."""
+    if text in ("below 1e-12", "exact"):
+        return 0 < abs(value) < 1e-12 if text != "exact" else value == 0
     return float(text) == pytest.approx(value, rel=rel, abs=1e-300)
 
 
@@ -151,16 +152,16 @@ def test_ocp_summary_states_its_cost_and_terminal_error_with_units(cart_ocp):
 
 
 def test_exact_zeros_and_tiny_errors_are_said_as_such(benchmark_ocp):
-    """An error of 4e-36 reads as below 1e-12, an exact zero as 0, others as numbers."""
+    """An error of 4e-36 reads as below 1e-12, an exact zero as exact, others as numbers."""
     errors = np.array([0.0, 4e-36, -2e-13, 0.25])
     r = dataclasses.replace(benchmark_ocp, terminal_error=errors)
     text = r.summary()
     cells = [
         table_row(text, name, unit)[2] for name, unit in zip(r.names.x_names, r.names.x_units, strict=True)
     ]
-    assert cells == ["0", "<1e-12", "<1e-12", "0.25"]
+    assert cells == ["exact", "below 1e-12", "below 1e-12", "0.25"]
     assert figure(text, "max |x(tf) - x_target|") == "0.25"
-    assert "terminal_error_max=<1e-12" in repr(dataclasses.replace(r, terminal_error=errors[:3]))
+    assert "terminal_error_max=below 1e-12" in repr(dataclasses.replace(r, terminal_error=errors[:3]))
 
 
 def test_minimum_time_repr_gives_the_free_end_time():
@@ -195,7 +196,7 @@ def test_closed_loop_summary_states_its_own_figures(closed_loop):
     assert agrees(figure(text, "energy, integral of u'Ru dt"), r.energy)
     assert agrees(figure(text, "sampling interval delta"), r.settings.delta)
     assert agrees(figure(text, "solve time, max"), float(np.max(r.solve_times)), 1e-2)
-    assert "soft, w = 1e+07" in text  # the settings' terminal weight
+    assert "soft, w = 1e7" in text  # the settings' terminal weight
     names = r.variables
     for i, (name, unit) in enumerate(zip(names.x_names, names.x_units, strict=True)):
         assert agrees(table_row(text, name, unit)[2], r.terminal_error[i], 1e-2)

@@ -3,9 +3,10 @@
 The result classes (``OcpResult``, ``ClosedLoopResult``, ``RecedingHorizonResult``) hand this
 module named columns; it knows nothing of models or solvers.
 
-Text: ``number`` formats a figure for reading (5 significant digits), ``error_number`` an
-error (exact zeros as ``0``, magnitudes below 1e-12 as ``<1e-12``), ``record_repr`` the one
-line of a ``repr``, ``text_table`` an aligned table.
+Text: ``number`` formats a figure for reading, ``error_number`` an error (``exact`` for 0,
+``below 1e-12`` for round-off): the formats of ``robotmpc._format`` (``error_number`` is its
+``error_text``), so summaries read as the terminal tables and the pages do. ``record_repr``
+is the one line of a ``repr``, ``text_table`` an aligned table.
 
 Files: one row per time sample, one ``Column`` each; a column's header is its name with the
 unit in brackets (``q1 [rad]``, ``t [s]``, ``status``). ``write_csv`` writes them as CSV
@@ -35,6 +36,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from robotmpc._files import atomic_write, atomic_write_text
+from robotmpc._format import BELOW_TINY, EXACT, TINY, number
+from robotmpc._format import error_text as error_number
 from robotmpc.errors import ConfigError, OutputError
 
 __all__ = [
@@ -63,29 +66,6 @@ Kind = Literal["float", "int", "bool", "str"]
 
 
 # -- text --------------------------------------------------------------------------------------
-
-
-def number(value: Any, digits: int = 5) -> str:
-    """A figure for reading: ``6.1185e+06``, ``3``, ``0.22013``, ``nan``; None as ``-``."""
-    if value is None:
-        return "-"
-    if isinstance(value, (bool, np.bool_)):
-        return str(bool(value))
-    if isinstance(value, (int, np.integer)):
-        return str(int(value))
-    return f"{float(value):.{digits}g}"
-
-
-TINY = 1e-12
-"""Errors smaller than this are shown as ``<1e-12`` (0 as ``0``): below what a solve resolves."""
-
-
-def error_number(value: Any, digits: int = 3) -> str:
-    """An error for reading: ``0`` when exactly zero, ``<1e-12`` when below ``TINY`` in
-    magnitude, else ``number``."""
-    if value is not None and math.isfinite(float(value)) and 0 < abs(float(value)) < TINY:
-        return f"<{TINY:g}"
-    return number(value, digits)
 
 
 def shape(array: Any) -> str:
@@ -119,7 +99,7 @@ def _looks_numeric(text: str) -> bool:
     try:
         float(text)
     except ValueError:
-        return text in ("-", "") or text.startswith("<")
+        return text in ("-", "", EXACT, BELOW_TINY)
     return True
 
 

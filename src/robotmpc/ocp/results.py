@@ -120,7 +120,7 @@ class OcpResult:
         items = [f"model={self.model_name!r}"] if self.model_name is not None else []
         items += [
             f"status={self.status.value}",
-            f"cost={self.cost:.5g}",
+            f"cost={number(self.cost)}",
             f"tf={number(self.tf)} s",
             f"N={self.u.shape[0]}",
             f"terminal_error_max={error_number(abs_max(self.terminal_error))}",

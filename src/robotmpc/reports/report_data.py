@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from robotmpc._files import atomic_write_text
+from robotmpc.experiments.reproduction.table import is_error_quantity
 from robotmpc.reports.files import read_json_object
 from robotmpc.reports.page import embedded, error_text, number, percent, readable, render_page, seconds
 
@@ -61,12 +62,8 @@ def outline(page: str) -> str:
 # -- rows ----------------------------------------------------------------------------------------
 
 
-def _is_error(quantity: str) -> bool:
-    return "error" in quantity or "deviation" in quantity
-
-
 def _value_text(value: Any, quantity: str) -> str:
-    return error_text(value) if _is_error(quantity) else number(value)
+    return error_text(value) if is_error_quantity(quantity) else number(value)
 
 
 def row_view(row: Row) -> dict[str, Any]:
@@ -83,7 +80,7 @@ def row_view(row: Row) -> dict[str, Any]:
         "value_text": _value_text(row.get("robotmpc"), quantity),
         "report_text": _value_text(row.get("report"), quantity),
         "difference_text": number(row.get("difference")) if row.get("report") is not None else "-",
-        "relative_text": "-" if _is_error(quantity) else percent(relative),
+        "relative_text": "-" if is_error_quantity(quantity) else percent(relative),
     }
 
 

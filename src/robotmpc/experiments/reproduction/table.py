@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["ComparisonRow", "format_table"]
+from robotmpc._format import error_text, number, readable, relative_percent
+
+__all__ = ["ComparisonRow", "format_table", "is_error_quantity", "row_cells"]
 
 
 @dataclass(frozen=True)
@@ -49,30 +50,31 @@ class ComparisonRow:
         }
 
 
-def _number(value: float | None) -> str:
-    if value is None:
-        return "-"
-    if value == 0 or (math.isfinite(value) and 1e-3 <= abs(value) < 1e5):
-        return f"{value:.5g}"
-    return f"{value:.4e}"
+def is_error_quantity(quantity: str) -> bool:
+    """A quantity that reads as an error (``exact``, ``below 1e-12``) and has no relative
+    difference: its reference may be a few thousandths, or zero."""
+    return "error" in quantity or "deviation" in quantity
 
 
-def _relative(value: float | None) -> str:
-    return "-" if value is None else f"{100 * value:+.2f}%"
+def row_cells(row: ComparisonRow) -> tuple[str, str, str, str]:
+    """The row's report, robotmpc, difference and relative difference as text for reading,
+    as the report page states them."""
+    value = error_text if is_error_quantity(row.quantity) else number
+    relative = "-" if is_error_quantity(row.quantity) else relative_percent(row.robotmpc, row.report)
+    return value(row.report), value(row.robotmpc), number(row.difference), relative
 
 
 def format_table(rows: Sequence[ComparisonRow]) -> str:
-    """A plain-text table: experiment, quantity, report, robotmpc, difference, note."""
+    """A plain-text table: experiment, quantity, report, robotmpc, difference, relative
+    difference, note; numbers in the formats of ``robotmpc._format`` (``to_dict`` keeps them
+    in full precision)."""
     header = ("experiment", "quantity", "report", "robotmpc", "difference", "rel.", "note")
     body = [
         (
-            row.experiment,
+            readable(row.experiment),
             f"{row.quantity} [{row.unit}]" if row.unit else row.quantity,
-            _number(row.report),
-            _number(row.robotmpc),
-            _number(row.difference),
-            _relative(row.relative_difference),
-            row.note,
+            *row_cells(row),
+            readable(row.note),
         )
         for row in rows
     ]
