@@ -9,13 +9,13 @@ regulates at the target for ``--duration`` s and checks that the optimal value d
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from typing import Any
 
 import numpy as np
 
+from robotmpc.cli._poses import Task, print_json, task_from, triple
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
@@ -44,7 +44,15 @@ from robotmpc.control.receding import (
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.control.terminal import design_terminal
-from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator, run_scenario
+from robotmpc.experiments.scenarios import (
+    ClosedLoopScenario,
+    EstimatorKind,
+    PlantIntegrator,
+    run_scenario,
+    with_payload,
+)
+from robotmpc.models.arms.model import RobotArm
+from robotmpc.models.base import Model
 from robotmpc.ocp.problems import ExactTerminal
 
 ORDER = 20
@@ -59,15 +67,35 @@ def plant_spec(args: argparse.Namespace) -> str:
     return "benchmark" if args.legacy_controller else str(args.model)
 
 
-def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
-    """The closed-loop scenario the options describe."""
+def _payload_com(args: argparse.Namespace) -> tuple[float, ...]:
+    if args.payload_com is not None and args.payload is None:
+        raise UsageError("robotmpc mpc: --payload-com goes with --payload KG")
+    return args.payload_com or (0.0, 0.0, 0.0)
+
+
+def plant_model_from(args: argparse.Namespace) -> Model:
+    """The plant's model (``plant_spec``) without the payload; ``--payload`` checked on it."""
+    plant = model_from(plant_spec(args))
+    _payload_com(args)
+    if args.payload is not None and not isinstance(plant, RobotArm):
+        raise UsageError(
+            f"robotmpc mpc: --payload: the plant's model `{plant.name}` is no robot arm with a tip frame "
+            "(give a URDF, MJCF or catalogue arm as --model or --plant-model)"
+        )
+    return plant
+
+
+def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedLoopScenario:
+    """The closed-loop scenario the options describe (``task``: the start and target, default
+    as the options give them)."""
     delta = args.tf if args.open_loop else args.delta
     model = model_from(args.model)
-    plant = model_from(plant_spec(args))
+    task = task or task_from(args, model, "mpc")
+    plant = plant_model_from(args)
     terminal = terminal_from(args)
     settings = ShrinkingHorizonSettings(
         model=model,
-        x_target=args.target,
+        x_target=task.x_target,
         tf=args.tf,
         h=args.h,
         delta=delta,
@@ -77,24 +105,26 @@ def scenario_from(args: argparse.Namespace) -> ClosedLoopScenario:
         fallback_weight=args.fallback_weight if isinstance(terminal, ExactTerminal) else None,
         bounds=bounds_from(args, model),
         guide=guide_from(args),
-        integrator=integrator_from(args),
+        integrator=integrator_from(args, model),
     )
     noise = args.noise_std
     estimator = args.estimator or ("noisy" if np.max(noise) > 0 else "exact")
     return ClosedLoopScenario(
         settings=settings,
         plant_model=plant,
-        x0=args.x0,
+        x0=task.x0,
         estimator=EstimatorKind(estimator),
         noise_std=noise,
         ekf_process_std=args.ekf_process_std,
         disturbance_std=args.disturbance_std,
         seed=args.seed,
         plant_integrator=PlantIntegrator(args.plant_integrator),
+        payload=args.payload or 0.0,
+        payload_com=_payload_com(args),
     )
 
 
-def _print_summary(result: ClosedLoopResult) -> None:
+def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> None:
     times = result.solve_times
     error = ", ".join(f"{v:+.4f}" for v in result.terminal_error)
     units = ", ".join(result.settings.model.x_units)
@@ -108,6 +138,10 @@ def _print_summary(result: ClosedLoopResult) -> None:
     )
     variation = ", ".join(f"{v:.1f}" for v in result.input_variation())
     print(f"input variation [{variation}] over the last second ({u_units})")
+    if scenario.payload > 0:
+        print(
+            f"plant model     {scenario.true_plant_model.name} (the controller's: {result.settings.model.name})"
+        )
     if not result.plant_ok:
         print(f"plant           FAILED: {result.plant_message}")
 
@@ -125,16 +159,19 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     _resolve_legacy_controller(args)
     if args.mode == "receding":
         return _cmd_receding(args)
-    scenario = scenario_from(args)
+    task = task_from(args, model_from(args.model), "mpc")
+    scenario = scenario_from(args, task)
+    task.report(args.json)
     controller = ShrinkingHorizonMpc(scenario.settings)
     controller.prebuild()
     result = run_scenario(scenario, controller)
     if args.json:
         record = result.to_dict(include_plans=args.plans)
         record["build_time_s"] = controller.build_time_s
-        print(json.dumps(record))
+        record["plant_model"] = scenario.true_plant_model.name
+        print_json(record, task)
     else:
-        _print_summary(result)
+        _print_summary(result, scenario)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_closed_loop, save_figure
 
@@ -210,13 +247,20 @@ def _print_receding_summary(result: RecedingHorizonResult) -> None:
 
 def _cmd_receding(args: argparse.Namespace) -> int:
     _check_receding_options(args)
-    ingredients = design_terminal(design_from(args))
+    task = task_from(args, model_from(args.model), "mpc")
+    design = design_from(args, x_target=task.x_target)
+    plant = Plant(with_payload(plant_model_from(args), args.payload or 0.0, _payload_com(args)))
+    task.report(args.json)
+    ingredients = design_terminal(design)
     settings = RecedingHorizonSettings(
-        ingredients, horizon=args.horizon, h=args.h, delta=args.delta, integrator=integrator_from(args)
+        ingredients,
+        horizon=args.horizon,
+        h=args.h,
+        delta=args.delta,
+        integrator=integrator_from(args, design.model),
     )
     controller = RecedingHorizonMpc(settings)
-    plant = Plant(model_from(plant_spec(args)))
-    result = run_receding_horizon(controller, plant, duration=args.duration)
+    result = run_receding_horizon(controller, plant, task.x0, duration=args.duration)
     if args.json:
         record = result.to_dict()
         record["terminal"] = {
@@ -225,7 +269,8 @@ def _cmd_receding(args: argparse.Namespace) -> int:
             if key in ("K", "P", "Q", "R", "kappa", "alpha_1", "alpha", "x_target", "u_target")
         }
         record["build_time_s"] = controller.build_time_s
-        print(json.dumps(record))
+        record["plant_model"] = plant.model.name
+        print_json(record, task)
     else:
         _print_receding_summary(result)
     if args.plot is not None:
@@ -299,6 +344,21 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
         help="input disturbance standard deviation on the plant, one value or one per input (default 0)",
     )
     parser.add_argument("--seed", type=nonnegative_int, default=0, help="noise seed (default 0)")
+    parser.add_argument(
+        "--payload",
+        type=nonnegative_float,
+        default=None,
+        metavar="KG",
+        help="a point mass the plant's arm carries at its tip, kg (the controller's model does not know it; "
+        "URDF, MJCF and catalogue arms)",
+    )
+    parser.add_argument(
+        "--payload-com",
+        type=triple,
+        default=None,
+        metavar="X,Y,Z",
+        help="with --payload: where the mass sits in the tip frame, m (default 0,0,0)",
+    )
     parser.add_argument(
         "--plant-integrator",
         choices=[k.value for k in PlantIntegrator],

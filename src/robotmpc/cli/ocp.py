@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import logging
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from robotmpc.cli._poses import Task, add_pose_options, print_json, task_from
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
@@ -29,7 +30,9 @@ from robotmpc.cli.common import (
     positive_int,
     solver_output_to_stderr,
 )
+from robotmpc.control.plant import Plant
 from robotmpc.limits import check_limit
+from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
 from robotmpc.models.two_link import joint_order, offers_joint_order
@@ -89,14 +92,24 @@ def executor_from(args: argparse.Namespace) -> Iterator[Executor]:
         executor.close()
 
 
-def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10") -> None:
-    """Options shared by every command that poses the transfer problem (any model)."""
+ARM_INTEGRATOR = "collocation"
+"""The default integrator of ``ocp`` and ``mintime`` for a URDF or MJCF arm. Measured on the Panda
+(N = 30, tf = 3 s): one RK4 step per interval leaves plans that the exact dynamics miss by up
+to 0.48 rad/s per interval (RK4 with two substeps 0.014) and takes 39 s to build; Legendre
+collocation of degree 3 misses by 2e-3 and builds in 14 s, solving as fast."""
+
+
+def add_model_options(
+    parser: argparse.ArgumentParser, *, default_r: str = "10", arm_integrator: str = "rk4"
+) -> None:
+    """Options shared by every command that poses the transfer problem (any model);
+    ``arm_integrator``: the default integrator for a URDF or MJCF arm."""
     parser.add_argument(
         "--R",
         type=diagonal,
         default=diagonal(default_r),
         metavar="R1,R2,...",
-        help=f"diagonal of the input weight, one value or one per input (default {default_r})",
+        help=f"diagonal of the input weight, one value or one per input (default {default_r} for every input)",
     )
     parser.add_argument(
         "--x0",
@@ -112,13 +125,18 @@ def add_model_options(parser: argparse.ArgumentParser, *, default_r: str = "10")
         metavar="X1,X2,...",
         help="target state (default the model's)",
     )
+    add_pose_options(parser)
     parser.add_argument(
         "--terminal", choices=tuple(TERMINAL_KINDS), default="hard", help="terminal state (default hard)"
     )
     parser.add_argument(
         "--weight", type=nonnegative_float, default=1e7, help="soft terminal weight w (default 1e7)"
     )
-    parser.add_argument("--integrator", choices=INTEGRATOR_NAMES, default="rk4", help="default rk4")
+    arm_default = "" if arm_integrator == "rk4" else f"; {arm_integrator} for a URDF or MJCF arm"
+    parser.add_argument(
+        "--integrator", choices=INTEGRATOR_NAMES, default=None, help=f"default rk4{arm_default}"
+    )
+    parser.set_defaults(arm_integrator=arm_integrator)
     parser.add_argument("--substeps", type=positive_int, default=1, help="explicit integrator sub-steps")
     parser.add_argument("--degree", type=positive_int, default=3, help="collocation degree (default 3)")
     parser.add_argument(
@@ -141,7 +159,7 @@ def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -
     parser.add_argument("--N", type=positive_int, default=30, help="number of intervals (default 30)")
     if fixed_time:
         parser.add_argument("--tf", type=positive_float, default=3.0, help="end time in s (default 3)")
-    add_model_options(parser, default_r="10" if fixed_time else "0")
+    add_model_options(parser, default_r="10" if fixed_time else "0", arm_integrator=ARM_INTEGRATOR)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=plot_file, metavar="FILE.png", help="draw states and inputs")
     parser.add_argument("--verbose", action="store_true", help="show the solver's iterations")
@@ -159,15 +177,61 @@ def guide_from(args: argparse.Namespace) -> GuidingConstraints | None:
     return GuidingConstraints(JointOrder(args.guide), windowed=args.windowed)
 
 
-def integrator_from(args: argparse.Namespace) -> Integrator:
-    return integrator_from_name(
-        args.integrator, substeps=args.substeps, degree=args.degree, scheme=args.scheme
-    )
+def integrator_from(args: argparse.Namespace, model: Model) -> Integrator:
+    """``--integrator`` (with its options), or the command's default for the model."""
+    name = args.integrator or (args.arm_integrator if isinstance(model, RobotArm) else "rk4")
+    return integrator_from_name(name, substeps=args.substeps, degree=args.degree, scheme=args.scheme)
 
 
-def _print_result(result: OcpResult, as_json: bool, model: Model) -> None:
+DEFECT_WARNING = 1e-3
+"""A plan of a URDF or MJCF arm whose exact integration departs from its next node by more than
+this (in the states' units) gets a warning: the integrator is too coarse for the model at that
+interval length (light wrists make one RK4 step per 0.1 s miss by up to 1 rad/s; the two-link
+arm's output is as it was)."""
+
+
+@dataclass(frozen=True)
+class PlanDefect:
+    """How far the exact dynamics (the plant's RK45 at 1e-10) take each node of a plan under
+    its input, from the plan's next node: ``per_state`` the largest |x_true - x_plan| over the
+    intervals (nx,), in the states' units; ``worst`` its largest entry, ``state`` whose."""
+
+    per_state: tuple[float, ...]
+    worst: float
+    state: str
+
+    @classmethod
+    def of(cls, result: OcpResult, model: Model) -> PlanDefect:
+        plant = Plant(model)
+        h = float(result.t[1] - result.t[0])
+        ends = [plant.simulate(result.x[k], result.u[k : k + 1], h).x_final for k in range(len(result.u))]
+        gaps = np.nan_to_num(np.abs(np.asarray(ends) - result.x[1:]), nan=np.inf).max(axis=0)
+        worst = int(np.argmax(gaps))
+        return cls(tuple(float(g) for g in gaps), float(gaps[worst]), model.x_names[worst])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"per_state": list(self.per_state), "worst": self.worst, "state": self.state}
+
+
+def _warn_defect(defect: PlanDefect) -> None:
+    if defect.worst > DEFECT_WARNING:
+        print(
+            f"robotmpc: warning: under the plan's inputs the exact dynamics depart from the plan by up to "
+            f"{defect.worst:.3g} ({defect.state}) per interval: the integrator is too coarse for this model; "
+            "refine with a larger --N (or --substeps, --degree)",
+            file=sys.stderr,
+        )
+
+
+def _print_result(result: OcpResult, as_json: bool, model: Model, task: Task) -> None:
+    defect = PlanDefect.of(result, model) if result.success and isinstance(model, RobotArm) else None
+    if defect is not None:
+        _warn_defect(defect)
     if as_json:
-        print(json.dumps(result.to_dict()))
+        record = result.to_dict()
+        if defect is not None:
+            record["plan_defect"] = defect.to_dict()
+        print_json(record, task)
         return
     error = ", ".join(f"{v:+.3e}" for v in result.terminal_error)
     print(f"status          {result.status.value} ({result.solver_status}): {result.message}")
@@ -178,19 +242,23 @@ def _print_result(result: OcpResult, as_json: bool, model: Model) -> None:
     print(f"iterations      {result.iterations}")
     print(f"solve time      {result.solve_time_s * 1e3:.1f} ms")
     print(f"terminal error  [{error}]  (x(tf) - x_target)")
+    if defect is not None:
+        print(
+            f"plan defect     {defect.worst:.3e} ({defect.state}; the exact dynamics from each node, per interval)"
+        )
     if offers_joint_order(model):
         peaks = ", ".join(f"{p:.2f} s" for p in result.peak_times())
         print(f"optimum type    {joint_order(result)} (speed peaks at {peaks})")
 
 
 def _solve_and_report(
-    problem: FixedTimeProblem | MinimumTimeProblem, args: argparse.Namespace, title: str
+    problem: FixedTimeProblem | MinimumTimeProblem, args: argparse.Namespace, title: str, task: Task
 ) -> int:
     options = IpoptOptions(print_level=5 if args.verbose else 0)
-    solver = OcpSolver(problem, MultipleShooting(integrator_from(args)), options)
+    solver = OcpSolver(problem, MultipleShooting(integrator_from(args, problem.model)), options)
     with solver_output_to_stderr(args.json and args.verbose):
         result = solver.solve()
-    _print_result(result, args.json, problem.model)
+    _print_result(result, args.json, problem.model, task)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_trajectories, save_figure
 
@@ -206,10 +274,11 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
     if args.multistart is not None:
         check_limit(args.multistart, "starts", "--multistart")
     model = model_from(args.model, "--model/--params")
+    task = task_from(args, model, "ocp")
     problem = FixedTimeProblem(
         model=model,
-        x0=args.x0,
-        x_target=args.target,
+        x0=task.x0,
+        x_target=task.x_target,
         tf=args.tf,
         N=args.N,
         R=args.R,
@@ -218,11 +287,12 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         guide=guide_from(args),
     )
     title = f"fixed end time tf = {args.tf:g} s, N = {args.N}"
+    task.report(args.json)
     if args.multistart is not None:
-        return _multistart_and_report(problem, args, title)
+        return _multistart_and_report(problem, args, title, task)
     if args.workers is not None or args.dask_local or args.scheduler:
         raise UsageError("robotmpc ocp: --workers, --dask-local and --scheduler go with --multistart K")
-    return _solve_and_report(problem, args, title)
+    return _solve_and_report(problem, args, title, task)
 
 
 def _print_optima(search: MultistartResult) -> None:
@@ -245,7 +315,9 @@ def _print_optima(search: MultistartResult) -> None:
     print("best optimum:")
 
 
-def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, title: str) -> int:
+def _multistart_and_report(
+    problem: FixedTimeProblem, args: argparse.Namespace, title: str, task: Task
+) -> int:
     from robotmpc.experiments.studies.multistart import multistart
 
     options = IpoptOptions(max_iter=1000)
@@ -255,18 +327,18 @@ def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, 
             args.multistart,
             seed=args.seed,
             executor=executor,
-            transcription=MultipleShooting(integrator_from(args)),
+            transcription=MultipleShooting(integrator_from(args, problem.model)),
             options=options,
         )
     best = search.best
     if args.json:
         record: dict[str, Any] = best.to_dict() if best is not None else {"status": "failed"}
         record["multistart"] = search.to_dict()
-        print(json.dumps(record))
+        print_json(record, task)
     else:
         _print_optima(search)
         if best is not None:
-            _print_result(best, False, problem.model)
+            _print_result(best, False, problem.model, task)
     if best is None:
         print(f"robotmpc: none of the {args.multistart} starts converged", file=sys.stderr)
         return EXIT_FAILED
@@ -281,10 +353,11 @@ def _multistart_and_report(problem: FixedTimeProblem, args: argparse.Namespace, 
 
 def _cmd_mintime(args: argparse.Namespace) -> int:
     model = model_from(args.model, "--model/--params")
+    task = task_from(args, model, "mintime")
     problem = MinimumTimeProblem(
         model=model,
-        x0=args.x0,
-        x_target=args.target,
+        x0=task.x0,
+        x_target=task.x_target,
         N=args.N,
         R=args.R,
         terminal=terminal_from(args),
@@ -293,7 +366,8 @@ def _cmd_mintime(args: argparse.Namespace) -> int:
         tf_guess=args.tf_guess,
     )
     weights = ", ".join(f"{v:g}" for v in np.atleast_1d(problem.R))
-    return _solve_and_report(problem, args, f"minimum time, R = diag({weights}), N = {args.N}")
+    task.report(args.json)
+    return _solve_and_report(problem, args, f"minimum time, R = diag({weights}), N = {args.N}", task)
 
 
 def register(commands: Any) -> None:

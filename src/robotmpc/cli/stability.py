@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from robotmpc.cli._poses import add_pose_options, task_from
 from robotmpc.cli.common import (
     EXIT_FAILED,
     EXIT_OK,
@@ -37,7 +38,8 @@ from robotmpc.control.terminal import (
     sample_check,
 )
 from robotmpc.limits import check_limit
-from robotmpc.ocp.problems import REPORT_START
+from robotmpc.models.arms.model import RobotArm
+from robotmpc.models.base import Model
 
 ORDER = 30
 logger = logging.getLogger("robotmpc")
@@ -53,7 +55,8 @@ def add_terminal_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="Q1,Q2,...",
         help=f"diagonal of the state weight, one value or one per state, positive definite (default {_Q_TEXT} "
-        "for the two-link arm; required for other models)",
+        "for the two-link arm, and the same 1e3 per joint position and 1e2 per joint velocity for a "
+        "URDF or MJCF arm; required for other models)",
     )
     parser.add_argument(
         "--kappa",
@@ -63,11 +66,24 @@ def add_terminal_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def design_from(args: argparse.Namespace) -> TerminalDesign:
-    """The terminal design the options describe (``--model``, ``--Q``, ``--R``, bounds)."""
+def default_state_weight(model: Model) -> tuple[float, ...] | None:
+    """The default diagonal of Q: for a ``RobotArm`` the two-link arm's ``DEFAULT_Q`` (1e3 per
+    joint angle, 1e2 per joint velocity) carried over to its nq joints; None for other models
+    (``TerminalDesign`` then takes the two-link arm's own or requires one)."""
+    if not isinstance(model, RobotArm):
+        return None
+    return (DEFAULT_Q[0],) * model.nq + (DEFAULT_Q[-1],) * model.nq
+
+
+def design_from(args: argparse.Namespace, x_target: Any = None) -> TerminalDesign:
+    """The terminal design the options describe (``--model``, ``--Q``, ``--R``, bounds; the
+    target ``x_target``, default the model's)."""
     model = model_from(args.model, "--model/--params")
     R = DEFAULT_R if args.R is None else args.R
-    return TerminalDesign(model=model, Q=args.Q, R=R, kappa=args.kappa, bounds=bounds_from(args, model))
+    Q = args.Q if args.Q is not None else default_state_weight(model)
+    return TerminalDesign(
+        model=model, x_target=x_target, Q=Q, R=R, kappa=args.kappa, bounds=bounds_from(args, model)
+    )
 
 
 def _matrix(name: str, value: np.ndarray, fmt: str = "{:12.5g}") -> None:
@@ -93,7 +109,7 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
     print(f"eig(A)           {_eigen_text(lin.eigenvalues)}  1/s ({unstable} in the right half-plane)")
     print(f"controllability  rank {ingredients.controllability_rank} of {model.nx}")
     _matrix("Q (stage cost (x - x_f)'Q(x - x_f) + u'Ru)", ingredients.Q)
-    print(f"R                diag({ingredients.R[0, 0]:g}, {ingredients.R[1, 1]:g})")
+    print(f"R                diag({', '.join(f'{v:g}' for v in np.diag(ingredients.R))})")
     _matrix("K (LQR, u = u_s + K (x - x_f))", ingredients.K)
     print(f"eig(A + BK)      {_eigen_text(ingredients.closed_loop_eigenvalues)}  1/s")
     print(f"kappa            {ingredients.kappa:.6g} 1/s  (allowed 0 <= kappa < {ingredients.kappa_max:.6g})")
@@ -132,6 +148,34 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
     )
 
 
+def _limited(model: Model) -> bool:
+    """True for an arm whose first two joints both have finite position limits."""
+    if not isinstance(model, RobotArm) or model.nq < 2:
+        return False
+    b = model.bounds
+    return all(np.isfinite(v) for v in (*b.x_min[:2], *b.x_max[:2]))
+
+
+def _map_grid(model: Model, x_target: np.ndarray, args: argparse.Namespace) -> tuple[np.ndarray, np.ndarray]:
+    """The map's grids of joints 1 and 2: q_f +- --span (default 12 rad), or an arm's position
+    limits when it has them and --span is not given."""
+    if args.span is None and _limited(model):
+        b = model.bounds
+        return (
+            np.linspace(b.x_min[0], b.x_max[0], args.grid),
+            np.linspace(b.x_min[1], b.x_max[1], args.grid),
+        )
+    span = 12.0 if args.span is None else args.span
+    offsets = np.linspace(-span, span, args.grid)
+    return x_target[0] + offsets, x_target[1] + offsets
+
+
+def _span_text(model: Model, args: argparse.Namespace) -> str:
+    if args.span is None and _limited(model):
+        return "joints 1 and 2 over their position limits"
+    return f"+-{12.0 if args.span is None else args.span:g} rad"
+
+
 def _cmd_stability(args: argparse.Namespace) -> int:
     if args.samples < 2:
         raise UsageError(
@@ -140,10 +184,13 @@ def _cmd_stability(args: argparse.Namespace) -> int:
     check_limit(args.samples, "samples", "--samples")
     if args.plot is not None:
         check_limit(args.grid * args.grid, "grid", "--grid x --grid")
-    ingredients = design_terminal(design_from(args))
+    task = task_from(args, model_from(args.model, "--model/--params"), "stability")
+    task.report(args.json)
+    ingredients = design_terminal(design_from(args, x_target=task.x_target))
     check = sample_check(ingredients, args.samples, rng=args.seed)
     record: dict[str, Any] = ingredients.to_dict()
     record["sample_check"] = check.to_dict()
+    record.update(task.to_dict())
     if not args.json:
         _print_report(ingredients, check)
     if args.plot is not None:
@@ -151,16 +198,17 @@ def _cmd_stability(args: argparse.Namespace) -> int:
         from robotmpc.reports.figures import plot_region_of_attraction, save_figure
 
         settings = RecedingHorizonSettings(ingredients, horizon=args.horizon, h=args.h, delta=args.h)
-        q1 = ingredients.x_target[0] + np.linspace(-args.span, args.span, args.grid)
-        q2 = ingredients.x_target[1] + np.linspace(-args.span, args.span, args.grid)
+        q1, q2 = _map_grid(ingredients.design.model, ingredients.x_target, args)
         region = region_of_attraction(settings, q1, q2, workers=args.workers)
         record["region_of_attraction"] = region.to_dict()
-        figure = plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=REPORT_START)
+        start = ingredients.design.model.default_start
+        figure = plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=start)
         save_figure(figure, args.plot)
         if not args.json:
             print(
                 f"region of attr. {region.count} of {region.size} rest states feasible with T = {args.horizon:g} s "
-                f"({args.grid}x{args.grid} grid, +-{args.span:g} rad; {region.wall_time_s:.1f} s on "
+                f"({args.grid}x{args.grid} grid, {_span_text(ingredients.design.model, args)}; "
+                f"{region.wall_time_s:.1f} s on "
                 f"{region.workers} workers); map in {args.plot}"
             )
     if args.json:
@@ -186,6 +234,14 @@ def register(commands: Any) -> None:
     )
     add_bound_options(parser)
     parser.add_argument(
+        "--target",
+        type=numbers(signed=True),
+        default=None,
+        metavar="X1,X2,...",
+        help="the steady state x_f (default the model's target)",
+    )
+    add_pose_options(parser, start=False)
+    parser.add_argument(
         "--samples", type=positive_int, default=20000, help="points of the sampling check (default 20000)"
     )
     parser.add_argument(
@@ -203,7 +259,11 @@ def register(commands: Any) -> None:
     )
     parser.add_argument("--grid", type=positive_int, default=15, help="grid points per angle (default 15)")
     parser.add_argument(
-        "--span", type=positive_float, default=12.0, help="the map covers q_f +- span rad (default 12)"
+        "--span",
+        type=positive_float,
+        default=None,
+        help="the map covers q_f +- span rad (default 12; for an arm with position limits on joints "
+        "1 and 2: those limits)",
     )
     parser.add_argument(
         "--workers", type=positive_int, default=None, help="processes for the map (default: all cores)"

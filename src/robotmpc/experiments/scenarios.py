@@ -17,6 +17,7 @@ from robotmpc.control.plant import CompiledRK4, Plant, TorqueDisturbance
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.errors import ConfigError
+from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.two_link import as_model
 from robotmpc.ocp.problems import (
@@ -30,6 +31,7 @@ __all__ = [
     "EstimatorKind",
     "PlantIntegrator",
     "run_scenario",
+    "with_payload",
 ]
 
 logger = logging.getLogger(__name__)
@@ -55,6 +57,22 @@ class EstimatorKind(enum.Enum):
     """An extended Kalman filter on the controller's model."""
 
 
+def with_payload(model: Model, mass: float, com: tuple[float, ...] = (0.0, 0.0, 0.0)) -> Model:
+    """``model`` carrying a point mass of ``mass`` kg at ``com`` (3,, m, in its tip frame):
+    ``RobotArm.with_payload``; the model itself for mass 0. ConfigError for a model that is
+    no ``RobotArm`` (it has no tip to carry a load)."""
+    mass = nonnegative_number(mass, "payload", unit="kg")
+    centre = _vector(com, 3, "payload_com")
+    if mass == 0.0 and not any(centre):
+        return model
+    if not isinstance(model, RobotArm):
+        raise ConfigError(
+            f"`payload`: model `{model.name}` is no robot arm with a tip frame (a URDF, MJCF or "
+            "catalogue arm); a payload needs one"
+        )
+    return model.with_payload(mass, centre)
+
+
 @dataclass(frozen=True)
 class ClosedLoopScenario:
     """Everything one closed-loop run needs: controller settings, the true model, noise, seed.
@@ -64,6 +82,9 @@ class ClosedLoopScenario:
     ``noise_std`` (a scalar or nx values, in the states' units) is the sensor's standard
     deviation; it must be zero for the exact estimator. ``disturbance_std`` (a scalar or nu
     values, in the inputs' units) is additive input noise on the plant. ``seed`` drives both.
+    ``payload`` (kg) at ``payload_com`` (3,, m, in the tip frame) loads the plant only
+    (``true_plant_model``; a ``RobotArm`` plant is needed when it is > 0); the controller
+    keeps its model.
     """
 
     settings: ShrinkingHorizonSettings = field(default_factory=ShrinkingHorizonSettings)
@@ -75,6 +96,8 @@ class ClosedLoopScenario:
     disturbance_std: float | tuple[float, ...] = 0.0
     seed: int | None = 0
     plant_integrator: PlantIntegrator = PlantIntegrator.RK45
+    payload: float = 0.0
+    payload_com: tuple[float, ...] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not isinstance(self.settings, ShrinkingHorizonSettings):
@@ -89,6 +112,9 @@ class ClosedLoopScenario:
                 f"the controller's model {model.nx} and {model.nu}"
             )
         object.__setattr__(self, "plant_model", plant_model)
+        object.__setattr__(self, "payload", nonnegative_number(self.payload, "payload", unit="kg"))
+        object.__setattr__(self, "payload_com", _vector(self.payload_com, 3, "payload_com"))
+        with_payload(plant_model, self.payload, self.payload_com)  # refused before any run
         start = model.default_start if self.x0 is None else self.x0
         if start is None:
             raise ConfigError(f"`x0` is required: model `{model.name}` has no default start")
@@ -116,9 +142,16 @@ class ClosedLoopScenario:
         ):
             raise ConfigError(f"`seed` must be an integer >= 0 or None, got {self.seed!r}")
 
+    @property
+    def true_plant_model(self) -> Model:
+        """The model the plant integrates: ``plant_model`` carrying the payload (a new arm on
+        every call when there is one; ``plant()`` calls it once per run)."""
+        return with_payload(self.plant_model, self.payload, self.payload_com)
+
     def plant(self) -> Plant:
         disturbance = TorqueDisturbance(self.disturbance_std) if np.max(self.disturbance_std) > 0 else None
-        return Plant(self.plant_model, disturbance=disturbance, method=PLANT_METHODS[self.plant_integrator]())
+        method = PLANT_METHODS[self.plant_integrator]()
+        return Plant(self.true_plant_model, disturbance=disturbance, method=method)
 
     def sensor(self) -> Sensor:
         return Sensor(self.noise_std)
