@@ -180,7 +180,7 @@ def test_loop_continues_the_hidden_state_between_samples() -> None:
     x0 = np.array([0.3, 0.4, 0.0, 0.0])
     g = arm_model(params).equilibrium_input(x0)
     policy = _GravityHold(g, count=2)
-    trace = drive_loop(policy, plant, x0, samples=5, h=0.05, delta=0.1, nu=2)  # type: ignore[arg-type]
+    trace = drive_loop(policy, plant, x0, samples=5, h=0.05, delta=0.1, nu=2)
     whole = plant.simulate(x0, trace.u, 0.05)
     np.testing.assert_allclose(trace.x, whole.x, rtol=0, atol=1e-13)
     fresh = [plant.simulate(trace.x[2 * k], trace.u[2 * k : 2 * k + 2], 0.05, t0=1.0) for k in range(5)]

@@ -30,7 +30,7 @@ from robotmpc._export import (
 )
 from robotmpc._export import shape as shape_text
 from robotmpc.control.estimators import Estimator, EstimatorState, MeasuredState, Sensor
-from robotmpc.control.plant import Plant, RngLike, as_generator
+from robotmpc.control.plant import PlantLike, PlantWithRuns, RngLike, as_generator
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Variables
@@ -431,7 +431,7 @@ class LoopTrace:
 
 def drive_loop(
     policy: LoopPolicy,
-    plant: Plant,
+    plant: PlantLike,
     x0: NDArray[np.float64],
     *,
     samples: int,
@@ -447,6 +447,8 @@ def drive_loop(
     true state, estimate, let the policy plan (and fall back), apply its inputs to the plant
     over the OCP interval h, record; stop early when the plant fails.
 
+    The plant is any ``PlantLike``; of a ``PlantWithRuns`` the loop starts one run at x0
+    (``plant.start``) and simulates that run, each call from the end of the last.
     ``rng`` seeds the sensor and the plant's disturbance (SPEC 7): the same seed, the same run.
     ``on_step`` receives each decision's record after the plant moved.
     """
@@ -454,6 +456,7 @@ def drive_loop(
     sensor = sensor or Sensor(0.0)
     generator = as_generator(rng)
     x_true = np.asarray(x0, dtype=float)
+    run = plant.start(x_true, generator) if isinstance(plant, PlantWithRuns) else plant
     xs = [x_true]
     dense_t: list[NDArray[np.float64]] = [np.array([0.0])]
     dense_x: list[NDArray[np.float64]] = [x_true[None, :]]
@@ -477,7 +480,7 @@ def drive_loop(
         times.append(tk)
         measurements.append(y)
         estimates.append(np.asarray(x_hat, dtype=float))
-        trajectory = plant.simulate(x_true, decision.segment, h, t0=tk, rng=generator)
+        trajectory = run.simulate(x_true, decision.segment, h, t0=tk, rng=generator)
         commanded.append(decision.segment)
         received.append(trajectory.u_applied)
         per_sample.append(trajectory.x)
@@ -558,7 +561,7 @@ class _ShrinkingPolicy:
 
 def simulate_closed_loop(
     controller: Controller,
-    plant: Plant,
+    plant: PlantLike,
     x0: ArrayLike | None = None,
     *,
     estimator: Estimator | None = None,
@@ -573,7 +576,8 @@ def simulate_closed_loop(
     controller: the NMPC controller (its solvers are reused across calls): a
         ``ShrinkingHorizonMpc``, ``robotmpc.control.rti.RealTimeIterationMpc`` or anything with
         ``settings`` and ``plan(step, x_hat, previous)``.
-    plant: the true system.
+    plant: the true system: a ``Plant``, a ``robotmpc.control.mujoco_plant.MujocoPlant`` or
+        any ``PlantLike``.
     x0: the true initial state, in the model's units.
     estimator: turns measurements into estimates (default: the measurement itself).
     sensor: the measurement noise (default: none).

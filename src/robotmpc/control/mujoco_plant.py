@@ -1,9 +1,10 @@
 """The closed loop's plant simulated by MuJoCo, with the report's Table 1 effects.
 
 ``MujocoPlant(model, effects=PlantEffects(...))`` is a drop-in for ``Plant`` in
-``simulate_closed_loop`` and ``drive_loop``: the same ``simulate(x0, u, h, *, t0, rng,
-samples_per_interval)`` returning a ``PlantTrajectory`` (a ``MujocoTrajectory``, which also
-keeps every plant step's torques and forces). The model is
+``simulate_closed_loop``, ``run_receding_horizon`` and ``drive_loop``: the same
+``simulate(x0, u, h, *, t0, rng, samples_per_interval)`` returning a ``PlantTrajectory`` (a
+``MujocoTrajectory``, which also keeps every plant step's torques and forces), and
+``start``, a run for a loop (``robotmpc.control.plant.PlantWithRuns``). The model is
 
 - a ``RobotArm`` (any URDF or MJCF arm robotmpc loads): its ``Chain`` is written as MJCF by
   ``robotmpc.models.arms.mjcf_writer`` at full float precision, so MuJoCo simulates the very
@@ -36,13 +37,14 @@ welded there). ``payload`` changes the tip body, ``friction`` the joints' ``damp
 ``frictionloss``. ``sensor`` is not the plant's: pass ``effects.sensor_for(model.nq)`` as
 the loop's ``sensor``.
 
-Hidden state. The loop gives each call the true state x0 that the last call returned, but
-an elastic joint's rotor, the delay line, the lag, the wind and the random load carry state
-that x0 does not hold. A call whose x0 equals the end state of an earlier call exactly and
-whose t0 is that call's end time continues that call's hidden state (each end continues
-once); any other call starts a fresh run from x0: rotors at the static spring deflection
-g(q) / K, the delay line and the lag full of the first command, the wind drawn from its
-stationary distribution, the random load drawn anew. Randomness comes only from ``rng``.
+Hidden state. An elastic joint's rotor, the delay line, the lag, the wind and the random
+load carry state that x = [q, dq] does not hold, so a loop runs the plant through one
+``MujocoRun``: ``plant.start(x0, rng, t0=)`` begins it (rotors at the static spring
+deflection g(q) / K, the wind drawn from its stationary distribution, the random load
+drawn; the delay line and the lag fill with the first command), and each
+``run.simulate(x, u, h, t0=)`` goes on from where the last call ended, which x and t0
+must be (``ConfigError`` otherwise). ``drive_loop`` does this by itself. A plain
+``plant.simulate`` is a fresh run of its own. Randomness comes only from ``rng``.
 """
 
 from __future__ import annotations
@@ -81,11 +83,10 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.two_link import ArmParameters, TwoLinkArm, as_model
 
-__all__ = ["MujocoIntegrator", "MujocoPlant", "MujocoTrajectory"]
+__all__ = ["MujocoIntegrator", "MujocoPlant", "MujocoRun", "MujocoTrajectory"]
 
 logger = logging.getLogger(__name__)
 
-_CONTINUATIONS = 16  # ends of calls kept for continuation, per plant
 _RK4_STIFFNESS_LIMIT = 2.0  # largest sqrt(K / B) * timestep accepted (RK4 is stable below 2.8)
 
 
@@ -143,7 +144,6 @@ class _Run:
         self.load = np.zeros(3)  # the random part of the tip load, N
         self.load_next = math.inf  # when it is drawn again, s
         self.warnings = 0
-        self.t_end = 0.0
 
 
 def _mujoco() -> Any:
@@ -200,7 +200,6 @@ class MujocoPlant:
     _mj: Any = field(init=False, repr=False, compare=False)
     _layout: _Layout = field(init=False, repr=False, compare=False)
     _models: dict[float, Any] = field(init=False, repr=False, compare=False, default_factory=dict)
-    _runs: dict[bytes, _Run] = field(init=False, repr=False, compare=False, default_factory=dict)
     _lock: Any = field(init=False, repr=False, compare=False, default_factory=threading.Lock)
 
     def __post_init__(self) -> None:
@@ -405,6 +404,13 @@ class MujocoPlant:
 
     # -- simulation -----------------------------------------------------------------------------
 
+    def start(self, x0: ArrayLike, rng: RngLike = None, *, t0: float = 0.0) -> MujocoRun:
+        """A fresh run from the state x0 (nx,) at time t0 (s), for a loop of calls that each go
+        on from where the last one ended (see the module docstring); ``rng`` seeds what the
+        run draws at its start (the wind, the random load)."""
+        x_start = _finite_array(x0, (self.nx,), "x0")
+        return MujocoRun(self, x_start, _start_time(t0), as_generator(rng))
+
     def simulate(
         self,
         x0: ArrayLike,
@@ -415,7 +421,8 @@ class MujocoPlant:
         rng: RngLike = None,
         samples_per_interval: int = 10,
     ) -> MujocoTrajectory:
-        """Apply the inputs u[k] over [t0 + k h, t0 + (k+1) h) from x0.
+        """Apply the inputs u[k] over [t0 + k h, t0 + (k+1) h) from x0, in a fresh run
+        (nothing carries over from an earlier call: a loop uses ``start``).
 
         Parameters
         ----------
@@ -423,7 +430,7 @@ class MujocoPlant:
         u: joint torques at the interval starts, shape (n, nu), held over each interval.
         h: interval length, s.
         t0: start time, s (the loop's clock: an impact's time is on it).
-        rng: seed of every random effect and the disturbance. In a loop pass one ``Generator``.
+        rng: seed of every random effect and the disturbance.
         samples_per_interval: points per interval in ``t_dense``/``x_dense``.
 
         Returns
@@ -431,26 +438,31 @@ class MujocoPlant:
         MujocoTrajectory; a failed simulation (MuJoCo's state left the range of floating
         point) is reported there (``success`` False, rows after it NaN), not raised.
         """
+        call = self._call(x0, u, h, t0, samples_per_interval)
+        generator = as_generator(rng)
+        commanded = self._commanded(call, generator)
+        memory = self._start_run(call.x0, call.t0, generator)
+        return _Simulation(self, call, commanded, generator).run(memory)
+
+    def _call(self, x0: ArrayLike, u: ArrayLike, h: float, t0: float, spi: int) -> _Call:
+        """A call's arguments, checked, and its plant steps per dense sample."""
         x_start = _finite_array(x0, (self.nx,), "x0")
         u_in = _finite_array(u, (None, self.nu), "u")
         step = _positive_float(h, "h", maximum=MAX_TIME_S)
-        start = _finite_float(t0, "t0")
-        if abs(start) > MAX_TIME_S:
-            raise ConfigError(f"`t0` must lie within +-{MAX_TIME_S:g} s, got {start:g}")
-        spi = samples_per_interval
+        start = _start_time(t0)
         if isinstance(spi, bool) or not isinstance(spi, (int, np.integer)) or spi < 1:
             raise ConfigError(f"`samples_per_interval` must be an integer >= 1, got {spi!r}")
-        spi = int(spi)
-        per_sample = max(1, math.ceil(step / (spi * self.timestep) - 1e-9))
-        within_limit(math.ceil(per_sample * spi / 10), "intervals", "h / (10 timestep)")
-        generator = as_generator(rng)
-        n = u_in.shape[0]
-        commanded = u_in.copy()
-        if self.disturbance is not None:
-            commanded = commanded + self.disturbance.sample(n, generator, self.nu)
-        return _Simulation(self, x_start, commanded, step, start, spi, per_sample, generator).run()
+        per_sample = max(1, math.ceil(step / (int(spi) * self.timestep) - 1e-9))
+        within_limit(math.ceil(per_sample * int(spi) / 10), "intervals", "h / (10 timestep)")
+        return _Call(x_start, u_in, step, start, int(spi), per_sample)
 
-    # -- runs and their continuation ------------------------------------------------------------
+    def _commanded(self, call: _Call, rng: np.random.Generator) -> NDArray[np.float64]:
+        """The call's inputs plus the disturbance, (n, nu)."""
+        if self.disturbance is None:
+            return call.u.copy()
+        return call.u + self.disturbance.sample(call.u.shape[0], rng, self.nu)
+
+    # -- runs ----------------------------------------------------------------------------------
 
     def _model_at(self, dt: float) -> Any:
         """The compiled model with time step dt (copies cached per step: never changed after)."""
@@ -461,20 +473,6 @@ class MujocoPlant:
                 model.opt.timestep = dt
                 self._models[dt] = model
             return model
-
-    def _take_run(self, x0: NDArray[np.float64], t0: float) -> _Run | None:
-        with self._lock:
-            run = self._runs.get(x0.tobytes())
-            if run is None or abs(run.t_end - t0) > 1e-9 * max(1.0, abs(t0)):
-                return None
-            del self._runs[x0.tobytes()]
-            return run
-
-    def _keep_run(self, run: _Run, x_end: NDArray[np.float64]) -> None:
-        with self._lock:
-            self._runs[x_end.tobytes()] = run
-            while len(self._runs) > _CONTINUATIONS:
-                del self._runs[next(iter(self._runs))]
 
     def _start_run(self, x0: NDArray[np.float64], t0: float, rng: np.random.Generator) -> _Run:
         """A fresh run at rest in its effects: rotors at the static deflection, the wind
@@ -493,7 +491,6 @@ class MujocoPlant:
         self._place(data, x0, motors_at=motors)
         data.time = t0
         run = _Run(data)
-        run.t_end = t0
         wind = self.effects.wind
         if wind is not None:
             run.wind = rng.standard_normal(n) * per_joint(wind.std, n, "effects.wind.std")
@@ -502,6 +499,87 @@ class MujocoPlant:
             run.load = rng.standard_normal(3) * load.std_vector
             run.load_next = t0 + load.interval if load.interval is not None else math.inf
         return run
+
+
+class MujocoRun:
+    """One run of a ``MujocoPlant`` (``MujocoPlant.start``): MuJoCo's data and the effects'
+    memories, which every ``simulate`` call continues from where the last one ended.
+
+    ``x`` (nx,) and ``t`` (s) are where that is. A run belongs to one loop (not to several
+    threads at once); after a failed call it is over (the next call raises ``ConfigError``).
+    """
+
+    def __init__(
+        self, plant: MujocoPlant, x0: NDArray[np.float64], t0: float, rng: np.random.Generator
+    ) -> None:
+        self.plant = plant
+        self._memory = plant._start_run(x0, t0, rng)
+        self._x = x0.copy()
+        self._t = t0
+        self._failure: str | None = None
+
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """The state where the run stands, (nx,): the start, or the last call's end."""
+        return self._x.copy()
+
+    @property
+    def t(self) -> float:
+        """The time where the run stands, s."""
+        return self._t
+
+    def simulate(
+        self,
+        x0: ArrayLike,
+        u: ArrayLike,
+        h: float,
+        *,
+        t0: float | None = None,
+        rng: RngLike = None,
+        samples_per_interval: int = 10,
+    ) -> MujocoTrajectory:
+        """Go on with the run: ``MujocoPlant.simulate``'s arguments and result, where x0 must be
+        the run's state ``x`` exactly and t0 its time ``t`` (the default), to 1e-9 s relative."""
+        plant = self.plant
+        call = plant._call(x0, u, h, self._t if t0 is None else t0, samples_per_interval)
+        if self._failure is not None:
+            raise ConfigError(f"this MuJoCo run has failed ({self._failure}); start another with `start`")
+        if not np.array_equal(call.x0, self._x):
+            raise ConfigError(
+                f"`x0` must be the state where the run stands, {self._x.tolist()}, got {call.x0.tolist()}: "
+                "a run goes on from its last end; start another with `start` for another state"
+            )
+        if abs(call.t0 - self._t) > 1e-9 * max(1.0, abs(self._t)):
+            raise ConfigError(f"`t0` must be the run's time {self._t:g} s, got {call.t0:g}")
+        generator = as_generator(rng)
+        commanded = plant._commanded(call, generator)
+        trajectory = _Simulation(plant, call, commanded, generator).run(self._memory)
+        if trajectory.success:
+            self._x = trajectory.x[-1].copy()
+            self._t = call.t0 + call.u.shape[0] * call.h
+        else:
+            self._failure = trajectory.message
+        return trajectory
+
+
+@dataclass(frozen=True)
+class _Call:
+    """One ``simulate`` call's checked arguments: x0 (nx,), u (n, nu), h and t0 in s, dense
+    samples per interval, plant steps per dense sample."""
+
+    x0: NDArray[np.float64]
+    u: NDArray[np.float64]
+    h: float
+    t0: float
+    spi: int
+    per_sample: int
+
+
+def _start_time(t0: float) -> float:
+    start = _finite_float(t0, "t0")
+    if abs(start) > MAX_TIME_S:
+        raise ConfigError(f"`t0` must lie within +-{MAX_TIME_S:g} s, got {start:g}")
+    return start
 
 
 def _recursion(start: NDArray[np.float64], inputs: NDArray[np.float64], decay: float) -> NDArray[np.float64]:
@@ -519,24 +597,16 @@ class _Simulation:
     """One ``simulate`` call: the per-step torques and forces, then MuJoCo's steps."""
 
     def __init__(
-        self,
-        plant: MujocoPlant,
-        x0: NDArray[np.float64],
-        commanded: NDArray[np.float64],
-        h: float,
-        t0: float,
-        spi: int,
-        per_sample: int,
-        rng: np.random.Generator,
+        self, plant: MujocoPlant, call: _Call, commanded: NDArray[np.float64], rng: np.random.Generator
     ) -> None:
-        self.plant, self.x0, self.commanded, self.h, self.t0 = plant, x0, commanded, h, t0
-        self.spi, self.per_sample, self.rng = spi, per_sample, rng
-        self.per_interval = spi * per_sample
-        self.dt = h / self.per_interval
+        self.plant, self.x0, self.commanded, self.h, self.t0 = plant, call.x0, commanded, call.h, call.t0
+        self.spi, self.per_sample, self.rng = call.spi, call.per_sample, rng
+        self.per_interval = call.spi * call.per_sample
+        self.dt = call.h / self.per_interval
         self.n = commanded.shape[0]
         self.steps = self.n * self.per_interval
         index = np.arange(self.steps)
-        self.t_steps = t0 + h * (index // self.per_interval) + self.dt * (index % self.per_interval)
+        self.t_steps = call.t0 + call.h * (index // self.per_interval) + self.dt * (index % self.per_interval)
 
     # -- what acts at each step --------------------------------------------------------------------
 
@@ -604,10 +674,9 @@ class _Simulation:
 
     # -- stepping ------------------------------------------------------------------------------------
 
-    def run(self) -> MujocoTrajectory:
-        """Continue or start the run, step it through the call, keep its end for the next call."""
+    def run(self, run: _Run) -> MujocoTrajectory:
+        """Step ``run`` through the call (its memories go on to the end of the call)."""
         plant = self.plant
-        run = plant._take_run(self.x0, self.t0) or plant._start_run(self.x0, self.t0, self.rng)
         tau = self.actuator_torques(run)
         wind = self.wind_torques(run)
         force = self.tip_forces(run)
@@ -615,8 +684,6 @@ class _Simulation:
         x_dense[0] = self.x0
         failure = self._step_all(run, self._generalized(tau, wind), force, x_dense)
         if failure is None:
-            run.t_end = self.t0 + self.n * self.h
-            plant._keep_run(run, x_dense[-1].copy())
             message = (
                 f"simulated {self.n} interval(s) with MuJoCo {plant.integrator.value}, "
                 f"{self.steps} steps of {self.dt:.3g} s"

@@ -25,6 +25,11 @@ The right-hand side and its Jacobian are CasADi functions evaluated through CasA
 ``FunctionBuffer`` (no conversion per call), so the remaining cost per call is SciPy's own
 Python overhead; the Jacobian lets the implicit methods (``"Radau"``, ``"BDF"``,
 ``"LSODA"``) run without finite differences.
+
+What a closed loop needs of its plant is ``PlantLike``: ``simulate``. A plant with state
+beyond x (``robotmpc.control.mujoco_plant.MujocoPlant``) is also a ``PlantWithRuns``: the
+loop ``start``s one run of it and simulates that. A ``Plant`` has no such state: its
+``start`` returns the plant itself.
 """
 
 from __future__ import annotations
@@ -36,7 +41,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import KW_ONLY, dataclass, field
-from typing import Any, cast
+from typing import Any, Protocol, cast, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -57,7 +62,9 @@ __all__ = [
     "CompiledRK4",
     "InputHold",
     "Plant",
+    "PlantLike",
     "PlantTrajectory",
+    "PlantWithRuns",
     "RngLike",
     "TorqueDisturbance",
     "as_generator",
@@ -171,6 +178,37 @@ class PlantTrajectory:
         if self.success:
             return self
         raise SolveFailedError(self.message, status="FAILED", solver_status="solve_ivp status -1")
+
+
+# -- what a loop needs of a plant -----------------------------------------------------------------
+
+
+class PlantLike(Protocol):
+    """What ``drive_loop`` (and so every closed loop) needs of a plant, or of one run of it:
+    ``simulate``, whose ``PlantTrajectory`` gives the states ``x``, the inputs received
+    ``u_applied``, ``t_dense``/``x_dense``, ``success`` and ``message``. (``nx`` and ``nu``,
+    where a plant has them, are checked against the controller's by ``run_receding_horizon``.)"""
+
+    def simulate(
+        self, x0: ArrayLike, u: ArrayLike, h: float, *, t0: float, rng: RngLike = None
+    ) -> PlantTrajectory:
+        """Apply the inputs u (n, nu), each held over an interval of h s, from the state x0
+        (nx,) at time t0 (s); ``rng`` seeds the plant's randomness (a loop passes its one
+        ``Generator``)."""
+        ...
+
+
+@runtime_checkable
+class PlantWithRuns(Protocol):
+    """A plant whose state is more than x (an actuator's delay line, an elastic joint's
+    rotor): ``start`` begins one run, and a loop simulates that run sample after sample, each
+    call from where the last one ended. ``drive_loop`` starts a run of every plant that has
+    ``start`` and simulates any other plant itself."""
+
+    def start(self, x0: ArrayLike, rng: RngLike = None, *, t0: float = 0.0) -> PlantLike:
+        """A fresh run from the state x0 (nx,) at time t0 (s); ``rng`` seeds what the run
+        draws at its start (a loop passes its one ``Generator``)."""
+        ...
 
 
 # -- the plant ------------------------------------------------------------------------------------
@@ -398,6 +436,11 @@ class Plant:
         return np.asarray(self._jac(xv, uv), dtype=float)
 
     # -- simulation ---------------------------------------------------------------------------
+
+    def start(self, x0: ArrayLike, rng: RngLike = None, *, t0: float = 0.0) -> Plant:
+        """A closed loop's run of this plant (``PlantWithRuns``): the plant itself, whose state
+        is all in x (so ``x0``, ``rng`` and ``t0`` change nothing, and nothing is drawn)."""
+        return self
 
     def simulate(
         self,

@@ -68,7 +68,7 @@ from robotmpc._export import shape as shape_text
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import time_span, within_limit
 from robotmpc.control.loop import Decision, drive_loop
-from robotmpc.control.plant import Plant
+from robotmpc.control.plant import PlantLike
 from robotmpc.control.terminal import TerminalIngredients
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Model, Variables, inverse_dynamics
@@ -628,7 +628,7 @@ class RecedingHorizonResult:
 
 def run_receding_horizon(
     controller: RecedingHorizonMpc,
-    plant: Plant,
+    plant: PlantLike,
     x0: ArrayLike | None = None,
     *,
     duration: float = 5.0,
@@ -640,7 +640,8 @@ def run_receding_horizon(
     Parameters
     ----------
     controller: the controller (its solver is reused across samples and runs).
-    plant: the simulated system (its model may differ from the controller's, not its shapes).
+    plant: the simulated system, any ``PlantLike`` (its model may differ from the controller's,
+        not its shapes).
     x0: the initial state; None for the controller's model's default start.
     duration: how long to regulate, s (rounded up to whole samples).
     initial_guess: the first solve's guess; None tries the solver's cold guess, then the
