@@ -344,3 +344,14 @@ def test_mjcf_errors(tmp_path: Path) -> None:
         load_arm(path, base="b")
     with pytest.raises(ConfigError, match="tip frame `x` is not one of its frames"):
         load_arm(path, tip="x")
+
+
+def test_a_two_link_parameter_file_with_an_arm_table_stays_two_link(tmp_path: Path) -> None:
+    """The README allows b1 ... g2 in an ``[arm]`` table: such a file is not an arm file."""
+    from robotmpc.models.two_link import PARAMETER_NAMES, ArmParameters, TwoLinkArm
+
+    values = ArmParameters.named("benchmark")
+    body = "".join(f"{name} = {getattr(values, name)!r}\n" for name in PARAMETER_NAMES)
+    model = load(str(_write(tmp_path, "params.toml", "[arm]\n" + body)))
+    assert isinstance(model, TwoLinkArm)
+    assert all(getattr(model.params, n) == getattr(values, n) for n in PARAMETER_NAMES)

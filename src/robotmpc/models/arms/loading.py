@@ -19,6 +19,7 @@ from robotmpc.models.arms.chain import Chain
 from robotmpc.models.arms.mjcf import chain_from_mjcf
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.arms.urdf import chain_from_urdf, read_urdf
+from robotmpc.models.two_link import PARAMETER_NAMES
 
 __all__ = ["ARM_FILE_SUFFIXES", "is_arm_spec", "is_arm_toml", "load_arm"]
 
@@ -32,11 +33,13 @@ def is_arm_spec(spec: str) -> bool:
 
 
 def is_arm_toml(path: Path) -> bool:
-    """True for a TOML file with an ``[arm]`` table."""
+    """True for a TOML file with an ``[arm]`` table that is not a two-link parameter set (a
+    two-link parameter file may hold its b1 ... g2 in an ``[arm]`` table)."""
     try:
-        return "arm" in tomllib.loads(path.read_text())
+        table = tomllib.loads(path.read_text()).get("arm")
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return False
+    return isinstance(table, dict) and not (table and set(table) <= set(PARAMETER_NAMES))
 
 
 def _locked(value: Any) -> dict[str, float]:
