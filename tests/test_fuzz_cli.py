@@ -254,6 +254,8 @@ TYPED = {
     ],
     "diagonal": ["0", "1", "10", "0,1e-6", "1e308", "1,2,3"],
     "plot_file": ["x.png", "X.PNG", "adir.png", "missing/x.png", "afile.txt/x.png", "a" * 300 + ".png"],
+    "csv_file": ["x.csv", "X.CSV", "adir", "missing/x.csv", "afile.txt/x.csv", "a" * 300 + ".csv", "x.png"],
+    "parquet_file": ["x.parquet", "x.pq", "missing/x.parquet", "afile.txt/x.pq", "a" * 300 + ".parquet"],
     "Path": PATHS,
 }
 

@@ -153,7 +153,7 @@ def test_cli_mpc_exit_code_counts_failed_solves(capsys: pytest.CaptureFixture[st
     code, out, err = _run(["mpc", "--tf", "0.4", "--weight", "1e308", "--json"], capsys)
     record = json.loads(out)
     assert record["failures"] == record["steps"] == 2 and record["plant_ok"] is True
-    assert code == 1 and "2 of 2 solve(s) failed" in err
+    assert code == 1 and "2 of 2 solves failed" in err
     code, out, _ = _run(["mpc", "--tf", "0.4"], capsys)
     assert code == 0 and "steps           2 (0 failed)" in out
 
@@ -166,7 +166,7 @@ def test_cli_mpc_exit_codes_are_one_rule_for_every_mode(capsys: pytest.CaptureFi
     assert _exit_code(False, "boom", 0, 5) == 1
     assert _exit_code(False, "boom", 2, 5) == 1
     err = capsys.readouterr().err
-    assert "1 of 5 solve(s) failed" in err and "plant integration failed: boom" in err
+    assert "1 of 5 solves failed" in err and "plant integration failed: boom" in err
     parser = build_parser()
     subparsers = next(a for a in parser._actions if a.dest == "command")
     help_text = subparsers.choices["mpc"].format_help()  # type: ignore[attr-defined]

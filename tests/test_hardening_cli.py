@@ -102,9 +102,10 @@ def test_a_run_marks_its_folder_and_records_every_file(tmp_path, capsys):
     assert sorted(_tree(out)) == ["manifest.json", "report.html"]
 
 
-def test_a_rerun_clears_the_earlier_runs_files_and_keeps_the_users(tmp_path, capsys):
-    """The choice: a re-run into an earlier run's folder removes that run's own files first
-    (so two runs never mix), keeps files it did not write, and refuses to overwrite one."""
+def test_a_forced_rerun_clears_the_earlier_runs_files_and_keeps_the_users(tmp_path, capsys):
+    """The choice: a re-run with --force into an earlier run's folder removes that run's own
+    files first (so two runs never mix), keeps files it did not write, and refuses to
+    overwrite one (without --force or --resume it is refused: tests/test_cli_issue12.py)."""
     out = tmp_path / "results"
     scenario = _nothing_scenario(tmp_path)
     assert main(["run", str(scenario), "--out", str(out)]) == 0
@@ -118,7 +119,7 @@ def test_a_rerun_clears_the_earlier_runs_files_and_keeps_the_users(tmp_path, cap
     (out / "figures").mkdir()
     (out / "figures" / "figure2_local_optima.png").write_bytes(b"png")
     (out / "notes.txt").write_text("my notes")
-    assert main(["run", str(scenario), "--out", str(out)]) == 0
+    assert main(["run", str(scenario), "--out", str(out), "--force"]) == 0
     assert sorted(_tree(out)) == ["manifest.json", "notes.txt", "report.html"]
     assert (out / "notes.txt").read_text() == "my notes"
     assert json.loads((out / "manifest.json").read_text())["files"] == ["report.html"]
@@ -131,7 +132,10 @@ def test_a_rerun_refuses_a_file_the_earlier_run_did_not_write(tmp_path, capsys, 
     (out / "figures").mkdir()
     (out / "figures" / "figure2_local_optima.png").write_bytes(b"the user's figure")
     before = _tree(out)
-    _one_line_error(capsys, ["run", "--out", str(out)], "figures/figure2_local_optima.png", "did not write")
+    for again in ("--force", "--resume"):
+        _one_line_error(
+            capsys, ["run", "--out", str(out), again], "figures/figure2_local_optima.png", "did not write"
+        )
     assert _tree(out) == before
 
 

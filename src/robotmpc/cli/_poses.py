@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from robotmpc._validation import finite_vector
-from robotmpc.cli.common import UsageError
+from robotmpc.cli.common import UsageError, counted
 from robotmpc.errors import ConfigError
 from robotmpc.models.arms.chain import rpy_matrix
 from robotmpc.models.arms.kinematics import IkResult, solve_ik
@@ -117,7 +117,7 @@ def _at_rest(values: tuple[float, ...], model: Model, option: str, command: str)
         )
     if len(values) != nq:
         raise UsageError(
-            f"robotmpc {command}: argument {option}: needs {nq} values (one per joint of `{model.name}`), "
+            f"robotmpc {command}: argument {option}: needs {counted(nq, 'value')} (one per joint of `{model.name}`), "
             f"got {len(values)}"
         )
     lower, upper = model.bounds.x_min[:nq], model.bounds.x_max[:nq]

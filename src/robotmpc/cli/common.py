@@ -8,10 +8,12 @@ import math
 import os
 import re
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any, NoReturn
+from types import TracebackType
+from typing import Any, Literal, NoReturn
 
+from robotmpc._export import CSV_SUFFIXES, PARQUET_SUFFIXES, check_output_file
 from robotmpc.errors import ConfigError
 from robotmpc.models import Bounds, Model, load
 from robotmpc.models.loading import MODEL_SPEC_HELP
@@ -22,16 +24,20 @@ __all__ = [
     "EXIT_FAILED",
     "EXIT_OK",
     "EXIT_USAGE",
+    "StepBar",
     "UsageError",
     "add_bound_options",
     "add_model_option",
     "arm_parameters",
     "bounds_from",
     "check_output_folder",
+    "counted",
+    "csv_file",
     "diagonal",
     "model_from",
     "nonnegative_float",
     "numbers",
+    "parquet_file",
     "plot_file",
     "positive_float",
     "positive_int",
@@ -164,17 +170,18 @@ def arm_parameters(spec: str, option: str = "--params") -> ArmParameters:
         raise ConfigError(f"{option}: cannot read `{spec}`: {os_reason(exc)}") from None
 
 
-def plot_file(text: str) -> Path:
-    """The type of ``--plot FILE.png``: checked before any solve (the figure is drawn after it):
-    a .png name that is not a directory, in an existing folder that can be written."""
+def _output_file(text: str, suffixes: Sequence[str]) -> Path:
+    """A file name ending in one of ``suffixes`` that is not a directory, in an existing folder
+    that can be written (an ``ArgumentTypeError`` saying why not)."""
     path = Path(text)
+    allowed = " or ".join(suffixes)
     if "\0" in text:
         raise argparse.ArgumentTypeError(f"must be a file name, got {text!r}")
-    if path.suffix.lower() != ".png":
-        raise argparse.ArgumentTypeError(f"must be a file name ending in .png, got {text!r}")
+    if path.suffix.lower() not in suffixes:
+        raise argparse.ArgumentTypeError(f"must be a file name ending in {allowed}, got {text!r}")
     try:
         if path.is_dir():
-            raise argparse.ArgumentTypeError(f"`{text}` is a directory; give a file name ending in .png")
+            raise argparse.ArgumentTypeError(f"`{text}` is a directory; give a file name ending in {allowed}")
         parent = path.parent
         if not parent.exists():
             raise argparse.ArgumentTypeError(f"the folder `{parent}` does not exist")
@@ -184,6 +191,68 @@ def plot_file(text: str) -> Path:
     if reason is not None:
         raise argparse.ArgumentTypeError(reason)
     return path
+
+
+def plot_file(text: str) -> Path:
+    """The type of ``--plot FILE.png``: checked before any solve (the figure is drawn after it):
+    a .png name that is not a directory, in an existing folder that can be written."""
+    return _output_file(text, (".png",))
+
+
+def _table_file(text: str, suffixes: Sequence[str], what: str) -> Path:
+    path = _output_file(text, suffixes)
+    try:
+        return check_output_file(path, suffixes, what)  # the library's own rules, as it writes
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("`path` ")) from None
+
+
+def csv_file(text: str) -> Path:
+    """The type of ``--csv FILE.csv``: checked as ``plot_file`` is, before any solve (the
+    trajectory is written after it)."""
+    return _table_file(text, CSV_SUFFIXES, "a CSV table")
+
+
+def parquet_file(text: str) -> Path:
+    """The type of ``--parquet FILE.parquet`` (or ``.pq``): checked as ``plot_file`` is."""
+    return _table_file(text, PARQUET_SUFFIXES, "a Parquet table")
+
+
+def add_table_options(parser: argparse.ArgumentParser, what: str = "the trajectory") -> None:
+    """``--csv FILE.csv`` and ``--parquet FILE.parquet``: ``what`` written as a table (one row
+    per time sample, a column per state and input with its unit)."""
+    parser.add_argument(
+        "--csv",
+        type=csv_file,
+        metavar="FILE.csv",
+        help=f"also write {what} as CSV: one row per time sample, columns `t [s]`, states and inputs with units",
+    )
+    parser.add_argument(
+        "--parquet",
+        type=parquet_file,
+        metavar="FILE.parquet",
+        help=f"also write {what} as Parquet (the CSV's columns, units in the field metadata)",
+    )
+
+
+def write_tables(args: argparse.Namespace, result: Any) -> None:
+    """Write ``result`` (it has ``to_csv`` and ``to_parquet``) to ``--csv`` and ``--parquet``,
+    each as given, and say so on stderr."""
+    for option, path in (
+        ("--csv", getattr(args, "csv", None)),
+        ("--parquet", getattr(args, "parquet", None)),
+    ):
+        if path is None:
+            continue
+        written = result.to_csv(path) if option == "--csv" else result.to_parquet(path)
+        print(f"robotmpc: wrote {written}", file=sys.stderr)
+
+
+def counted(count: int, singular: str, plural: str | None = None) -> str:
+    """``1 run``, ``2 runs``, ``1 local optimum``, ``2 local optima`` (``plural`` when the
+    plural is not ``singular + "s"``)."""
+    word = singular if count == 1 else (plural if plural is not None else singular + "s")
+    return f"{count} {word}"
 
 
 def add_model_option(
@@ -245,6 +314,64 @@ def solver_output_to_stderr(enabled: bool) -> Iterator[None]:
         sys.stdout.flush()
         os.dup2(saved, 1)
         os.close(saved)
+
+
+class StepBar:
+    """A tqdm bar on stderr over ``total`` steps, fed with a work's progress messages (it is
+    the ``progress`` callback): each message starts a step, and the one before is done.
+
+    ``steps="parts"``: only messages that do not start with a space are steps (the parts of
+    ``robotmpc run``); indented ones (the steps within a part) are shown beside the bar.
+    The bar appears with the first message (input refused before any work shows none); its
+    total grows when more steps come than announced. ``done()`` completes it; use it as a
+    context manager so that it closes. ``quiet``: no bar at all."""
+
+    def __init__(
+        self,
+        total: int,
+        *,
+        desc: str,
+        unit: str,
+        quiet: bool = False,
+        steps: Literal["all", "parts"] = "all",
+    ) -> None:
+        self._options: dict[str, Any] = {"total": total, "desc": desc, "unit": unit, "disable": quiet}
+        self._steps = steps
+        self._bar: Any = None
+
+    def __call__(self, message: str) -> None:
+        step = self._steps == "all" or not message.startswith(" ")
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(file=sys.stderr, dynamic_ncols=True, **self._options)
+        elif step:
+            self._advance(1)
+        self._bar.set_postfix_str(" ".join(message.split())[:70])
+
+    def _advance(self, steps: int) -> None:
+        bar = self._bar
+        if bar.total is not None and bar.n + steps > bar.total:
+            bar.total = bar.n + steps
+        bar.update(steps)
+
+    def done(self) -> None:
+        """Every step is done."""
+        if self._bar is None:
+            return
+        remaining = (self._bar.total or 0) - self._bar.n
+        if remaining > 0:
+            self._advance(remaining)
+        self._bar.set_postfix_str("done")
+
+    def __enter__(self) -> StepBar:
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, value: BaseException | None, trace: TracebackType | None
+    ) -> None:
+        if self._bar is not None:
+            self._bar.close()
 
 
 def progress_printer(quiet: bool) -> Callable[[str], None]:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from robotmpc._format import number
 from robotmpc.cli._poses import Task, print_json, task_from, triple
 from robotmpc.cli.common import (
     EXIT_FAILED,
@@ -22,15 +23,18 @@ from robotmpc.cli.common import (
     EXIT_USAGE,
     UsageError,
     add_model_option,
+    add_table_options,
     bounds_from,
+    counted,
     model_from,
     nonnegative_float,
     nonnegative_int,
     numbers,
     plot_file,
     positive_float,
+    write_tables,
 )
-from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, terminal_from
+from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, is_benchmark, terminal_from
 from robotmpc.cli.stability import add_terminal_options, design_from
 from robotmpc.control.loop import ClosedLoopResult
 from robotmpc.control.plant import Plant
@@ -53,7 +57,8 @@ from robotmpc.experiments.scenarios import (
 )
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
-from robotmpc.ocp.problems import ExactTerminal
+from robotmpc.models.two_link import REPORT_START
+from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
 ORDER = 20
 logger = logging.getLogger("robotmpc")
@@ -146,6 +151,38 @@ def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> No
         print(f"plant           FAILED: {result.plant_message}")
 
 
+def report_weight_note(scenario: ClosedLoopScenario) -> str | None:
+    """The note for a loop with the report's stated controller (None for any other): the
+    benchmark arm from the report's start with the report's settings (soft terminal weight
+    w = 1e7, fixed, h = 0.1 s, tf = 3 s, R = 10; any delta). With a fixed soft weight the
+    nominal loop follows the open-loop soft solution, whose terminal error (about 0.22 rad
+    in q1) is the weight's effect, not a fault of the loop."""
+    from robotmpc.experiments.reproduction.closed_loop import report_settings
+
+    settings = scenario.settings
+    if not is_benchmark(settings.model) or not np.allclose(scenario.x0, REPORT_START):
+        return None
+    report = report_settings(model=settings.model, delta=settings.delta)
+    if settings != report or not isinstance(report.terminal, SoftTerminal):
+        return None
+    return (
+        f"this terminal error is the expected effect of the report's fixed soft terminal weight "
+        f"w = {number(report.terminal.weight)}: with a fixed weight the loop follows the open-loop soft "
+        "solution, which stops short of the target to save input energy; --terminal hard (the exact "
+        "terminal state, robotmpc's setting for Table 3) reaches it"
+    )
+
+
+def _print_note(note: str | None, as_json: bool) -> None:
+    """A note: a line of the summary on stdout, or with --json one line on stderr."""
+    if note is None:
+        return
+    if as_json:
+        print(f"robotmpc: note: {note}", file=sys.stderr)
+    else:
+        print(f"note            {note}")
+
+
 def _resolve_legacy_controller(args: argparse.Namespace) -> None:
     """``--controller-params X`` is ``--model X`` with the benchmark arm as the default plant."""
     if args.legacy_controller is None:
@@ -172,6 +209,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         print_json(record, task)
     else:
         _print_summary(result, scenario)
+    _print_note(report_weight_note(scenario), args.json)
+    write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_closed_loop, save_figure
 
@@ -187,7 +226,9 @@ def _exit_code(plant_ok: bool, plant_message: str, failures: int, steps: int) ->
     if not plant_ok:
         print(f"robotmpc: plant integration failed: {plant_message}", file=sys.stderr)
     if failures:
-        print(f"robotmpc: {failures} of {steps} solve(s) failed", file=sys.stderr)
+        print(
+            f"robotmpc: {failures} of {steps} {'solve' if steps == 1 else 'solves'} failed", file=sys.stderr
+        )
     return EXIT_OK if plant_ok and not failures else EXIT_FAILED
 
 
@@ -225,7 +266,9 @@ def _print_receding_summary(result: RecedingHorizonResult) -> None:
     error = ", ".join(f"{v:+.2e}" for v in result.x_final - s.terminal.x_target)
     entered = "never" if result.entered_time is None else f"at t = {result.entered_time:.2f} s"
     stays = "stays inside" if result.stays_inside else "does not stay inside"
-    print(f"horizon         T = {s.horizon:g} s, h = {s.h:g} s, delta = {s.delta:g} s ({s.N} intervals)")
+    print(
+        f"horizon         T = {s.horizon:g} s, h = {s.h:g} s, delta = {s.delta:g} s ({counted(s.N, 'interval')})"
+    )
     print(f"terminal set    e'Pe <= alpha = {s.terminal.alpha:.6g}, kappa = {s.terminal.kappa:.6g} 1/s")
     print(f"steps           {len(result.steps)} ({result.failures} failed)")
     print(f"Omega_alpha     entered {entered}, {stays}; final level {result.levels[-1]:.4g}")
@@ -273,6 +316,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         print_json(record, task)
     else:
         _print_receding_summary(result)
+    write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_receding_horizon, save_figure
 
@@ -393,6 +437,7 @@ def register(commands: Any) -> None:
     add_terminal_options(mpc)
     mpc.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     mpc.add_argument("--plans", action="store_true", help="with --json: include every step's plan")
+    add_table_options(mpc, "the closed loop's trajectory (either mode)")
     mpc.add_argument(
         "--plot", type=plot_file, metavar="FILE.png", help="states, inputs and the plans (figure 10)"
     )

@@ -19,7 +19,9 @@ from robotmpc.cli.common import (
     UsageError,
     add_bound_options,
     add_model_option,
+    add_table_options,
     bounds_from,
+    counted,
     diagonal,
     model_from,
     nonnegative_float,
@@ -29,13 +31,14 @@ from robotmpc.cli.common import (
     positive_float,
     positive_int,
     solver_output_to_stderr,
+    write_tables,
 )
 from robotmpc.control.plant import Plant
 from robotmpc.limits import check_limit
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
-from robotmpc.models.two_link import joint_order, offers_joint_order
+from robotmpc.models.two_link import ArmParameters, TwoLinkArm, joint_order, offers_joint_order
 from robotmpc.ocp.problems import (
     TERMINAL_KINDS,
     FixedTimeProblem,
@@ -162,6 +165,9 @@ def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -
     add_model_options(parser, default_r="10" if fixed_time else "0", arm_integrator=ARM_INTEGRATOR)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--plot", type=plot_file, metavar="FILE.png", help="draw states and inputs")
+    add_table_options(
+        parser, "the trajectory (with --multistart: the best optimum's)" if fixed_time else "the trajectory"
+    )
     parser.add_argument("--verbose", action="store_true", help="show the solver's iterations")
 
 
@@ -223,6 +229,41 @@ def _warn_defect(defect: PlanDefect) -> None:
         )
 
 
+def is_benchmark(model: Model) -> bool:
+    """True for the report's two-link arm with the benchmark's parameters."""
+    return isinstance(model, TwoLinkArm) and model.params == ArmParameters.benchmark()
+
+
+MULTISTART_HINT = 16
+"""The number of guesses the --multistart hint proposes (the report's reproduction uses 16)."""
+
+
+def multistart_note(problem: FixedTimeProblem, args: argparse.Namespace) -> str | None:
+    """The hint at ``--multistart`` for a single solve of the benchmark arm (None otherwise):
+    for the report's own problem (its start, target, tf, N, R, exact terminal state, RK4),
+    that the default guess leads to the higher of its two local optima."""
+    if args.multistart is not None or problem.guide is not None or not is_benchmark(problem.model):
+        return None
+    search = f"`--multistart K` solves from K diverse guesses and returns the best (say --multistart {MULTISTART_HINT})"
+    default_integrator = args.integrator in (None, "rk4") and args.substeps == 1
+    if default_integrator and problem == FixedTimeProblem(model=problem.model):
+        return (
+            "the report's problem has two local optima (joint2-later and joint2-earlier), and a single "
+            f"solve from the default guess finds the higher one; {search}"
+        )
+    return f"the benchmark arm's transfers can have several local optima; a single solve finds one; {search}"
+
+
+def _print_note(note: str | None, as_json: bool) -> None:
+    """A note: a line of the table on stdout, or with --json one line on stderr (stdout is JSON)."""
+    if note is None:
+        return
+    if as_json:
+        print(f"robotmpc: note: {note}", file=sys.stderr)
+    else:
+        print(f"note            {note}")
+
+
 def _print_result(result: OcpResult, as_json: bool, model: Model, task: Task) -> None:
     defect = PlanDefect.of(result, model) if result.success and isinstance(model, RobotArm) else None
     if defect is not None:
@@ -252,13 +293,19 @@ def _print_result(result: OcpResult, as_json: bool, model: Model, task: Task) ->
 
 
 def _solve_and_report(
-    problem: FixedTimeProblem | MinimumTimeProblem, args: argparse.Namespace, title: str, task: Task
+    problem: FixedTimeProblem | MinimumTimeProblem,
+    args: argparse.Namespace,
+    title: str,
+    task: Task,
+    note: str | None = None,
 ) -> int:
     options = IpoptOptions(print_level=5 if args.verbose else 0)
     solver = OcpSolver(problem, MultipleShooting(integrator_from(args, problem.model)), options)
     with solver_output_to_stderr(args.json and args.verbose):
         result = solver.solve()
     _print_result(result, args.json, problem.model, task)
+    _print_note(note, args.json)
+    write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_trajectories, save_figure
 
@@ -292,14 +339,15 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         return _multistart_and_report(problem, args, title, task)
     if args.workers is not None or args.dask_local or args.scheduler:
         raise UsageError("robotmpc ocp: --workers, --dask-local and --scheduler go with --multistart K")
-    return _solve_and_report(problem, args, title, task)
+    return _solve_and_report(problem, args, title, task, multistart_note(problem, args))
 
 
 def _print_optima(search: MultistartResult) -> None:
     converged = len(search.outcomes) - search.failures
     print(
-        f"multi-start     {len(search.outcomes)} starts, {converged} converged, "
-        f"{len(search.optima)} distinct optima (same joint order, cost within rtol {search.rtol:g})"
+        f"multi-start     {counted(len(search.outcomes), 'start')}, {converged} converged, "
+        f"{counted(len(search.optima), 'distinct optimum', 'distinct optima')} "
+        f"(same joint order, cost within rtol {search.rtol:g})"
     )
     print(f"  {'#':>2}  {'cost':<14}{'joint order':<16}{'found':>6}  {'peak |dq| times':<19}found from")
     for rank, optimum in enumerate(search.optima, start=1):
@@ -340,8 +388,14 @@ def _multistart_and_report(
         if best is not None:
             _print_result(best, False, problem.model, task)
     if best is None:
-        print(f"robotmpc: none of the {args.multistart} starts converged", file=sys.stderr)
+        failed = (
+            "the one start did not converge"
+            if args.multistart == 1
+            else f"none of the {args.multistart} starts converged"
+        )
+        print(f"robotmpc: {failed}", file=sys.stderr)
         return EXIT_FAILED
+    write_tables(args, best)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_trajectories, save_figure
 

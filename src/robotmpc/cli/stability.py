@@ -18,6 +18,7 @@ from robotmpc.cli.common import (
     add_bound_options,
     add_model_option,
     bounds_from,
+    counted,
     diagonal,
     model_from,
     nonnegative_float,
@@ -40,6 +41,7 @@ from robotmpc.control.terminal import (
 from robotmpc.limits import check_limit
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
+from robotmpc.models.two_link import REPORT_START, TwoLinkArm
 
 ORDER = 30
 logger = logging.getLogger("robotmpc")
@@ -124,7 +126,7 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
     above = "" if ingredients.ratio_above is None else f"; {ingredients.ratio_above:.6g} just above alpha"
     print(
         f"worst e'P phi / e'Pe on Omega_alpha  {ingredients.ratio_max:.6g} <= kappa, margin "
-        f"{ingredients.kappa - ingredients.ratio_max:.3g}{above} ({ingredients.bisection_steps} levels)"
+        f"{ingredients.kappa - ingredients.ratio_max:.3g}{above} ({counted(ingredients.bisection_steps, 'level')})"
     )
     half = ", ".join(f"{v:.4g}" for v in ingredients.half_axes())
     print(f"Omega_alpha      |e_i| <= [{half}]  ({x_units})")
@@ -134,7 +136,8 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
         else f"; on the level {check.outside_factor:g} alpha: {check.ratio_max_outside:.6g} (> kappa: alpha is tight)"
     )
     print(
-        f"sampling check   {check.n_samples} points (seed {check.seed}), {check.violations} violations: "
+        f"sampling check   {counted(check.n_samples, 'point')} (seed {check.seed}), "
+        f"{counted(check.violations, 'violation')}: "
         f"max ratio {check.ratio_max:.6g}{outside}"
     )
     print(
@@ -146,6 +149,14 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
         "note             the report's stage cost u'Ru (Q = 0) fails assumption A2: F(x, 0) = 0 for x != x_f; "
         "a positive definite Q is used"
     )
+
+
+def start_label(model: Model, start: Any) -> str:
+    """The region map's legend for the start: ``report's start`` for the report's (a two-link
+    arm starting at the report's x0), ``start`` for any other."""
+    if isinstance(model, TwoLinkArm) and start is not None and np.allclose(start, REPORT_START):
+        return "report's start"
+    return "start"
 
 
 def _limited(model: Model) -> bool:
@@ -201,20 +212,22 @@ def _cmd_stability(args: argparse.Namespace) -> int:
         q1, q2 = _map_grid(ingredients.design.model, ingredients.x_target, args)
         region = region_of_attraction(settings, q1, q2, workers=args.workers)
         record["region_of_attraction"] = region.to_dict()
-        start = ingredients.design.model.default_start
-        figure = plot_region_of_attraction(region, x_target=tuple(ingredients.x_target), start=start)
+        model = ingredients.design.model
+        start = model.default_start
+        figure = plot_region_of_attraction(
+            region, x_target=tuple(ingredients.x_target), start=start, start_label=start_label(model, start)
+        )
         save_figure(figure, args.plot)
         if not args.json:
             print(
-                f"region of attr. {region.count} of {region.size} rest states feasible with T = {args.horizon:g} s "
-                f"({args.grid}x{args.grid} grid, {_span_text(ingredients.design.model, args)}; "
-                f"{region.wall_time_s:.1f} s on "
-                f"{region.workers} workers); map in {args.plot}"
+                f"region of attr. {region.count} of {counted(region.size, 'rest state')} feasible with "
+                f"T = {args.horizon:g} s ({args.grid}x{args.grid} grid, {_span_text(model, args)}; "
+                f"{region.wall_time_s:.1f} s on {counted(region.workers, 'worker')}); map in {args.plot}"
             )
     if args.json:
         print(json.dumps(record))
     if not check.ok:
-        print(f"robotmpc: the sampling check found {check.violations} violations", file=sys.stderr)
+        print(f"robotmpc: the sampling check found {counted(check.violations, 'violation')}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
 

@@ -1,4 +1,5 @@
-"""``robotmpc study`` and ``robotmpc study-report``: many closed-loop runs and their statistics."""
+"""``robotmpc study``, ``robotmpc studies`` and ``robotmpc study-report``: many closed-loop
+runs, the studies shipped with robotmpc, and their statistics."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from robotmpc.cli.common import EXIT_OK, positive_int
+from robotmpc.cli.common import EXIT_OK, counted, positive_int
 from robotmpc.cli.ocp import add_executor_options, executor_from
 
 ORDER = 30
@@ -56,13 +57,39 @@ def _cmd_study(args: argparse.Namespace) -> int:
         print(json.dumps(run.to_dict()))
     else:
         print(
-            f"study {study.name}: {run.completed} runs done ({run.failed} not ok), {run.skipped} already "
-            f"stored, {run.skipped + run.completed} of {total} {'(limit) ' if args.limit else ''}in {run.directory}"
+            f"study {study.name}: {counted(run.completed, 'run')} done ({run.failed} not ok), "
+            f"{run.skipped} already stored, {run.skipped + run.completed} of {total} "
+            f"{'(limit) ' if args.limit else ''}in {run.directory}"
         )
         print(
             f"wall time {run.wall_time_s:.1f} s, {run.runs_per_minute:.1f} runs/min on {run.executor}; "
             f"`robotmpc study-report {run.directory}` for the statistics"
         )
+    return EXIT_OK
+
+
+def _cmd_studies(args: argparse.Namespace) -> int:
+    from robotmpc.experiments.studies.config import load_study
+    from robotmpc.experiments.studies.shipped import shipped_studies, shipped_study
+
+    studies = shipped_studies()
+    if args.json:
+        records = [
+            {
+                "name": name,
+                "description": text,
+                "runs": load_study(name).n_runs,
+                "file": str(shipped_study(name)),
+            }
+            for name, text in studies.items()
+        ]
+        print(json.dumps({"studies": records}))
+        return EXIT_OK
+    width = max((len(name) for name in studies), default=0)
+    for name, text in studies.items():
+        runs = counted(load_study(name).n_runs, "run")
+        print(f"{name.ljust(width)}  {text or '(no description)'} ({runs})")
+    print("\nrun one with `robotmpc study NAME --out DIR` (or `robotmpc study FILE.toml` for your own)")
     return EXIT_OK
 
 
@@ -82,15 +109,24 @@ def _cmd_study_report(args: argparse.Namespace) -> int:
     if not args.no_figures:
         figures = write_study_figures(table, manifest, args.figures or store.directory / "figures")
         if figures:
-            print(f"wrote {len(figures)} figures in {figures[0].parent}", file=sys.stderr)
+            print(f"wrote {counted(len(figures), 'figure')} in {figures[0].parent}", file=sys.stderr)
     return EXIT_OK
 
 
 def register(commands: Any) -> None:
+    from robotmpc.experiments.studies.shipped import shipped_studies
+
     study = commands.add_parser(
-        "study", help="run a study (Monte Carlo, sweeps) from a TOML file into a directory"
+        "study",
+        help="run a study (Monte Carlo, sweeps), shipped or from a TOML file, into a directory",
     )
-    study.add_argument("file", type=Path, metavar="FILE.toml", help="the study definition")
+    study.add_argument(
+        "file",
+        type=Path,
+        metavar="NAME|FILE.toml",
+        help=f"a shipped study by name (`robotmpc studies` lists them: {', '.join(shipped_studies())}) "
+        "or a study file",
+    )
     study.add_argument("--out", type=Path, required=True, metavar="DIR", help="the study directory")
     study.add_argument("--limit", type=positive_int, metavar="K", help="run only the first K runs")
     study.add_argument(
@@ -109,6 +145,12 @@ def register(commands: Any) -> None:
     study.add_argument("--quiet", action="store_true", help="no progress bar")
     study.add_argument("--json", action="store_true", help="print the session's summary as one JSON object")
     study.set_defaults(handler=_cmd_study)
+
+    studies = commands.add_parser(
+        "studies", help="list the studies shipped with robotmpc (robotmpc study NAME)"
+    )
+    studies.add_argument("--json", action="store_true", help="print one JSON object with a `studies` list")
+    studies.set_defaults(handler=_cmd_studies)
 
     report = commands.add_parser("study-report", help="statistics, box plots and histograms of a study")
     report.add_argument("directory", type=Path, metavar="DIR", help="a study directory")

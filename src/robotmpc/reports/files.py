@@ -1,13 +1,21 @@
 """Where robotmpc writes results: output folders checked before any work, and the results
 folder of ``robotmpc run``, which robotmpc owns file by file.
 
-A run writes only into an empty (or new) folder or into the folder of an earlier run, which
-its manifest marks (``"written_by": "robotmpc run"``, the run's ``parts`` and the ``files`` it
-wrote). Each file is recorded in the manifest *before* it is written, so an interrupted run
-leaves no file that the next one does not know. A re-run into the folder of an earlier run
-first removes the earlier run's files (and only those: other files stay), so the folder
-never mixes two runs; a file that robotmpc did not write is never overwritten: a run that
-would need its place is refused before any work.
+A results folder holds one run. A run writes into a new or empty folder; the folder of an
+earlier run, which its manifest marks (``"written_by": "robotmpc run"``, the run's ``parts``
+and the ``files`` it wrote), is refused unless the run is told what to do with it
+(``RunFolder.prepare``'s ``mode``):
+
+- ``"force"`` (``robotmpc run --force``) removes the earlier run's files first, and only
+  those: files robotmpc did not write stay, so the folder never mixes two runs;
+- ``"resume"`` (``--resume``) continues the earlier run of the same scenario (the manifests'
+  ``scenario_fingerprint`` are equal; another scenario is refused): the parts it finished
+  are kept, up to the first part that must run now; everything else it wrote is removed.
+
+Each file is recorded in the manifest *before* it is written, so an interrupted run leaves
+no file that the next one does not know, and a finished part records the files it wrote
+(``part_outputs``), so that a resume knows what to keep. A file that robotmpc did not write
+is never overwritten: a run that would need its place is refused before any work.
 """
 
 from __future__ import annotations
@@ -15,9 +23,9 @@ from __future__ import annotations
 import contextlib
 import json
 import tempfile
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path, PurePosixPath
-from typing import Any
+from typing import Any, Literal
 
 from robotmpc._files import atomic_write_text
 from robotmpc.errors import ConfigError
@@ -25,8 +33,10 @@ from robotmpc.errors import ConfigError
 __all__ = [
     "MANIFEST",
     "OWN_ENTRIES",
+    "RUN_MODES",
     "WRITTEN_BY",
     "RunFolder",
+    "RunMode",
     "check_output_folder",
     "os_reason",
     "read_json_object",
@@ -40,6 +50,9 @@ WRITTEN_BY = "robotmpc run"
 MANIFEST = "manifest.json"
 OWN_ENTRIES = (MANIFEST, "report.html", "data", "figures", "animations")
 """The only names that a run writes at the top of its folder (files, or folders of files)."""
+RunMode = Literal["new", "force", "resume"]
+RUN_MODES: tuple[str, ...] = ("new", "force", "resume")
+"""What a run does with the folder of an earlier run: refuse it, replace it, or continue it."""
 
 
 def os_reason(exc: OSError) -> str:
@@ -187,50 +200,58 @@ def _foreign_files(out: Path) -> list[str]:
 
 
 class RunFolder:
-    """The results folder of one run: checked and cleared of an earlier run before any work,
-    each file recorded in the manifest before it is written (``claim``)."""
+    """The results folder of one run: checked (and cleared of an earlier run, or resumed)
+    before any work, each file recorded in the manifest before it is written (``claim``),
+    each finished part's files recorded with it (``finish_part``).
+
+    ``kept``: the parts of an earlier run that a resume keeps (in the order given), empty
+    otherwise."""
 
     def __init__(self, out: Path, manifest: dict[str, Any]) -> None:
         self.out = out
         self.manifest = manifest
+        self.kept: tuple[str, ...] = ()
         manifest["written_by"] = WRITTEN_BY
         manifest.setdefault("files", [])
+        self._mark = len(manifest["files"])
 
     @classmethod
-    def prepare(cls, out: str | Path, manifest: dict[str, Any], *, option: str = "--out") -> RunFolder:
-        """Check ``out`` (a folder that can be written: new, empty, or an earlier run's),
-        remove the earlier run's files, make the folder and write ``manifest`` into it."""
+    def prepare(
+        cls,
+        out: str | Path,
+        manifest: dict[str, Any],
+        *,
+        option: str = "--out",
+        mode: RunMode = "new",
+        order: Sequence[str] = (),
+    ) -> RunFolder:
+        """Check ``out`` (a folder that can be written: new, empty, or, with ``mode`` force or
+        resume, an earlier run's), clear or resume the earlier run, make the folder and write
+        ``manifest`` into it.
+
+        ``manifest`` has the run's ``parts`` and, for a resume, its ``scenario_fingerprint``;
+        ``order`` is the order in which parts run (a resume keeps the earlier run's finished
+        parts that come before the first part that must run now)."""
+        if mode not in RUN_MODES:
+            raise ConfigError(f"`mode` must be one of {', '.join(RUN_MODES)}, got {mode!r}")
         out = Path(out)
         check_output_folder(out, option)
-        try:
-            used = out.is_dir() and any(out.iterdir())
-        except OSError as exc:
-            raise ConfigError(f"{option}: `{out}` cannot be read: {os_reason(exc)}") from None
-        if used:
-            earlier = _adopted(out, read_manifest(out) if (out / MANIFEST).is_file() else None)
-            if not _written_by_robotmpc(earlier):
-                raise ConfigError(
-                    f"{option}: `{out}` is not empty and was not written by `robotmpc run`; "
-                    "robotmpc writes only into an empty folder or an earlier run's: choose another folder"
-                )
-            assert earlier is not None
-            written = {*_recorded(earlier), MANIFEST}
-            foreign = [
-                name
-                for name in _foreign_files(out)
-                if name not in written and _temporary_of(name) not in written
-            ]
-            if foreign:
-                raise ConfigError(
-                    f"{option}: `{out}` holds `{foreign[0]}`, which the earlier run did not write; "
-                    "robotmpc does not overwrite it: move it or choose another folder"
-                )
-            _clear(out, earlier)
+        earlier = _earlier_run(out, option)
+        kept: tuple[str, ...] = ()
+        if earlier is not None:
+            if mode == "new":
+                raise ConfigError(_refusal(out, earlier, option))
+            _refuse_foreign(out, earlier, option)
+            if mode == "resume":
+                kept = _resume(out, earlier, manifest, order, option)
+            else:
+                _clear(out, earlier)
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise ConfigError(f"{option}: cannot make the folder `{out}`: {os_reason(exc)}") from None
         folder = cls(out, manifest)
+        folder.kept = kept
         folder.save_manifest()
         return folder
 
@@ -270,11 +291,126 @@ class RunFolder:
             self.save_manifest()
         return path
 
+    def begin_parts(self) -> None:
+        """The files claimed so far (a run's description of its problem) belong to no part;
+        those claimed from now on to the next part that finishes."""
+        self._mark = len(self.manifest["files"])
+
+    def finish_part(self, part: str, **record: Any) -> None:
+        """Mark ``part`` done: the files claimed since the previous part finished are its
+        files (``part_outputs[part]["files"]``), with ``record`` (say, the trajectories it
+        stored) beside them; the manifest is saved."""
+        files: list[str] = self.manifest["files"]
+        outputs = self.manifest.setdefault("part_outputs", {})
+        outputs[part] = {"files": files[self._mark :], **record}
+        self._mark = len(files)
+        self.manifest.setdefault("parts_done", []).append(part)
+        self.save_manifest()
+
     def save_manifest(self) -> None:
         try:
             write_json_atomic(self.out / MANIFEST, self.manifest)
         except OSError as exc:
             raise ConfigError(f"cannot write `{self.out / MANIFEST}`: {os_reason(exc)}") from None
+
+
+def _earlier_run(out: Path, option: str) -> dict[str, Any] | None:
+    """The manifest of the run in ``out`` (adopted from an earlier robotmpc's), None when the
+    folder is new or empty; ConfigError for a non-empty folder that no run of robotmpc wrote."""
+    try:
+        used = out.is_dir() and any(out.iterdir())
+    except OSError as exc:
+        raise ConfigError(f"{option}: `{out}` cannot be read: {os_reason(exc)}") from None
+    if not used:
+        return None
+    earlier = _adopted(out, read_manifest(out) if (out / MANIFEST).is_file() else None)
+    if not _written_by_robotmpc(earlier):
+        raise ConfigError(
+            f"{option}: `{out}` is not empty and was not written by `robotmpc run`; "
+            "robotmpc writes only into an empty folder or an earlier run's: choose another folder"
+        )
+    assert earlier is not None
+    return earlier
+
+
+def _refusal(out: Path, earlier: dict[str, Any], option: str) -> str:
+    """Why a run does not write into the folder of an earlier run without being told to."""
+    done = [str(part) for part in earlier.get("parts_done") or [] if isinstance(part, str)]
+    what = f"finished: {', '.join(done)}" if done else "no part finished"
+    return (
+        f"{option}: `{out}` holds an earlier run ({what}); a results folder holds one run: "
+        "give --force to replace it (only the files robotmpc wrote are removed), --resume to "
+        "continue it (the same scenario), or choose another folder"
+    )
+
+
+def _refuse_foreign(out: Path, earlier: dict[str, Any], option: str) -> None:
+    """Refuse a folder with files at robotmpc's names that the earlier run did not write."""
+    written = {*_recorded(earlier), MANIFEST}
+    foreign = [
+        name for name in _foreign_files(out) if name not in written and _temporary_of(name) not in written
+    ]
+    if foreign:
+        raise ConfigError(
+            f"{option}: `{out}` holds `{foreign[0]}`, which the earlier run did not write; "
+            "robotmpc does not overwrite it: move it or choose another folder"
+        )
+
+
+def _difference(earlier: Any, now: Any, where: str = "") -> str:
+    """The first key in which two scenario records differ, as ``seeds`` (20 there, 5 here)."""
+    if isinstance(earlier, dict) and isinstance(now, dict):
+        for key in sorted({*earlier, *now} - {"parts"}):
+            if earlier.get(key) != now.get(key):
+                return _difference(earlier.get(key), now.get(key), f"{where}.{key}" if where else str(key))
+        return ""
+    return f"`{where}` ({json.dumps(earlier)} there, {json.dumps(now)} here)" if where else ""
+
+
+def _resume(
+    out: Path, earlier: dict[str, Any], manifest: dict[str, Any], order: Sequence[str], option: str
+) -> tuple[str, ...]:
+    """Continue the earlier run in ``out`` with ``manifest`` (the same scenario): keep its
+    finished parts before the first part that must run now, remove every other file it
+    wrote, and carry the kept parts' records into ``manifest``; returns the kept parts."""
+    fingerprint = earlier.get("scenario_fingerprint")
+    if fingerprint is None or "part_outputs" not in earlier:
+        raise ConfigError(
+            f"{option}: `{out}` holds a run that records no scenario fingerprint (an earlier robotmpc "
+            "wrote it); --resume cannot tell whether it is the same scenario: give --force to replace it"
+        )
+    if fingerprint != manifest.get("scenario_fingerprint"):
+        differs = _difference(earlier.get("scenario"), manifest.get("scenario"))
+        detail = f", which differs in {differs}" if differs else " (a file it reads has changed)"
+        raise ConfigError(
+            f"{option}: `{out}` holds a run of another scenario{detail}; --resume continues the same "
+            "scenario only: give --force to replace it, or choose another folder"
+        )
+    outputs = earlier["part_outputs"] if isinstance(earlier["part_outputs"], dict) else {}
+    finished = earlier.get("parts_done")
+    done = [
+        p
+        for p in (finished if isinstance(finished, list) else [])
+        if p in order and isinstance(outputs.get(p), dict)
+    ]
+    requested = [p for p in manifest.get("parts", []) if p in order]
+    to_run = [order.index(p) for p in requested if p not in done]
+    first = min(to_run, default=len(order))
+    kept = tuple(p for p in order if p in done and order.index(p) < first)
+    keep = {name for p in kept for name in _recorded({"files": outputs[p].get("files")})}
+    _clear(out, {"files": [name for name in _recorded(earlier) if name not in keep]}, manifest_too=False)
+    manifest["files"] = [name for name in _recorded(earlier) if name in keep]
+    manifest["part_outputs"] = {p: outputs[p] for p in kept}
+    manifest["parts_done"] = list(kept)
+    manifest["parts"] = [p for p in order if p in kept or p in requested]
+    walls = earlier.get("wall_times_s")
+    walls = walls if isinstance(walls, dict) else {}
+    manifest.setdefault("wall_times_s", {}).update({p: walls[p] for p in kept if p in walls})
+    if earlier.get("started"):
+        resumed = earlier.get("resumed")
+        manifest["resumed"] = [*(resumed if isinstance(resumed, list) else []), manifest.get("started")]
+        manifest["started"] = earlier["started"]
+    return kept
 
 
 def _remove_empty_folders(entry: Path) -> None:
@@ -288,19 +424,20 @@ def _remove_empty_folders(entry: Path) -> None:
         entry.rmdir()
 
 
-def _clear(out: Path, manifest: dict[str, Any]) -> None:
-    """Remove the files of the earlier run recorded in ``manifest``, then the manifest and the
-    run's folders left empty."""
+def _clear(out: Path, manifest: dict[str, Any], *, manifest_too: bool = True) -> None:
+    """Remove the files of the earlier run recorded in ``manifest``, then (with
+    ``manifest_too``) the manifest, and the run's folders left empty."""
     try:
         for name in _recorded(manifest):
             path = out / name
             for leftover in (path, *_temporaries(path)):
                 if leftover.is_file() or leftover.is_symlink():
                     leftover.unlink()
-        for leftover in _temporaries(out / MANIFEST):
-            if leftover.is_file():
-                leftover.unlink()
-        (out / MANIFEST).unlink(missing_ok=True)
+        if manifest_too:
+            for leftover in _temporaries(out / MANIFEST):
+                if leftover.is_file():
+                    leftover.unlink()
+            (out / MANIFEST).unlink(missing_ok=True)
         for name in OWN_ENTRIES:
             _remove_empty_folders(out / name)
     except OSError as exc:

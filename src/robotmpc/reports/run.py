@@ -7,14 +7,16 @@ manifest, then the HTML report. Every part is written as soon as it is done, so 
 interrupted run keeps what it finished; ``robotmpc report DIR`` rebuilds the page from the
 stored data without solving again.
 
-The scenario and the folder are checked before any work. robotmpc writes only into a new or
-empty folder or an earlier run's (``robotmpc.reports.files.RunFolder``): a re-run removes
-the earlier run's own files first, so one folder never mixes two runs, and never overwrites
-a file that it did not write.
+The scenario and the folder are checked before any work. A results folder holds one run
+(``robotmpc.reports.files.RunFolder``): a run writes into a new or empty folder; the folder
+of an earlier run is refused unless ``mode`` is ``"force"`` (its files, and only robotmpc's,
+are removed first) or ``"resume"`` (the same scenario, ``scenario_fingerprint``: the parts it
+finished are kept, the others run). robotmpc never overwrites a file that it did not write.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import os
@@ -46,7 +48,14 @@ from robotmpc.reports.arm_run import (
     run_open_loop,
     write_arm_animations,
 )
-from robotmpc.reports.files import WRITTEN_BY, RunFolder, os_reason, write_json_atomic
+from robotmpc.reports.files import (
+    WRITTEN_BY,
+    RunFolder,
+    RunMode,
+    os_reason,
+    read_json_object,
+    write_json_atomic,
+)
 from robotmpc.reports.two_link_run import TwoLinkRun, TwoLinkTask, report_problem, two_link_description
 
 __all__ = [
@@ -56,6 +65,7 @@ __all__ = [
     "load_scenario",
     "rebuild_report",
     "run_main_job",
+    "scenario_fingerprint",
     "scenario_with",
     "write_json_atomic",
 ]
@@ -275,6 +285,24 @@ def _check_arm_scenario(scenario: MainScenario) -> ArmRun:
     return ArmRun.of(scenario.model, scenario.task or ArmTask(), scenario.loop or ArmLoop())
 
 
+def scenario_fingerprint(scenario: MainScenario) -> str:
+    """SHA-256 of what the scenario computes: its record (``MainScenario.record``) without
+    ``parts`` (a resume may add parts), and the bytes of the files that ``params`` and
+    ``model`` name (a changed file is another scenario). Two runs with one fingerprint are
+    one run's parts."""
+    record = {key: value for key, value in scenario.record().items() if key != "parts"}
+    files = {}
+    for key in ("params", "model"):
+        spec = getattr(scenario, key)
+        try:
+            if isinstance(spec, str) and Path(spec).is_file():
+                files[key] = hashlib.sha256(Path(spec).read_bytes()).hexdigest()
+        except OSError as exc:
+            raise ConfigError(f"{key}: cannot read `{spec}`: {os_reason(exc)}") from None
+    text = json.dumps({"scenario": record, "files": files}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+
+
 def _versions() -> dict[str, str]:
     versions = {"python": platform.python_version()}
     for package in ("robotmpc", "casadi", "numpy", "scipy", "matplotlib", "pydantic"):
@@ -302,11 +330,13 @@ def _git_revision() -> str | None:
 
 @dataclass(frozen=True)
 class MainJobResult:
-    """Where the run wrote its report, and how long each part took (s)."""
+    """Where the run wrote its report, how long each part took (s; a kept part: in the run
+    that made it), and the parts a resume kept from the earlier run."""
 
     out: Path
     report: Path
     wall_times_s: dict[str, float]
+    kept: tuple[str, ...] = ()
 
 
 def _trajectory_record(t: Any, x: Any, u: Any, label: str) -> dict[str, Any]:
@@ -323,12 +353,17 @@ def run_main_job(
     out: str | Path,
     *,
     progress: Callable[[str], None] | None = None,
+    mode: RunMode = "new",
+    workers: int | None = None,
 ) -> MainJobResult:
     """Run the scenario and write everything into ``out``; returns where the report is.
 
     Everything is checked before any work: the scenario (``check_scenario``) and ``out``
-    (``RunFolder.prepare``: a new or empty folder, or an earlier run's, whose files are
-    removed first; never a file that robotmpc did not write).
+    (``RunFolder.prepare``: a new or empty folder; an earlier run's only with ``mode``
+    ``"force"``, which removes its files first, or ``"resume"``, which keeps the parts it
+    finished of the same scenario; never a file that robotmpc did not write).
+    ``progress`` gets one message as each part starts (or is kept) and indented ones for
+    its steps; ``workers``: processes of the region-of-attraction map (default all cores).
     """
     say = progress or (lambda message: logger.info("%s", message))
     task_run = check_scenario(scenario)
@@ -337,9 +372,10 @@ def run_main_job(
     wall: dict[str, float] = {}
     manifest: dict[str, Any] = {
         "written_by": WRITTEN_BY,
-        "parts": list(scenario.run_parts),
+        "parts": [part for part in PARTS if part in scenario.run_parts],
         "files": [],
         "scenario": scenario.record(),
+        "scenario_fingerprint": scenario_fingerprint(scenario),
         "versions": _versions(),
         "git_revision": _git_revision(),
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
@@ -348,18 +384,29 @@ def run_main_job(
         "parts_done": [],
     }
 
+    trajectories: dict[str, dict[str, Any]] = {}
+    stored: set[str] = set()
+
     def finish(part: str, started: float) -> None:
         wall[part] = time.perf_counter() - started
-        manifest["parts_done"].append(part)
-        folder.save_manifest()
+        folder.finish_part(part, trajectories=[key for key in trajectories if key not in stored])
+        stored.update(trajectories)
 
-    folder = RunFolder.prepare(out, manifest)
+    folder = RunFolder.prepare(out, manifest, mode=mode, order=PARTS)
     claim = folder.claim
 
     def store(path: Path, value: Any) -> None:
         write_json_atomic(claim(path), value)
 
-    trajectories: dict[str, dict[str, Any]] = {}
+    if folder.kept:
+        _resume_trajectories(folder, trajectories, store)
+        stored.update(trajectories)
+        manifest["scenario"]["parts"] = list(manifest["parts"])
+        for part in folder.kept:
+            say(f"{part}: kept from the earlier run")
+        scenario = scenario.model_copy(
+            update={"parts": tuple(part for part in scenario.parts if part not in folder.kept)}
+        )
 
     if isinstance(task_run, ArmRun):
         manifest["arm"] = {"name": task_run.arm.name, "spec": task_run.spec}
@@ -373,10 +420,26 @@ def run_main_job(
     else:
         if scenario.parts:  # a run of no part writes its page only
             store(data / "problem.json", report_problem(scenario.params))
-        _run_report_parts(scenario, out, store, claim, trajectories, say, finish)
+        folder.begin_parts()
+        _run_report_parts(scenario, out, store, claim, trajectories, say, finish, workers)
         return _write_report(out, claim, folder, wall)
-    _run_task_parts(task_run, scenario, out, claim, trajectories, say, finish)
+    folder.begin_parts()
+    _run_task_parts(task_run, scenario, out, claim, trajectories, say, finish, workers)
     return _write_report(out, claim, folder, wall)
+
+
+def _resume_trajectories(
+    folder: RunFolder, trajectories: dict[str, dict[str, Any]], store: Callable[[Path, Any], None]
+) -> None:
+    """The stored trajectories of the parts a resume keeps, into ``trajectories`` (and the
+    file rewritten with only those, so that no dropped part's trajectory stays)."""
+    path = folder.out / "data" / "trajectories.json"
+    stored = read_json_object(path, "the run's trajectories") or {}
+    outputs = folder.manifest.get("part_outputs", {})
+    keys = {key for part in folder.kept for key in outputs.get(part, {}).get("trajectories", [])}
+    trajectories.update({key: value for key, value in stored.items() if key in keys})
+    if path.exists():
+        store(path, trajectories)
 
 
 def _run_report_parts(
@@ -387,6 +450,7 @@ def _run_report_parts(
     trajectories: dict[str, dict[str, Any]],
     say: Callable[[str], None],
     finish: Callable[[str, float], None],
+    workers: int | None = None,
 ) -> None:
     """The report's reproduction: sections 2 and 3, stability and animations, each finished
     (and stored) as it is done."""
@@ -442,7 +506,11 @@ def _run_report_parts(
         started = time.perf_counter()
         say("section 3e: terminal cost and region after Chen and Allgower, receding-horizon NMPC")
         record, receding = stability_part(
-            scenario, figures, progress=lambda message: say(f"  {message}"), before_write=claim
+            scenario,
+            figures,
+            progress=lambda message: say(f"  {message}"),
+            before_write=claim,
+            workers=workers,
         )
         store(data / "stability.json", record)
         trajectories["receding_horizon"] = _trajectory_record(
@@ -472,7 +540,7 @@ def _write_report(
     wall["report"] = time.perf_counter() - started
     folder.save_manifest()
     build_report(out)  # once more, so that the page shows the report's own wall time
-    return MainJobResult(out=out, report=report, wall_times_s=dict(wall))
+    return MainJobResult(out=out, report=report, wall_times_s=dict(wall), kept=folder.kept)
 
 
 def _run_task_parts(
@@ -483,6 +551,7 @@ def _run_task_parts(
     trajectories: dict[str, dict[str, Any]],
     say: Callable[[str], None],
     finish: Callable[[str, float], None],
+    workers: int | None = None,
 ) -> None:
     """The parts of an arm run (``robotmpc.reports.arm_run``) or a two-link problem's
     (``robotmpc.reports.two_link_run``), each finished as it is done."""
@@ -499,7 +568,7 @@ def _run_task_parts(
         ),
         "stability": (
             f"{name}: terminal cost and region after Chen and Allgower, receding-horizon NMPC",
-            lambda: _two_link_stability(run, scenario, out, claim, trajectories, say),
+            lambda: _two_link_stability(run, scenario, out, claim, trajectories, say, workers),
         ),
         "animations": (
             f"{name}: animations" + ("" if planar else " in 3D"),
@@ -522,13 +591,19 @@ def _two_link_stability(
     claim: Callable[[Path], Path],
     trajectories: dict[str, dict[str, Any]],
     say: Callable[[str], None],
+    workers: int | None = None,
 ) -> None:
     """The stability part at a two-link problem's target; a design that cannot be made
     (say, the target's holding torque beyond the bounds) is recorded as ``error``."""
     assert isinstance(run, TwoLinkRun)  # check_scenario keeps this part from an arm
     try:
         record, receding = stability_part(
-            scenario, out / "figures", progress=lambda m: say(f"  {m}"), before_write=claim, run=run
+            scenario,
+            out / "figures",
+            progress=lambda m: say(f"  {m}"),
+            before_write=claim,
+            run=run,
+            workers=workers,
         )
     except ConfigError as exc:
         write_json_atomic(claim(out / "data" / "stability.json"), {"error": str(exc)})
@@ -560,10 +635,12 @@ def stability_part(
     progress: Callable[[str], None],
     before_write: Callable[[Path], object] | None = None,
     run: TwoLinkRun | None = None,
+    workers: int | None = None,
 ) -> tuple[dict[str, Any], Any]:
     """Terminal ingredients, their sampling check, a receding-horizon loop and a region map:
     for the report's benchmark (its target, start and bounds), or for the two-link problem
-    ``run`` (its arm, target, start, bounds and plant)."""
+    ``run`` (its arm, target, start, bounds and plant); ``workers``: processes of the map
+    (default all cores, 1 in this process)."""
     import numpy as np
 
     from robotmpc.control.plant import Plant
@@ -619,7 +696,7 @@ def stability_part(
     span = 12.0
     q1 = ingredients.x_target[0] + np.linspace(-span, span, scenario.region_grid)
     q2 = ingredients.x_target[1] + np.linspace(-span, span, scenario.region_grid)
-    region = region_of_attraction(settings, q1, q2)
+    region = region_of_attraction(settings, q1, q2, workers=workers)
     record["region_of_attraction"] = {
         "feasible": region.count,
         "points": region.size,

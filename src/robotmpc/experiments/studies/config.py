@@ -75,6 +75,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator
 from robotmpc.experiments.studies.shipped import shipped_name, shipped_study
 from robotmpc.limits import check_limit
+from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import integrator_from_name
@@ -131,6 +132,8 @@ State = Annotated[tuple[Finite, ...], Field(min_length=1), BeforeValidator(_as_t
 Diagonal = Annotated[tuple[NonNegative, ...], Field(min_length=1), BeforeValidator(_one_or_list)]
 Substeps = Annotated[int, Field(ge=1, le=100)]
 ModelSpec = Annotated[str, Field(min_length=1)]
+Payload = Annotated[float, Field(ge=0, le=1e6)]
+Point = Annotated[tuple[Finite, ...], Field(min_length=3, max_length=3), BeforeValidator(_as_tuple)]
 
 
 class StudySection(BaseModel):
@@ -164,6 +167,12 @@ class BaseScenario(BaseModel):
     the model's bounds by |u_i| <= u_max and |dq_i| <= dq_max. ``open_loop = true`` applies
     the whole first plan (delta = tf; any delta axis then does not apply). ``estimator``
     defaults to ``exact`` without noise and ``noisy`` with it.
+
+    ``payload`` (kg, >= 0) is a point mass that the plant's arm carries at its tip frame and
+    the controller's model does not know (the plant must be a URDF, MJCF or catalogue arm);
+    ``payload_com`` (3 numbers, m, in the tip frame; default 0, 0, 0) is where it sits
+    (``ClosedLoopScenario.payload``, ``payload_com``). Unset, they leave the study's
+    fingerprint as it was before they existed.
     """
 
     model_config = _MODEL_CONFIG
@@ -200,6 +209,8 @@ class BaseScenario(BaseModel):
     ekf_process_std: Std = 0.05
     disturbance_std: DisturbanceStd = (0.0,)
     plant_integrator: Literal["rk45", "compiled-rk4"] = "rk45"
+    payload: Payload | None = None
+    payload_com: Point | None = None
 
 
 AXIS_NAMES: tuple[str, ...] = tuple(BaseScenario.model_fields)
@@ -619,6 +630,7 @@ def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> 
         plant = loaded("plant_params", update["plant_params"], models.arm)
     else:
         plant = named  # the controller's model as loaded, unscaled
+    _check_payload(base, plant, key)
     if (plant.nx, plant.nu) != (controller.nx, controller.nu):
         name = "plant_model" if base.plant_model is not None else "plant_params"
         raise ConfigError(
@@ -648,6 +660,17 @@ def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> 
             "has no joints (give its bounds in the model)"
         )
     return _Resolved(base.model_copy(update=update), controller, plant)
+
+
+def _check_payload(base: BaseScenario, plant: Model, key: Callable[[str], str]) -> None:
+    """``payload`` needs a plant arm with a tip frame; ``payload_com`` goes with ``payload``."""
+    if base.payload_com is not None and base.payload is None:
+        raise ConfigError(f"{key('payload_com')}: goes with `payload` (the mass in kg); give both")
+    if base.payload and not isinstance(plant, RobotArm):
+        raise ConfigError(
+            f"{key('payload')}: the plant's model `{plant.name}` is no robot arm with a tip frame "
+            "(a URDF, MJCF or catalogue arm as `plant_model` or `model`); a payload needs one"
+        )
 
 
 def _configurations(
@@ -782,6 +805,8 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
         disturbance_std=base.disturbance_std,
         seed=None,
         plant_integrator=PlantIntegrator(base.plant_integrator),
+        payload=base.payload or 0.0,
+        payload_com=base.payload_com or (0.0, 0.0, 0.0),
     )
 
 
