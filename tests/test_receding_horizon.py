@@ -138,12 +138,18 @@ def test_settings_validate(ingredients):
         RecedingHorizonSettings(ingredients, horizon=0.25)
     with pytest.raises(ConfigError, match=r"`delta` must be at most the horizon"):
         RecedingHorizonSettings(ingredients, horizon=1.0, delta=2.0)
+    # A target held by a torque u_s != 0 (a forced equilibrium) is accepted: the OCP is posed
+    # in v = u - u_s, its input box moved by -u_s, and holding x_f with u_s costs nothing.
     shifted = dataclasses.replace(
         ingredients,
         linearization=dataclasses.replace(ingredients.linearization, u_target=np.array([50.0, 0.0])),
     )
-    with pytest.raises(ConfigError, match=r"regulates only at a target with u_s = 0"):
-        RecedingHorizonSettings(shifted)
+    settings = RecedingHorizonSettings(shifted)
+    bounds = settings.problem().bounds
+    assert bounds.u_min == (-1050.0, -1000.0) and bounds.u_max == (950.0, 1000.0)
+    at_rest = np.tile(REPORT_TARGET, (3, 1))
+    assert settings.stage_cost(at_rest, np.array([[50.0, 0.0]] * 2)) == 0.0
+    assert settings.stage_cost(at_rest, np.zeros((2, 2))) == pytest.approx(2 * 0.1 * 10 * 50.0**2)
 
 
 def test_cli_receding_mode_json(capsys, tmp_path):

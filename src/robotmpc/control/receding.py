@@ -2,9 +2,9 @@
 
 Unlike the shrinking-horizon loop of ``robotmpc.control.shrinking`` (fixed end time 3 s), this
 controller regulates at the target without an end time: at every sampling time t_k it
-solves, from the state x(t_k), the fixed-horizon problem
+solves, from the state (estimate) x(t_k), the fixed-horizon problem
 
-    min  sum_j h u_j'R u_j + trapezoid of (x - x_f)'Q(x - x_f) over [t_k, t_k + T]
+    min  sum_j h (u_j - u_s)'R(u_j - u_s) + trapezoid of (x - x_f)'Q(x - x_f) over [t_k, t_k + T]
          + (x(t_k + T) - x_f)' P (x(t_k + T) - x_f)
     s.t. the model's dynamics (multiple shooting), its bounds (for the arm |u| <= u_max,
          |dq| <= dq_max), (x(t_k + T) - x_f)' P (x(t_k + T) - x_f) <= alpha
@@ -14,18 +14,38 @@ inputs and repeats. One ``OcpSolver`` is built for the problem and called at eve
 warm-started from the previous plan shifted by one sample and extended by the linear
 feedback u = u_s + K (x - x_f) (the candidate of the stability proof).
 
+The target is a forced equilibrium (x_f, u_s), u_s = ``model.equilibrium_input(x_f)``: for an
+arm under gravity u_s = g(q_f), the torque that holds it still (the two-link benchmark's
+upright target needs u_s = 0 up to rounding, ~6e-14 N m). The stage cost penalises the
+deviation u - u_s, not u: with u'Ru an arm held against gravity would pay u_s'Ru_s > 0 per
+second forever, no value could fall by the stage cost at every sample, and the minimiser
+would trade state error for torque. With the deviation the stage cost is
+F(x, u) = (x - x_f)'Q(x - x_f) + (u - u_s)'R(u - u_s), zero exactly at (x_f, u_s) and, with
+Q > 0, bounded below by a class-K function of |x - x_f|; that is the F of the terminal design
+(its Lyapunov inequality d/dt e'Pe <= -F(x, u_s + K e) on Omega_alpha), so Chen and Allgower's
+argument goes through unchanged: the candidate (the shifted plan, then u_s + K e) is
+feasible and its cost bounds V_{k+1} <= V_k - l_k. The OCP is solved in the deviation
+input v = u - u_s (``DeviationInputModel``: dx/dt = f(x, u_s + v), bounds shifted by u_s),
+so that the solver's u'Ru term is this cost; everything the controller returns (plans,
+applied inputs, guesses) is in the model's own input u.
+
 The stability proof's inequality, checked along every run: in the nominal case the optimal
 value falls from one sample to the next by at least the stage cost accrued in between,
 
     V(x_k) - V(x_{k+1}) >= l_k,
 
-where l_k is the stage cost of the applied inputs measured as the OCP measures it: h u_j'R u_j
-per interval plus the trapezoid rule (h / 2)(e_j'Q e_j + e_{j+1}'Q e_{j+1}) on the plant's
+where l_k is the stage cost of the applied inputs measured as the OCP measures it:
+h (u_j - u_s)'R(u_j - u_s) per interval plus the trapezoid rule (h / 2)(e_j'Q e_j + e_{j+1}'Q e_{j+1}) on the plant's
 states at the grid points. ``RecedingHorizonResult.decrease_margins`` holds
 V_k - V_{k+1} - l_k. It is not exactly >= 0: the OCP is a discretisation (RK4 with step h,
 inputs held over h, the terminal inequality of the continuous-time design used on a
 sampled-data tail), the plant integrates with RK45 to 1e-10, and IPOPT stops at its
 tolerance. ``DECREASE_RTOL`` states the tolerance the tests allow, relative to V_k.
+
+With an estimator (``run_receding_horizon(..., estimator=ExtendedKalmanFilter(...),
+sensor=Sensor(...))``) every solve starts from the estimate; the inequality is then the
+nominal one perturbed by the estimation error, and l_k is still measured on the plant's
+true states.
 
 Every shape comes from the terminal design's model (any ``Model``: nx states, nu inputs).
 ``region_of_attraction`` maps, over a grid of rest states (q1, q2, 0, 0) of an arm (for more
@@ -37,6 +57,7 @@ cold guess, so the map does not depend on the number of workers.
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import logging
 import math
@@ -49,6 +70,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import casadi as ca
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -65,13 +87,16 @@ from robotmpc._export import (
     write_parquet,
 )
 from robotmpc._export import shape as shape_text
+from robotmpc._random import RngLike
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import time_span, within_limit
+from robotmpc.control.estimators import Estimator, Sensor
 from robotmpc.control.loop import Decision, drive_loop
 from robotmpc.control.plant import PlantLike
 from robotmpc.control.terminal import TerminalIngredients
 from robotmpc.errors import ConfigError
-from robotmpc.models.base import Model, Variables, inverse_dynamics
+from robotmpc.models.base import Model, Variables, batched_call, inverse_dynamics
+from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import RK4, Integrator
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
@@ -95,6 +120,7 @@ from robotmpc.ocp.transcription import MultipleShooting
 
 __all__ = [
     "DECREASE_RTOL",
+    "DeviationInputModel",
     "RecedingHorizonMpc",
     "RecedingHorizonResult",
     "RecedingHorizonSettings",
@@ -116,7 +142,106 @@ the plant is the OCP's own discretisation; the deficit is RK4's error against th
 """
 
 _LEVEL_RTOL = 1e-6  # x(T) counts as inside Omega_alpha up to IPOPT's constraint tolerance
-_U_TARGET_ATOL = 1e-9  # N m
+
+
+@dataclass(frozen=True, eq=False)
+class DeviationInputModel:
+    """A model with the input v = u - u_s in place of u: dx/dt = f(x, u_s + v).
+
+    The receding-horizon OCP is posed on it, so that the solver's input penalty v'Rv is the
+    deviation (u - u_s)'R(u - u_s) of the stage cost (see the module docstring). Names,
+    units, joint count, start, target and guide expression are the base model's; the input
+    bounds are the base's shifted by -u_s (v = 0 holds the base model still at x_f).
+
+    Parameters
+    ----------
+    base: the model (nx states, nu inputs).
+    offset: u_s, shape (nu,), in the base model's input units (N m for an arm).
+    """
+
+    base: Model
+    offset: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.base, Model):
+            raise ConfigError(f"`base` must be a Model, got {type(self.base).__name__}")
+        object.__setattr__(self, "offset", _vector(self.offset, self.base.nu, "offset"))
+
+    @functools.cached_property
+    def ode(self) -> Any:
+        """dx/dt = f(x, u_s + v) as a CasADi ``Function`` (x[nx], v[nu]) -> dx/dt[nx]."""
+        x = ca.SX.sym("x", self.base.nx)
+        v = ca.SX.sym("u", self.base.nu)
+        xdot = self.base.ode(x, v + ca.DM(self.offset))
+        return ca.Function("f", [x, v], [xdot], ["x", "u"], ["xdot"])
+
+    @property
+    def name(self) -> str:
+        return self.base.name
+
+    @property
+    def nx(self) -> int:
+        return int(self.base.nx)
+
+    @property
+    def nu(self) -> int:
+        return int(self.base.nu)
+
+    @property
+    def nq(self) -> int | None:
+        return self.base.nq
+
+    @property
+    def x_names(self) -> tuple[str, ...]:
+        return tuple(self.base.x_names)
+
+    @property
+    def u_names(self) -> tuple[str, ...]:
+        return tuple(self.base.u_names)
+
+    @property
+    def x_units(self) -> tuple[str, ...]:
+        return tuple(self.base.x_units)
+
+    @property
+    def u_units(self) -> tuple[str, ...]:
+        return tuple(self.base.u_units)
+
+    @property
+    def bounds(self) -> Bounds:
+        """The base model's bounds with the input box shifted by -u_s."""
+        return shifted_bounds(self.base.bounds, self.offset)
+
+    @property
+    def default_start(self) -> tuple[float, ...] | None:
+        return self.base.default_start
+
+    @property
+    def default_target(self) -> tuple[float, ...] | None:
+        return self.base.default_target
+
+    def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
+        """Numeric dx/dt for x (nx,) or (n, nx) and v (nu,) or (n, nu)."""
+        return batched_call(self.ode, x, u)
+
+    def equilibrium_input(self, x: ArrayLike) -> NDArray[np.float64]:
+        """The deviation input that holds the base model at rest at x: its u minus u_s, (nu,)."""
+        return np.asarray(self.base.equilibrium_input(x), dtype=float) - np.asarray(self.offset)
+
+    def guide_expression(self, x: Any) -> Any | None:
+        """The base model's guide expression (it depends on the state only)."""
+        return self.base.guide_expression(x)
+
+
+def shifted_bounds(bounds: Bounds, offset: ArrayLike) -> Bounds:
+    """``bounds`` with the input box moved by -offset (nu,): u_min - offset <= v <= u_max - offset."""
+    shift = np.asarray(offset, dtype=float)
+    return Bounds(
+        tuple(float(v) for v in np.asarray(bounds.u_min) - shift),
+        tuple(float(v) for v in np.asarray(bounds.u_max) - shift),
+        bounds.x_min,
+        bounds.x_max,
+    )
 
 
 @dataclass(frozen=True, eq=False)
@@ -125,7 +250,9 @@ class RecedingHorizonSettings:
 
     Parameters
     ----------
-    terminal: the terminal ingredients (model, target, Q, R, bounds, P, alpha).
+    terminal: the terminal ingredients (model, target x_f and its holding input u_s, Q, R,
+        bounds, P, alpha); any steady state of the model, u_s = 0 or not (an arm held
+        against gravity).
     horizon: the prediction horizon T, s; a multiple of h.
     h: the OCP interval, s.
     delta: the sampling interval, s; a multiple of h, at most T.
@@ -155,12 +282,6 @@ class RecedingHorizonSettings:
             raise ConfigError(f"`delta` = {self.delta:g} s must be a multiple of `h` = {self.h:g} s")
         if self.delta > self.horizon * (1 + _GRID_TOL):
             raise ConfigError(f"`delta` must be at most the horizon {self.horizon:g} s, got {self.delta:g}")
-        u_s = self.terminal.u_target
-        if np.max(np.abs(u_s)) > _U_TARGET_ATOL:
-            raise ConfigError(
-                f"the receding-horizon OCP penalises u'Ru, so it regulates only at a target with u_s = 0; "
-                f"this target needs u_s = {u_s.tolist()} N m"
-            )
         if not isinstance(self.integrator, Integrator):
             raise ConfigError(f"`integrator` must be an Integrator, got {type(self.integrator).__name__}")
 
@@ -179,9 +300,17 @@ class RecedingHorizonSettings:
         """The controller's model (the terminal design's)."""
         return self.terminal.design.model
 
+    @property
+    def input_offset(self) -> NDArray[np.float64]:
+        """u_s, the input that holds the model at the target, shape (nu,) (N m for an arm)."""
+        return np.asarray(self.terminal.u_target, dtype=float)
+
     def problem(self, x0: ArrayLike | None = None) -> FixedTimeProblem:
         """The OCP solved at every sample (over [0, T]; only x0 changes between samples).
 
+        It is posed in the deviation input v = u - u_s (its model a ``DeviationInputModel``
+        of the design's, its input bounds shifted by -u_s), so its input penalty is
+        (u - u_s)'R(u - u_s); ``RecedingHorizonMpc.plan`` converts to and from u.
         ``x0`` defaults to the model's start, else its target (the solver takes the state
         at every solve).
         """
@@ -189,26 +318,51 @@ class RecedingHorizonSettings:
         model = design.model
         if x0 is None:
             x0 = model.default_start if model.default_start is not None else design.x_target
+        offset = tuple(float(v) for v in self.input_offset)
         return FixedTimeProblem(
-            model=model,
+            model=DeviationInputModel(model, offset),
             x0=tuple(np.asarray(x0, dtype=float)),
             x_target=design.x_target,
             tf=self.horizon,
             N=self.N,
             R=design.R,
             terminal=self.terminal.terminal_cost,
-            bounds=design.bounds,
+            bounds=shifted_bounds(design.bounds, offset),
             Q=design.Q,
             terminal_set=self.terminal.terminal_set,
         )
 
+    def deviation_guess(self, guess: InitialGuess | OcpResult | None) -> InitialGuess | OcpResult | None:
+        """A guess in u (an ``InitialGuess``) moved to the OCP's input v = u - u_s.
+
+        An ``OcpResult`` passes unchanged: the solver warm-starts from its own decision
+        vector (in v for results of this controller's problem); None stays None.
+        """
+        if isinstance(guess, InitialGuess):
+            u = np.asarray(guess.u, dtype=float) - self.input_offset
+            return dataclasses.replace(guess, u=u)
+        return guess
+
     def stage_cost(self, x: NDArray[np.float64], u: NDArray[np.float64]) -> float:
-        """The OCP's stage cost of inputs u (n, nu) held over h from the states x (n+1, nx)."""
+        """The OCP's stage cost of inputs u (n, nu) held over h from the states x (n+1, nx):
+        h sum (u_j - u_s)'R(u_j - u_s) plus the trapezoid of (x - x_f)'Q(x - x_f)."""
         design = self.terminal.design
         e = x - np.asarray(design.x_target)
+        du = np.asarray(u, dtype=float) - self.input_offset
         nodes = np.einsum("ki,ij,kj->k", e, design.Q_matrix, e)
-        inputs = np.einsum("ki,ij,kj->", u, design.R_matrix, u)
+        inputs = np.einsum("ki,ij,kj->", du, design.R_matrix, du)
         return float(self.h * inputs + self.h * (np.sum(nodes) - 0.5 * (nodes[0] + nodes[-1])))
+
+
+def _solve_in_u(
+    solver: OcpSolver,
+    settings: RecedingHorizonSettings,
+    x: ArrayLike,
+    guess: InitialGuess | OcpResult | None,
+) -> OcpResult:
+    """Solve the deviation-input OCP from x with a guess in u; the result's inputs in u."""
+    result = solver.solve(x, initial_guess=settings.deviation_guess(guess))
+    return dataclasses.replace(result, u=result.u + settings.input_offset)
 
 
 def _joint_count(model: Model, what: str) -> int:
@@ -263,8 +417,14 @@ class RecedingHorizonMpc:
         self._open_loop: OcpSolver | None = None
 
     def plan(self, x: ArrayLike, guess: InitialGuess | OcpResult | None = None) -> OcpResult:
-        """Solve from the state x (nx,); ``guess`` None is the solver's cold guess."""
-        return self.solver.solve(x, initial_guess=guess)
+        """Solve from the state x (nx,); ``guess`` None is the solver's cold guess.
+
+        ``guess`` is in the model's input u (an ``InitialGuess``), or an ``OcpResult`` of this
+        controller (warm start from its decision vector). The plan's ``u`` (N, nu) is in u;
+        its ``cost``, ``stage_cost`` and ``terminal_cost`` are the OCP's (the input part
+        h (u - u_s)'R(u - u_s)), so ``cost`` is the value V of the stability argument.
+        """
+        return _solve_in_u(self.solver, self.settings, x, guess)
 
     def feasible_plan(self, result: OcpResult) -> bool:
         """True for a successful solve whose end state lies in Omega_alpha (to 1e-6 relative)."""
@@ -352,6 +512,8 @@ class RecedingHorizonResult:
     entered_index: the first sample inside Omega_alpha (None if never).
     steps: per-sample solver records.
     plant_ok, plant_message: the plant integration's outcome.
+    y: the measurements at the samples, (K, nx); x_hat the estimates every solve started
+        from, (K, nx) (both the plant's state without sensor noise and estimator).
 
     ``repr`` is one line (model, status, steps, failures, horizon, entry into Omega_alpha, the
     largest final error, shapes); ``summary()`` a short table with units; ``to_csv`` and
@@ -373,6 +535,8 @@ class RecedingHorizonResult:
     plans: tuple[OcpResult, ...] = field(repr=False)
     plant_ok: bool = True
     plant_message: str = ""
+    y: NDArray[np.float64] | None = field(default=None, repr=False)
+    x_hat: NDArray[np.float64] | None = field(default=None, repr=False)
 
     @property
     def entered_time(self) -> float | None:
@@ -519,6 +683,14 @@ class RecedingHorizonResult:
             ),
             sample_column("decrease_margin", list(self.decrease_margins), "float", "V_k - V_k+1 - l_k"),
             sample_column("level", list(self.levels), "float", "(x - x_f)'P(x - x_f) of the plant's state"),
+        ]
+        if self.x_hat is not None:
+            estimates = np.asarray(self.x_hat, dtype=float).reshape(-1, names.nx)
+            columns += [
+                sample_column(f"{name}_estimate", list(estimates[:, i]), "float", f"estimated {name}", unit)
+                for i, (name, unit) in enumerate(zip(names.x_names, names.x_units, strict=True))
+            ]
+        columns += [
             sample_column("status", [st.status.value for st in steps], "str", "the solve's outcome"),
             sample_column("solver_status", [st.solver_status for st in steps], "str", "the solver's status"),
             sample_column("iterations", [st.iterations for st in steps], "int", "solver iterations"),
@@ -555,6 +727,7 @@ class RecedingHorizonResult:
             "t",
             "x",
             "u",
+            "x_hat",
             "step_records",
         )
         record = {k: v for k, v in self.to_dict().items() if k not in arrays}
@@ -565,7 +738,8 @@ class RecedingHorizonResult:
         name with unit (``q1 [rad]``, ...); the applied inputs (``u1 [N m]``), ``nan`` at the
         last point; then, on the rows of the sampling times and ``nan`` or empty on the
         others: ``sample``, ``value`` (V_k), ``stage_cost`` (l_k), ``decrease_margin``
-        (V_k - V_k+1 - l_k, ``nan`` at the last sample), ``level``, ``status``,
+        (V_k - V_k+1 - l_k, ``nan`` at the last sample), ``level``, the estimates
+        ``q1_estimate [rad]`` ... (the state each solve started from), ``status``,
         ``solver_status``, ``iterations``, ``solve_time [s]``, ``terminal_level``,
         ``retried``, ``applied_candidate``. Written atomically; returns the path.
         ``ConfigError`` for a path that cannot be a ``.csv`` file, ``OutputError`` when
@@ -596,6 +770,7 @@ class RecedingHorizonResult:
             "value_decreasing": self.value_decreasing,
             "x_final": self.x_final.tolist(),
             "error_final": (self.x_final - self.settings.terminal.x_target).tolist(),
+            "u_target": self.settings.input_offset.tolist(),
             "solve_time_s": {
                 "median": float(np.median(times)) if times.size else None,
                 "max": float(np.max(times)) if times.size else None,
@@ -610,6 +785,7 @@ class RecedingHorizonResult:
             "t": self.t.tolist(),
             "x": self.x.tolist(),
             "u": self.u.tolist(),
+            "x_hat": None if self.x_hat is None else self.x_hat.tolist(),
             "step_records": [
                 {
                     "t": s.t,
@@ -633,9 +809,15 @@ def run_receding_horizon(
     *,
     duration: float = 5.0,
     initial_guess: InitialGuess | OcpResult | None = None,
+    estimator: Estimator | None = None,
+    sensor: Sensor | None = None,
+    rng: RngLike = None,
     on_step: Callable[[RecedingStep], None] | None = None,
 ) -> RecedingHorizonResult:
-    """Run the receding-horizon loop from x0 (nx,) for ``duration`` s (nominal state feedback).
+    """Run the receding-horizon loop from x0 (nx,) for ``duration`` s.
+
+    By default the controller sees the plant's state (nominal state feedback, the case of the
+    stability argument); with ``sensor`` and ``estimator`` it plans from the estimate.
 
     Parameters
     ----------
@@ -646,6 +828,11 @@ def run_receding_horizon(
     duration: how long to regulate, s (rounded up to whole samples).
     initial_guess: the first solve's guess; None tries the solver's cold guess, then the
         exact-terminal (rest-to-rest) solution over the horizon.
+    estimator: turns measurements into the state the OCP starts from (default: the
+        measurement itself), e.g. an ``ExtendedKalmanFilter`` on the controller's model; it
+        is told the inputs commanded since the previous sample.
+    sensor: the measurement noise (default: none).
+    rng: seed of the sensor and plant noise (SPEC 7); the same seed, the same run.
     on_step: called after every sample.
 
     A solve that fails from the shifted guess is retried cold; if that fails too, the plant
@@ -669,14 +856,26 @@ def run_receding_horizon(
     samples = max(1, math.ceil(total / s.delta - _GRID_TOL))
     within_limit(samples, "steps", "duration / delta")
     policy = _RecedingPolicy(controller, initial_guess)
-    trace = drive_loop(policy, plant, x, samples=samples, h=s.h, delta=s.delta, nu=model.nu, on_step=on_step)
+    trace = drive_loop(
+        policy,
+        plant,
+        x,
+        samples=samples,
+        h=s.h,
+        delta=s.delta,
+        nu=model.nu,
+        estimator=estimator,
+        sensor=sensor,
+        rng=rng,
+        on_step=on_step,
+    )
     steps = tuple(d.record for d in trace.decisions)
     values = np.array([step.value for step in steps])
     stage_costs = np.array(
         [s.stage_cost(xs, d.segment) for xs, d in zip(trace.sample_states, trace.decisions, strict=True)]
     )
     margins = values[:-1] - values[1:] - stage_costs[:-1]
-    levels = np.array(policy.levels)
+    levels = np.array([float(s.terminal.level(xs[0])) for xs in trace.sample_states])
     inside = np.flatnonzero(levels <= s.terminal.alpha)
     return RecedingHorizonResult(
         settings=s,
@@ -693,6 +892,8 @@ def run_receding_horizon(
         plans=tuple(d.plan for d in trace.decisions),
         plant_ok=trace.plant_ok,
         plant_message=trace.plant_message,
+        y=trace.y,
+        x_hat=trace.x_hat,
     )
 
 
@@ -708,7 +909,6 @@ class _RecedingPolicy:
         self.initial_guess = initial_guess
         self.previous: OcpResult | None = None
         self.candidate: InitialGuess | None = None
-        self.levels: list[float] = []
 
     def decide(self, k: int, t: float, x_hat: NDArray[np.float64]) -> Decision:
         controller, s = self.controller, self.controller.settings
@@ -731,7 +931,6 @@ class _RecedingPolicy:
         else:
             logger.warning("sample %d at t = %.3f s: no feasible plan from the start state", k, t)
             segment = np.clip(plan.u[:m], *ing.design.bounds.u_arrays())
-        self.levels.append(float(ing.level(x_hat)))
         record = RecedingStep(
             index=k,
             t=t,
@@ -853,8 +1052,7 @@ def _roa_point(job: _MapJob, task: tuple[float, float, NDArray[np.float64], floa
     solver = job.solver()
     settings = job.settings
     x0 = _rest_state(np.asarray(settings.terminal.design.x_target), q1, q2)
-    guess = rest_to_rest_guess(settings, x0)
-    result = solver.solve(x0, initial_guess=guess)
+    result = _solve_in_u(solver, settings, x0, rest_to_rest_guess(settings, x0))
     e = result.x[-1] - np.asarray(solver.problem.x_target)
     feasible = result.success and float(e @ p_matrix @ e) <= alpha * (1 + _LEVEL_RTOL)
     return feasible, result.cost if feasible else math.nan, result.status.value, result.iterations

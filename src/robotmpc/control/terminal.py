@@ -9,7 +9,7 @@ double pendulum, an unstable equilibrium) by default. All shapes come from the m
 1. ``linearize``: A, B of dx/dt = f(x, u) (``model.ode``) at (x_f, u_s) from CasADi
    Jacobians, with u_s = ``model.equilibrium_input(x_f)`` the input that holds the model
    still (for the arm g(q_f), zero at the report's target to rounding), and a
-   controllability test (``check_controllable``).
+   controllability test (``check_controllable``, the Hautus test).
 2. ``design_terminal``: the stage cost F(x, u) = (x - x_f)'Q(x - x_f) + (u - u_s)'R(u - u_s),
    the LQR gain K of the linearisation (u = u_s + K (x - x_f)), kappa with
    0 <= kappa < -max Re eig(A + BK), and P from the Lyapunov equation
@@ -73,6 +73,7 @@ from robotmpc.ocp.problems import EllipsoidalTerminalSet, SoftTerminal
 from robotmpc.ocp.solver import IpoptOptions
 
 __all__ = [
+    "CONTROLLABILITY_RTOL",
     "DEFAULT_KAPPA_FRACTION",
     "DEFAULT_Q",
     "Linearization",
@@ -154,39 +155,82 @@ def linearize(model: Model | ArmParameters, x_target: ArrayLike | None = None) -
     return Linearization(x_target=xf, u_target=us, A=np.asarray(a, dtype=float), B=np.asarray(b, dtype=float))
 
 
-def check_controllable(A: ArrayLike, B: ArrayLike, *, rtol: float = 1e-9) -> int:
-    """Rank of the controllability matrix [B, AB, ..., A^(n-1)B]; ``ConfigError`` if it is < n.
+CONTROLLABILITY_RTOL = 1e-9
+"""Relative tolerance of the Hautus test: a singular value of [A - lam I, B] (B's columns at
+unit norm) counts when it exceeds this fraction of the matrix's largest one.
 
-    The inputs are scaled to unit-norm columns of B first (that does not change the rank but
-    keeps the singular values comparable); ranks count singular values above
-    ``rtol`` times the largest. The error names the rank and the uncontrollable modes
-    (eigenvalues lam of A with rank [A - lam I, B] < n, the Hautus test).
+Why this value: an uncontrollable mode makes [A - lam I, B] exactly singular at the true lam;
+at the computed lam (backward error about n eps ||A||) its smallest singular value is about
+n eps cond(lam) ||A||, below 1e-13 relative for the arms' simple eigenvalues (condition
+numbers up to 28, so100), so 1e-9 keeps four decades above rounding: a mode hidden by a
+random rotation in any catalogue arm's linearisation is found. Every controllable pair met
+here lies far above it: the smallest relative singular value over the eigenvalues of the
+catalogue arms at their targets is 5e-5 (xarm7; so100 6.1e-5, double_pendulum 5.6e-5, panda
+1.6e-4, ur5 2.6e-3, the two-link benchmark 6.4e-2), four to five decades above the
+tolerance. A mode closer to uncontrollable than 1e-9 would need LQR gains beyond any torque
+bound anyway.
+"""
+
+
+def _hautus_ranks(
+    a: NDArray[np.float64], b: NDArray[np.float64], rtol: float
+) -> list[tuple[complex, int, float]]:
+    """(lam, rank [A - lam I, B], smallest / largest singular value) for every eigenvalue lam
+    of A, shape (n, n), with B (n, m) (m may be 0)."""
+    n = a.shape[0]
+    found = []
+    for lam in np.linalg.eigvals(a):
+        pencil = np.hstack([a - lam * np.eye(n), b])
+        s = np.linalg.svd(pencil, compute_uv=False)
+        largest = max(float(s[0]), 1e-300)
+        found.append((complex(lam), int(np.sum(s > rtol * largest)), float(s[n - 1]) / largest))
+    return found
+
+
+def check_controllable(A: ArrayLike, B: ArrayLike, *, rtol: float = CONTROLLABILITY_RTOL) -> int:
+    """Decide controllability of (A, B) by the Hautus (PBH) test; returns n, or raises
+    ``ConfigError`` naming the uncontrollable modes.
+
+    (A, B) is controllable exactly when rank [A - lam I, B] = n at every eigenvalue lam of A.
+    B's columns are scaled to unit norm first (that changes no rank, keeps the inputs
+    comparable); a rank counts the singular values above ``rtol`` times the largest
+    (``CONTROLLABILITY_RTOL`` says why 1e-9). The rank of the Krylov matrix [B, AB, ...,
+    A^(n-1)B] decides the same question in exact arithmetic, but its columns grow like
+    |lam|^k: for the real arms (eigenvalues up to 17 1/s, 10 to 14 states) its singular
+    values span 9 to 17 decades and a conditioning threshold calls controllable arms
+    uncontrollable (so100: Krylov 7e-10, Hautus 6e-5), so it is not used.
+
+    Limits: at a defective eigenvalue (a Jordan block) the computed lam is perturbed by
+    about eps^(1/k); an uncontrollable mode there can then pass, and the LQR design that
+    follows fails on it instead (``design_terminal`` raises).
     """
     a = np.asarray(A, dtype=float)
     b = np.asarray(B, dtype=float)
-    n = a.shape[0]
+    n = a.shape[0] if a.ndim == 2 else -1
     if a.shape != (n, n) or b.ndim != 2 or b.shape[0] != n:
         raise ConfigError(f"`A` must be square and `B` have as many rows, got {a.shape} and {b.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ConfigError("all entries of `A` and `B` must be finite")
+    if isinstance(rtol, bool) or not isinstance(rtol, (int, float)) or not 0 < rtol < 1:
+        raise ConfigError(f"`rtol` must be a number in (0, 1), got {rtol!r}")
     norms = np.linalg.norm(b, axis=0)
     b = b[:, norms > 0] / norms[norms > 0]
-    blocks = [b]
-    for _ in range(n - 1):
-        blocks.append(a @ blocks[-1])
-    singular = np.linalg.svd(np.hstack(blocks), compute_uv=False) if b.size else np.zeros(1)
-    rank = int(np.sum(singular > rtol * max(float(singular[0]), 1e-300))) if b.size else 0
-    if rank < n:
-        modes = []
-        for lam in np.linalg.eigvals(a):
-            pencil = np.hstack([a - lam * np.eye(n), b]) if b.size else a - lam * np.eye(n)
-            s = np.linalg.svd(pencil, compute_uv=False)
-            if s[-1] <= rtol * max(float(s[0]), 1.0) * 1e3:
-                modes.append(f"{lam.real:.4g}{lam.imag:+.4g}j" if abs(lam.imag) > 0 else f"{lam.real:.4g}")
-        raise ConfigError(
-            f"the linearisation is not controllable: rank [B, AB, ..., A^{n - 1}B] = {rank} < {n}"
-            + (f" (uncontrollable eigenvalue(s) of A: {', '.join(modes)})" if modes else "")
-            + "; an LQR terminal controller needs a controllable linearisation"
+    ranks = _hautus_ranks(a, b, float(rtol))
+    lowest = min(rank for _, rank, _ in ranks)
+    if lowest < n:
+        modes = ", ".join(
+            (f"{lam.real:.4g}{lam.imag:+.4g}j" if lam.imag != 0 else f"{lam.real:.4g}")
+            + f" (smallest singular value {ratio:.1e} of the largest)"
+            for lam, rank, ratio in ranks
+            if rank < n
         )
-    return rank
+        raise ConfigError(
+            f"the linearisation is not controllable: rank [A - lam I, B] = {lowest} < {n} at the "
+            f"uncontrollable eigenvalue(s) of A: {modes}; Hautus test, singular values below "
+            f"{rtol:g} of the largest count as zero; an LQR terminal controller needs a "
+            "controllable linearisation"
+        )
+    return n
 
 
 # -- 2. terminal ingredients --------------------------------------------------------------------
@@ -316,7 +360,8 @@ class TerminalIngredients:
     ----------
     design: what they were computed from.
     linearization: A, B, x_f, u_s.
-    controllability_rank: rank of [B, AB, ..., A^(nx-1)B] (nx).
+    controllability_rank: nx, the rank of [A - lam I, B] at every eigenvalue lam of A (the
+        Hautus test of ``check_controllable``; the design stops when it is lower).
     K: LQR gain, shape (nu, nx) (for the arm N m/rad and N m s/rad); the feedback is
         u = u_s + K (x - x_f).
     riccati: the LQR Riccati solution X (cost-to-go e'Xe of the linearisation), (nx, nx).
@@ -382,8 +427,12 @@ class TerminalIngredients:
 
     @property
     def terminal_set(self) -> EllipsoidalTerminalSet:
-        """The terminal constraint e'Pe <= alpha for a ``FixedTimeProblem``."""
-        return EllipsoidalTerminalSet(tuple(tuple(float(v) for v in row) for row in self.P), self.alpha)
+        """The terminal constraint e'Pe <= alpha for a ``FixedTimeProblem``, posed as the same
+        set e'(P / alpha)e <= 1: the solver meets a constraint to an absolute tolerance (IPOPT
+        about 1e-8), which then reads relative to alpha (for so100 alpha is 4e-4, and e'Pe <=
+        alpha met to 1e-8 would leave the plan 2.5e-5 alpha outside Omega_alpha)."""
+        scaled = self.P / self.alpha
+        return EllipsoidalTerminalSet(tuple(tuple(float(v) for v in row) for row in scaled), 1.0)
 
     def level(self, x: ArrayLike) -> NDArray[np.float64] | float:
         """(x - x_f)'P(x - x_f) for x of shape (nx,) or (n, nx)."""
