@@ -8,13 +8,14 @@ import sys
 from typing import Any
 
 from robotmpc.cli.common import EXIT_OK, UsageError, nonnegative_int, positive_int
-from robotmpc.experiments.bench import MODE_NAMES, BenchConfig, run_bench
+from robotmpc.experiments.bench import MODE_NAMES, ArmTask, BenchConfig, BenchTask, run_bench
+from robotmpc.models.integrators import INTEGRATOR_NAMES, integrator_from_name
 
 ORDER = 90
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    modes = MODE_NAMES
+    modes = None  # the task's default modes
     if args.modes is not None:
         modes = tuple(mode.strip() for mode in args.modes.split(","))
         if not all(modes):
@@ -23,7 +24,12 @@ def _cmd_bench(args: argparse.Namespace) -> int:
                 f"({', '.join(MODE_NAMES)}), got {args.modes!r}"
             )
     config = BenchConfig(
-        repetitions=args.repetitions, mc_runs=args.mc_runs, workers=args.workers, modes=modes
+        repetitions=args.repetitions,
+        mc_runs=args.mc_runs,
+        workers=args.workers,
+        modes=modes,
+        task=_task(args),
+        peers=not args.no_peers,
     )
 
     def progress(message: str) -> None:
@@ -35,6 +41,17 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     else:
         print(report.table())
     return EXIT_OK
+
+
+def _task(args: argparse.Namespace) -> BenchTask | None:
+    """The arm task of ``--model`` (None: the report's two-link closed loop)."""
+    if args.model is None:
+        if args.integrator is not None:
+            raise UsageError("robotmpc bench: argument --integrator: needs --model (an arm)")
+        return None
+    if args.integrator is None:
+        return ArmTask(model=args.model)
+    return ArmTask(model=args.model, integrator=integrator_from_name(args.integrator))
 
 
 def register(commands: Any) -> None:
@@ -55,6 +72,23 @@ def register(commands: Any) -> None:
         "--modes",
         default=None,
         metavar="M1,M2",
-        help=f"comma-separated subset of {', '.join(MODE_NAMES)} (baseline required)",
+        help=f"comma-separated subset of {', '.join(MODE_NAMES)} (baseline required; default all, "
+        "for an arm all but ipopt-per-horizon)",
+    )
+    bench.add_argument(
+        "--model",
+        default=None,
+        metavar="ARM",
+        help="time a rest-to-rest move of a real arm (robotmpc robots, .urdf, .xml) instead of the "
+        "report's two-link loop: N = 30, h = 0.05 s, home -> target",
+    )
+    bench.add_argument(
+        "--integrator",
+        choices=[name for name in INTEGRATOR_NAMES if name != "collocation"],
+        default=None,
+        help="the arm controllers' integrator (default heun; with --model)",
+    )
+    bench.add_argument(
+        "--no-peers", action="store_true", help="skip the peers (Opti + IPOPT is the baseline mode anyway)"
     )
     bench.set_defaults(handler=_cmd_bench)

@@ -1,21 +1,34 @@
-"""``robotmpc bench``: the report's closed loop, timed per controller mode, side by side.
+"""``robotmpc bench``: a closed loop, timed per controller mode and peer, side by side.
 
-A benchmark harness, not a test. One process runs the same closed loop (N = 30 at
-h = 0.1 s, delta = 0.1 s, shrinking horizon, soft terminal weight 1e7, the mismatched
-controller model on the benchmark plant: the last column of the report's Table 3 with the
-report's soft terminal) with every mode, interleaved repetition by repetition:
+A benchmark harness, not a test. One process runs the same closed loop with every mode,
+interleaved repetition by repetition. The loop is a task (a strategy record):
 
-- ``baseline`` -- a plain CasADi Opti + IPOPT loop as a typical user script writes it (one
-  Opti per horizon length, built before the loop, ``expand`` on, primal warm start from the
-  shifted previous solution; plant by ``solve_ivp`` RK45 at 1e-10 with a Python right-hand side);
-  it lives here, and only here, for this purpose;
+- ``TwoLinkTask`` (the default) -- the report's closed loop: N = 30 at h = 0.1 s,
+  delta = 0.1 s, shrinking horizon, soft terminal weight 1e7, the mismatched controller model
+  on the benchmark plant (the last column of the report's Table 3 with the report's soft
+  terminal), every controller with its own defaults;
+- ``ArmTask`` (``--model ARM``) -- a rest-to-rest move of a real arm (N = 30, h = delta =
+  0.05 s, home -> target, the file's bounds, a payload on the plant); the SQP and RTI modes
+  take the arm options (``arm_sqp_options``: Gauss-Newton steps, the Jacobian chained over
+  the integrator's stages from the inverse dynamics), see ``ArmTask``.
+
+The modes (``BENCH_MODES``):
+
+- ``baseline`` -- a plain CasADi Opti + IPOPT loop as a typical user script writes it
+  (``robotmpc.experiments.peers.OptiBaseline``: one Opti per horizon length, built before the
+  loop, RK4, primal warm start from the shifted previous solution; ``expand`` on for the
+  two-link arm, off for arms; plant by ``solve_ivp`` RK45 at 1e-10 with a Python right-hand side);
 - ``ipopt-per-horizon`` -- robotmpc's original controller (one IPOPT solver per horizon
   length) with robotmpc's RK45 plant;
 - ``ipopt-pinned``, ``fatrop-pinned`` -- IPOPT (warm-started with duals) and fatrop on the
   pinned fixed-size NLP;
-- ``sqp`` -- robotmpc's default controller: compiled exact-Hessian SQP to convergence;
+- ``sqp`` -- robotmpc's default controller: compiled SQP to convergence;
 - ``rti`` -- the real-time iteration; its time is the feedback phase only, and its inputs
   are compared with the converged controller's from the same estimates.
+
+The peers (``BENCH_PEERS``, where installed; "not installed" otherwise): the Opti + IPOPT
+script (the baseline mode itself) and crocoddyl's box-constrained FDDP (``pip install
+'robotmpc[peers]'``, arms from a URDF only), on the same estimates and plant.
 
 The robotmpc modes but ``ipopt-per-horizon`` use the compiled plant (``CompiledRK4``, which
 agrees with RK45 at 1e-10 to about 1e-9); every mode's record names its plant. The robotmpc
@@ -48,22 +61,42 @@ from typing import Any
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
-from scipy.integrate import solve_ivp
 
 from robotmpc._cache import worker_cache
-from robotmpc.control.backends import ControllerBackend, PerHorizonIpopt, PinnedFatrop, PinnedIpopt
+from robotmpc._validation import integer_count
+from robotmpc.control.backends import (
+    ControllerBackend,
+    PerHorizonIpopt,
+    PinnedFatrop,
+    PinnedIpopt,
+    PinnedSqp,
+)
 from robotmpc.control.estimators import MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, simulate_closed_loop
 from robotmpc.control.plant import CompiledRK4, Plant
-from robotmpc.control.rti import RealTimeIterationMpc
+from robotmpc.control.rti import RealTimeIterationMpc, RtiOptions
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.errors import ConfigError
+from robotmpc.experiments.peers import (
+    CROCODDYL_REQUIREMENT,
+    CrocoddylBoxFddp,
+    OptiBaseline,
+    PeerOutcome,
+    missing_modules,
+)
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
 from robotmpc.limits import check_limit
+from robotmpc.models.arms.catalogue import ARMS, arm_file
+from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
+from robotmpc.models.integrators import Heun, Integrator
+from robotmpc.models.loading import load
+from robotmpc.models.ode import OdeModel
 from robotmpc.models.two_link import ArmParameters, arm_model
+from robotmpc.ocp.codegen import CompileLevel
 from robotmpc.ocp.problems import SoftTerminal
+from robotmpc.ocp.sqp import ChainedJacobian, GaussNewton, InverseDynamicsDerivatives, SqpOptions
 
 __all__ = [
     "BENCH_MODES",
@@ -103,114 +136,204 @@ def bench_plant_model() -> Model:
     return arm_model(ArmParameters.benchmark())
 
 
-# -- the baseline: a plain Opti + IPOPT script ----------------------------------------------------
+# -- the tasks: what closed loop is timed -------------------------------------------------------
 
 
-def _bounded(opti: ca.Opti, expression: Any, low: float, high: float) -> None:
-    """low <= expression <= high, leaving out infinite sides (a free component adds nothing)."""
-    if math.isfinite(low) and math.isfinite(high):
-        opti.subject_to(opti.bounded(low, expression, high))
-    elif math.isfinite(low):
-        opti.subject_to(expression >= low)
-    elif math.isfinite(high):
-        opti.subject_to(expression <= high)
+@dataclass(frozen=True)
+class TwoLinkTask:
+    """The report's closed loop (the default task): the mismatched two-link model controls
+    the benchmark arm, N = tf / 0.1 s, delta = h, soft terminal 1e7; the controllers' own
+    defaults (exact-Hessian SQP); the baseline's Opti expanded to SX."""
+
+    tf: float = 3.0
+
+    name = "two-link"
+    baseline_expand = True
+
+    @property
+    def default_modes(self) -> tuple[str, ...]:
+        """Every mode."""
+        return MODE_NAMES
+
+    def settings(self) -> ShrinkingHorizonSettings:
+        return report_settings(self.tf)
+
+    def plant_model(self) -> Model:
+        return bench_plant_model()
+
+    def sqp_options(self) -> SqpOptions | None:
+        """None: the controllers' default options (the two-link path is left as it is)."""
+        return None
+
+    def urdf(self) -> tuple[str, tuple[str, ...]] | None:
+        """The arm's URDF file and locked joints, for peers that load URDFs (none here)."""
+        return None
+
+    def describe(self) -> str:
+        return "closed loop: N = 30, h = delta = 0.1 s, soft terminal 1e7, mismatched model"
 
 
-class OptiBaseline:
-    """A shrinking-horizon loop as a typical CasADi user writes it (kept for the benchmark).
+def arm_sqp_options(integrator: Integrator) -> SqpOptions:
+    """The SQP options for a many-joint arm, measured on the Panda (``robotmpc bench --model
+    panda``): Gauss-Newton steps (the exact Hessian of one RK4 step is 1.1 million SX
+    instructions), the Jacobian chained over ``integrator``'s stages with the ODE's Jacobian
+    from the inverse dynamics (16,821 instructions against 45,877 for differentiating the
+    ABA), up to 8 steps on each factorisation (the linear convergence of Gauss-Newton costs
+    3 to 5 iterations per step under the payload mismatch: a step on a stored factorisation
+    costs a third of a linearisation), compiled at -O2 for this processor whatever the source
+    size (``CompileLevel.O2_NATIVE``)."""
+    linearization = GaussNewton(ChainedJacobian(integrator, InverseDynamicsDerivatives()))
+    return SqpOptions(linearization=linearization, optimize=CompileLevel.O2_NATIVE, frozen_steps=8)
 
-    One ``casadi.Opti`` per horizon length, built before the loop; RK4 written out on the
-    controller model's ODE; IPOPT with default options except printing, ``expand`` on (as
-    CasADi's examples advise); the shifted previous solution as the (primal) guess. The plant
-    is ``solve_ivp`` RK45 on ``plant_model``'s ODE with a Python right-hand side.
+
+def _default_arm_integrator() -> Integrator:
+    """Heun's method: measured on the Panda (h = 0.05 s, 0.5 kg payload) the fastest
+    converged step of Euler, Heun and RK4 (1.2 against 1.9 and 5.7 ms, one run), with RK4's
+    closed-loop terminal error (1.27e-2 against 1.26e-2; Euler 1.94e-2: the payload
+    dominates); its own error over one interval is 1.8e-4 (Euler 5e-3, RK4 2e-7) and over
+    the open-loop move 1.1e-3 (Euler 6.1e-2, RK4 6e-7), against an accurate simulation of
+    the same inputs."""
+    return Heun()
+
+
+@dataclass(frozen=True)
+class ArmTask:
+    """A rest-to-rest move of a real arm: home -> target (the catalogue's poses) in N
+    intervals of h s, delta = h, energy cost h sum u' R u, soft terminal ``weight``, the
+    file's effort, position and velocity bounds. The plant is the arm carrying a payload of
+    ``payload_kg`` at its tip (the controller does not know it), integrated accurately.
+
+    ``model`` is what ``--model`` accepts for an arm (a catalogue name, a URDF or MJCF file).
+    ``integrator`` discretises the controllers' problem; ``sqp`` (default
+    ``arm_sqp_options(integrator)``) are the SQP and RTI modes' options.
+
+    ``gravity_compensated``: the input is the torque on top of the robot's own compensation
+    of its (nominal) gravity, as a Franka arm's torque interface takes it, so the energy
+    cost penalises the motion, not the holding (the controllers' model is the arm without
+    gravity; the plant adds g(q) of the arm and its payload to the input).
+    ``armature``: rotor inertia added to every joint, kg m^2 (the URDF has none; MuJoCo
+    Menagerie's Panda uses 0.1). Both measured on the Panda: with the raw torque cost and no
+    armature the optimal move rushes through low-gravity poses with 43 velocity bounds
+    active, IPOPT finds mid-loop problems infeasible (the payload pushes the measured
+    velocity past its bound) and no SQP converges; with both, no bound is active.
     """
 
-    def __init__(self, settings: ShrinkingHorizonSettings, plant_model: Model) -> None:
-        started = time.perf_counter()
-        self.settings = settings
-        self.plant_model = plant_model
-        model = settings.model
-        f = model.ode
-        x = ca.SX.sym("x", model.nx)
-        u = ca.SX.sym("u", model.nu)
-        h = settings.h
-        k1 = f(x, u)
-        k2 = f(x + h / 2 * k1, u)
-        k3 = f(x + h / 2 * k2, u)
-        k4 = f(x + h * k3, u)
-        self.F = ca.Function("F", [x, u], [x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)])
-        self.problems: dict[int, tuple[ca.Opti, Any, Any, Any, Any]] = {}
-        for k in range(settings.steps):
-            n = settings.intervals_total - k * settings.intervals_per_step
-            self.problems[n] = self._build(n)
-        self.build_time_s = time.perf_counter() - started
+    model: str = "panda"
+    N: int = 30
+    h: float = 0.05
+    R: float = 1.0
+    weight: float = 1e7
+    payload_kg: float = 0.5
+    integrator: Integrator = field(default_factory=_default_arm_integrator)
+    sqp: SqpOptions | None = None
+    gravity_compensated: bool = True
+    armature: float = 0.1
 
-    def _build(self, n: int) -> tuple[ca.Opti, Any, Any, Any, Any]:
-        s = self.settings
-        nx, nu = s.model.nx, s.model.nu
-        opti = ca.Opti()
-        X = opti.variable(nx, n + 1)
-        U = opti.variable(nu, n)
-        X0 = opti.parameter(nx)
-        W = opti.parameter()
-        cost: Any = 0
-        for k in range(n):
-            r = np.atleast_1d(s.R)
-            terms = [r[i] * U[i, k] ** 2 for i in range(nu)]
-            cost += s.h * sum(terms[1:], terms[0])
-            opti.subject_to(X[:, k + 1] == self.F(X[:, k], U[:, k]))
-        target = ca.DM(s.x_target)
-        opti.minimize(cost + W * ca.sumsqr(X[:, n] - target))
-        opti.subject_to(X[:, 0] == X0)
-        for i in range(nu):
-            _bounded(opti, U[i, :], s.bounds.u_min[i], s.bounds.u_max[i])
-        for i in range(nx):  # the start node is the measurement: never bounded
-            _bounded(opti, X[i, 1:], s.bounds.x_min[i], s.bounds.x_max[i])
-        opti.solver(
-            "ipopt", {"print_time": False, "expand": True}, {"print_level": 0, "sb": "yes", "tol": 1e-8}
+    name = "arm"
+    baseline_expand = False
+
+    @property
+    def default_modes(self) -> tuple[str, ...]:
+        """Every mode but ``ipopt-per-horizon`` (ask for it with ``modes``): its 30 IPOPT NLPs
+        with exact Hessians (one per horizon length) of a 7-joint arm need more memory than
+        this kind of machine has with Heun's method (killed at 23.8 GB; 371,139 SX
+        instructions per stage Hessian); with explicit Euler (100,045) it ran: build 103 s,
+        86 ms a step."""
+        return tuple(name for name in MODE_NAMES if name != "ipopt-per-horizon")
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, str) or not self.model:
+            raise ConfigError(f"`model` must name an arm, got {self.model!r}")
+        integer_count(self.N, "N", limit="intervals")
+        for field_name in ("h", "R", "weight"):
+            value = getattr(self, field_name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"`{field_name}` must be a finite number > 0, got {value!r}")
+        for field_name, unit in (("payload_kg", "kg"), ("armature", "kg m^2")):
+            value = getattr(self, field_name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"`{field_name}` must be a finite number >= 0 {unit}, got {value!r}")
+        if not isinstance(self.gravity_compensated, bool):
+            raise ConfigError(f"`gravity_compensated` must be a bool, got {self.gravity_compensated!r}")
+        if not isinstance(self.integrator, Integrator) or not self.integrator.is_explicit:
+            raise ConfigError(f"`integrator` must be an explicit Integrator, got {self.integrator!r}")
+        if self.sqp is None:
+            object.__setattr__(self, "sqp", arm_sqp_options(self.integrator))
+        if not isinstance(self.sqp, SqpOptions):
+            raise ConfigError(f"`sqp` must be SqpOptions or None, got {self.sqp!r}")
+
+    def true_arm(self) -> RobotArm:
+        """The loaded arm with the task's armature, gravity on (before any payload)."""
+        arm = load(self.model)
+        if not isinstance(arm, RobotArm):
+            raise ConfigError(
+                f"bench `--model` must be a robot arm (robotmpc robots, .urdf, .xml), got `{self.model}`"
+            )
+        if arm.default_target is None:
+            raise ConfigError(f"arm `{self.model}` has no target pose: give one in an [arm] table")
+        joints = tuple(replace(j, armature=j.armature + self.armature) for j in arm.chain.joints)
+        return replace(arm, chain=replace(arm.chain, joints=joints))
+
+    def arm(self) -> RobotArm:
+        """The controllers' model: the true arm, without gravity when it is compensated."""
+        arm = self.true_arm()
+        if not self.gravity_compensated:
+            return arm
+        chain = replace(arm.chain, gravity=(0.0, 0.0, 0.0))
+        return replace(arm, chain=chain, label=f"{arm.name} (gravity-compensated)")
+
+    def settings(self) -> ShrinkingHorizonSettings:
+        return ShrinkingHorizonSettings(
+            model=self.arm(),
+            tf=self.N * self.h,
+            h=self.h,
+            delta=self.h,
+            R=self.R,
+            terminal=SoftTerminal(self.weight),
+            integrator=self.integrator,
         )
-        return opti, X, U, X0, W
 
-    def run(self, x0: Sequence[float]) -> tuple[list[float], NDArray[np.float64], float]:
-        """The closed loop from x0: (step solve times, final state, wall time incl. plant)."""
-        s = self.settings
-        nx, nu = s.model.nx, s.model.nu
-        plant_ode = self.plant_model.ode
-        started = time.perf_counter()
-        x = np.asarray(x0, dtype=float)
-        times: list[float] = []
-        previous: tuple[NDArray, NDArray] | None = None
-        m = s.intervals_per_step
-        for k in range(s.steps):
-            n = s.intervals_total - k * m
-            opti, X, U, X0, W = self.problems[n]
-            opti.set_value(X0, x)
-            opti.set_value(W, float(s.terminal_weight_at(k * s.delta) or 0.0))
-            if previous is None:
-                fraction = np.linspace(0, 1, n + 1)
-                opti.set_initial(X, x[:, None] + fraction[None, :] * (np.asarray(s.x_target) - x)[:, None])
-                opti.set_initial(U, np.zeros((nu, n)))
-            else:
-                opti.set_initial(X, previous[0][:, m:])
-                opti.set_initial(U, previous[1][:, m:])
-            t = time.perf_counter()
-            solution = opti.solve()
-            times.append(time.perf_counter() - t)
-            xs = np.asarray(solution.value(X)).reshape(nx, n + 1)
-            us = np.asarray(solution.value(U)).reshape(nu, n)
-            previous = (xs, us)
-            for j in range(min(m, n)):
-                uk = us[:, j]
-                sol = solve_ivp(
-                    lambda _t, xv, uk=uk: np.asarray(plant_ode(xv, uk)).ravel(),
-                    (0.0, s.h),
-                    x,
-                    method="RK45",
-                    rtol=1e-10,
-                    atol=1e-10,
-                )
-                x = sol.y[:, -1]
-        return times, x, time.perf_counter() - started
+    def plant_model(self) -> Model:
+        """The true arm with the payload; with gravity compensation the robot adds g(q) of
+        the arm with its payload to the input (told its load, as a Franka arm is): the
+        controllers do not know the payload's inertia."""
+        nominal = self.true_arm()
+        arm = nominal.with_payload(self.payload_kg) if self.payload_kg > 0 else nominal
+        if not self.gravity_compensated:
+            return arm
+        x, u = ca.SX.sym("x", arm.nx), ca.SX.sym("u", arm.nu)
+        xdot = arm.ode(x, u + arm.gravity(x[: arm.nq]))
+        controller = self.arm()
+        return OdeModel.from_expression(
+            x,
+            u,
+            xdot,
+            name=f"{arm.name} (gravity-compensated)",
+            bounds=controller.bounds,
+            default_start=controller.default_start,
+            default_target=controller.default_target,
+        )
+
+    def sqp_options(self) -> SqpOptions | None:
+        return self.sqp
+
+    def urdf(self) -> tuple[str, tuple[str, ...]] | None:
+        if self.model in ARMS:
+            return str(arm_file(self.model)), ARMS[self.model].locked
+        if self.model.endswith(".urdf"):
+            return self.model, ()
+        return None
+
+    def describe(self) -> str:
+        gravity = "gravity-compensated input" if self.gravity_compensated else "raw torque input"
+        return (
+            f"closed loop: {self.model} ({gravity}, armature {self.armature:g}), N = {self.N}, "
+            f"h = delta = {self.h:g} s, {self.integrator.name}, R = {self.R:g}, soft terminal "
+            f"{self.weight:g}, plant with a {self.payload_kg:g} kg payload"
+        )
+
+
+BenchTask = TwoLinkTask | ArmTask
 
 
 # -- modes: one registry from the CLI/JSON name to a strategy record -------------------------------
@@ -225,11 +348,25 @@ class BenchSetup:
     that every compiled-plant mode shares (compiled, or loaded from the cache, on first use).
     """
 
-    def __init__(self, settings: ShrinkingHorizonSettings, plant_model: Model, x0: Sequence[float]) -> None:
+    def __init__(
+        self,
+        settings: ShrinkingHorizonSettings,
+        plant_model: Model,
+        x0: Sequence[float],
+        task: BenchTask | None = None,
+    ) -> None:
         self.settings = settings
         self.plant_model = plant_model
         self.x0 = tuple(float(v) for v in x0)
+        self.task: BenchTask = task or TwoLinkTask()
         self._compiled: Plant | None = None
+
+    def sqp_backend(self) -> PinnedSqp | None:
+        """The SQP backend of the task (None: the settings' default)."""
+        options = self.task.sqp_options()
+        if options is None:
+            return None
+        return PinnedSqp(sqp=options, ipopt=PinnedIpopt(cold=self.settings.ipopt))
 
     def plant(self, kind: str) -> Plant:
         if kind == RK45_PLANT:
@@ -248,6 +385,7 @@ class _Runner:
     build_time_s: float
     prepare_time_s: float = 0.0
     controller: Any = None
+    probe: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -269,7 +407,7 @@ class BenchMode:
 
 
 def _build_baseline(setup: BenchSetup) -> _Runner:
-    baseline = OptiBaseline(setup.settings, setup.plant_model)
+    baseline = OptiBaseline(setup.settings, setup.plant_model, expand=setup.task.baseline_expand)
 
     def run() -> _RunOutcome:
         times, x, wall = baseline.run(setup.x0)
@@ -303,20 +441,53 @@ def _controller_runner(
 
 
 def _shrinking(
-    backend: Callable[[], ControllerBackend | None], plant_kind: str, *, prepare: bool
+    backend: Callable[[BenchSetup], ControllerBackend | None],
+    plant_kind: str,
+    *,
+    prepare: bool,
+    probe: Callable[[BenchSetup, Any], dict[str, Any]] | None = None,
 ) -> Callable[[BenchSetup], _Runner]:
     def build(setup: BenchSetup) -> _Runner:
         started = time.perf_counter()
-        controller = ShrinkingHorizonMpc(replace(setup.settings, backend=backend()))
-        return _controller_runner(setup, controller, plant_kind, prepare=prepare, started=started)
+        controller = ShrinkingHorizonMpc(replace(setup.settings, backend=backend(setup)))
+        runner = _controller_runner(setup, controller, plant_kind, prepare=prepare, started=started)
+        if probe is not None:
+            runner.probe = probe(setup, controller)
+        return runner
 
     return build
 
 
 def _build_rti(setup: BenchSetup) -> _Runner:
     started = time.perf_counter()
-    controller = RealTimeIterationMpc(setup.settings)
+    options = setup.task.sqp_options()
+    controller = RealTimeIterationMpc(setup.settings, None if options is None else RtiOptions(sqp=options))
     return _controller_runner(setup, controller, COMPILED_PLANT, prepare=True, started=started)
+
+
+def _cold_sqp(setup: BenchSetup, controller: Any) -> dict[str, Any]:
+    """The first step's problem solved cold by the SQP engine from the interpolated guess
+    (zero multipliers), as configured: what a cold start by SQP instead of IPOPT costs
+    (IPOPT's cold solve is ``prepare_time_s``), and how far its point is from IPOPT's."""
+    settings = setup.settings
+    engine = getattr(controller.solver(settings.intervals_total), "engine", None)
+    sqp = getattr(engine, "sqp", None)
+    if engine is None or sqp is None:
+        return {}
+    nlp = engine.nlp
+    x0, target = settings.nominal_start(), np.asarray(settings.x_target)
+    weight = float(settings.terminal_weight_at(0.0) or 0.0)
+    w0 = nlp.default_guess(x0, target, 0)
+    outcome = sqp.solve(x0, target, weight, 0, w0, np.zeros(nlp.nx * nlp.N))
+    probe: dict[str, Any] = {
+        "cold_sqp_s": outcome.solve_time_s,
+        "cold_sqp_iterations": outcome.iterations,
+        "cold_sqp_converged": outcome.converged,
+    }
+    prepared = engine.prepared
+    if outcome.converged and prepared is not None and prepared.warm_start is not None:
+        probe["cold_sqp_vs_ipopt"] = float(np.abs(outcome.w - prepared.warm_start.w).max())
+    return probe
 
 
 def _sqp_extras(result: ClosedLoopResult) -> dict[str, Any]:
@@ -347,26 +518,26 @@ BENCH_MODES: Mapping[str, BenchMode] = _registry(
         "ipopt-per-horizon",
         "robotmpc's original controller (cold first step)",
         RK45_PLANT,
-        _shrinking(PerHorizonIpopt, RK45_PLANT, prepare=False),
+        _shrinking(lambda _: PerHorizonIpopt(), RK45_PLANT, prepare=False),
     ),
     BenchMode(
         "ipopt-pinned",
         "IPOPT on the pinned NLP, warm duals, prepared",
         COMPILED_PLANT,
-        _shrinking(PinnedIpopt, COMPILED_PLANT, prepare=True),
+        _shrinking(lambda _: PinnedIpopt(), COMPILED_PLANT, prepare=True),
     ),
     BenchMode(
         # fatrop's first step is IPOPT's cold solve anyway: not prepared
         "fatrop-pinned",
         "fatrop on the pinned NLP (cold first step by IPOPT)",
         COMPILED_PLANT,
-        _shrinking(PinnedFatrop, COMPILED_PLANT, prepare=False),
+        _shrinking(lambda _: PinnedFatrop(), COMPILED_PLANT, prepare=False),
     ),
     BenchMode(
         "sqp",
         "default: compiled SQP to convergence, prepared",
         COMPILED_PLANT,
-        _shrinking(lambda: None, COMPILED_PLANT, prepare=True),
+        _shrinking(BenchSetup.sqp_backend, COMPILED_PLANT, prepare=True, probe=_cold_sqp),
         extras=_sqp_extras,
     ),
     BenchMode(
@@ -401,15 +572,18 @@ def parse_modes(names: Sequence[str]) -> tuple[BenchMode, ...]:
 class BenchConfig:
     """What ``run_bench`` runs: repetitions per mode, Monte Carlo size, horizon, modes.
 
-    ``modes`` are names of ``BENCH_MODES``, parsed once into ``strategies``.
+    ``modes`` are names of ``BENCH_MODES``, parsed once into ``strategies``; None: the
+    task's ``default_modes``.
     """
 
     repetitions: int = 5
     mc_runs: int = 400
     workers: int | None = None
     tf: float = 3.0
-    modes: tuple[str, ...] = MODE_NAMES
+    modes: tuple[str, ...] | None = None
     mc_noise_std: float = 0.005
+    task: BenchTask | None = None
+    peers: bool = True
     strategies: tuple[BenchMode, ...] = field(init=False, repr=False, compare=False, default=())
 
     def __post_init__(self) -> None:
@@ -425,11 +599,24 @@ class BenchConfig:
         check_limit(self.mc_runs, "runs", "mc_runs")
         if self.workers is not None and (not isinstance(self.workers, int) or self.workers < 1):
             raise ConfigError(f"`workers` must be an integer >= 1 or None, got {self.workers!r}")
-        strategies = parse_modes(self.modes)
-        object.__setattr__(self, "modes", tuple(mode.name for mode in strategies))
+        if self.task is None:
+            object.__setattr__(self, "task", TwoLinkTask(self.tf))
+        if not isinstance(self.task, (TwoLinkTask, ArmTask)):
+            raise ConfigError(f"`task` must be a TwoLinkTask or an ArmTask, got {self.task!r}")
+        strategies = parse_modes(self.task.default_modes if self.modes is None else self.modes)
+        names = tuple(mode.name for mode in strategies)
+        object.__setattr__(self, "modes", names)
         object.__setattr__(self, "strategies", strategies)
-        if BASELINE not in self.modes:
+        if BASELINE not in names:
             raise ConfigError(f"the modes must include `{BASELINE}` (the ratios refer to it)")
+        if not isinstance(self.peers, bool):
+            raise ConfigError(f"`peers` must be a bool, got {self.peers!r}")
+
+    @property
+    def resolved_task(self) -> BenchTask:
+        """The task (``TwoLinkTask(tf)`` when none was given)."""
+        assert self.task is not None  # set in __post_init__
+        return self.task
 
 
 @dataclass(frozen=True)
@@ -469,21 +656,199 @@ class ModeResult:
 
 
 @dataclass(frozen=True)
+class PeerResult:
+    """One peer's figures (as ``ModeResult``'s), or why it has none: ``status`` is "ok",
+    "not installed" (``detail`` says what to install), "not applicable" or "failed"."""
+
+    name: str
+    description: str
+    status: str
+    detail: str = ""
+    step_median_s: float = math.nan
+    step_p95_s: float = math.nan
+    step_max_s: float = math.nan
+    first_step_s: float = math.nan
+    loop_wall_s: float = math.nan
+    terminal_error: float = math.nan
+    ratio_vs_baseline: float = math.nan
+    build_time_s: float = math.nan
+    plant: str = ""
+    version: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+
+@dataclass
+class _PeerRunner:
+    run: Callable[[], PeerOutcome]
+    build_time_s: float
+    version: str
+
+
+class PeerUnavailable(Exception):
+    """A peer that cannot run this task (e.g. no URDF for it)."""
+
+
+@dataclass(frozen=True)
+class BenchPeer:
+    """A peer of ``BENCH_PEERS``: ``modules`` it imports (absent: "not installed", with
+    ``requirement`` as the advice); ``build(setup)`` builds it, or ``same_as`` names the mode
+    whose figures are this peer's (the baseline is the Opti + IPOPT peer)."""
+
+    name: str
+    description: str
+    plant: str
+    modules: tuple[str, ...] = ()
+    requirement: str = ""
+    build: Callable[[BenchSetup], _PeerRunner] | None = field(default=None, repr=False)
+    same_as: str | None = None
+
+
+def _build_crocoddyl(setup: BenchSetup) -> _PeerRunner:
+    urdf = setup.task.urdf()
+    if urdf is None:
+        raise PeerUnavailable("needs an arm from a URDF file (crocoddyl loads it through Pinocchio)")
+    plant = setup.plant(COMPILED_PLANT)
+    h = setup.settings.h
+
+    def advance(x: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+        return np.asarray(plant.simulate(x, u[None, :], h).x[-1], dtype=float)
+
+    task = setup.task
+    assert isinstance(task, ArmTask)  # (only an arm has a URDF)
+    peer = CrocoddylBoxFddp(
+        setup.settings,
+        urdf[0],
+        urdf[1],
+        advance,
+        armature=task.armature,
+        gravity=not task.gravity_compensated,
+    )
+    return _PeerRunner(lambda: peer.run(setup.x0), peer.build_time_s, f"crocoddyl {peer.version}")
+
+
+BENCH_PEERS: Mapping[str, BenchPeer] = MappingProxyType(
+    {
+        peer.name: peer
+        for peer in (
+            BenchPeer(
+                "opti-ipopt",
+                "CasADi Opti + IPOPT, RK4 multiple shooting, as a user writes it (the baseline mode)",
+                RK45_PLANT,
+                ("casadi",),
+                same_as="baseline",
+            ),
+            BenchPeer(
+                "crocoddyl-boxfddp",
+                "crocoddyl SolverBoxFDDP, RK4, same N, h, cost and input bounds (no velocity bounds)",
+                COMPILED_PLANT,
+                ("crocoddyl", "pinocchio"),
+                f"pip install 'robotmpc[peers]' ({CROCODDYL_REQUIREMENT})",
+                _build_crocoddyl,
+            ),
+        )
+    }
+)
+"""The peers that ``robotmpc bench`` times where they are installed, by name."""
+
+
+def _peer_figures(
+    peer: BenchPeer,
+    outcomes: list[PeerOutcome],
+    target: NDArray[np.float64],
+    baseline_median: float,
+    **extra: Any,
+) -> PeerResult:
+    steps = np.asarray([t for times, _, _ in outcomes for t in times[1:]] or [outcomes[0][0][0]])
+    median = float(np.median(steps))
+    return PeerResult(
+        name=peer.name,
+        description=peer.description,
+        status="ok",
+        step_median_s=median,
+        step_p95_s=float(np.percentile(steps, 95)),
+        step_max_s=float(np.max(steps)),
+        first_step_s=float(np.median([times[0] for times, _, _ in outcomes])),
+        loop_wall_s=float(np.median([wall for _, _, wall in outcomes])),
+        terminal_error=float(np.max(np.abs(outcomes[-1][1] - target))),
+        ratio_vs_baseline=baseline_median / median if median > 0 else math.inf,
+        plant=peer.plant,
+        **extra,
+    )
+
+
+def run_peer(
+    peer: BenchPeer,
+    setup: BenchSetup,
+    repetitions: int,
+    baseline_median: float,
+    results: Mapping[str, ModeResult],
+) -> PeerResult:
+    """One peer's figures over ``repetitions`` closed loops, or why there are none."""
+    missing = missing_modules(*peer.modules)
+    if missing:
+        return PeerResult(
+            peer.name, peer.description, "not installed", f"no module {missing[0]}: {peer.requirement}"
+        )
+    if peer.same_as is not None:
+        mode = results.get(peer.same_as)
+        if mode is None:
+            return PeerResult(peer.name, peer.description, "not run", f"mode `{peer.same_as}` was not run")
+        fields = {
+            name: getattr(mode, name) for name in PeerResult.__dataclass_fields__ if hasattr(mode, name)
+        }
+        fields.update(name=peer.name, description=peer.description, plant=mode.plant)
+        return PeerResult(status="ok", detail=f"the `{peer.same_as}` mode", **fields)
+    assert peer.build is not None
+    try:
+        runner = peer.build(setup)
+        outcomes = [runner.run() for _ in range(repetitions)]
+    except PeerUnavailable as exc:
+        return PeerResult(peer.name, peer.description, "not applicable", str(exc))
+    except Exception as exc:  # a peer's own failure is reported, not raised
+        logger.warning("peer %s failed: %s", peer.name, exc)
+        return PeerResult(peer.name, peer.description, "failed", f"{type(exc).__name__}: {exc}")
+    target = np.asarray(setup.settings.x_target)
+    return _peer_figures(
+        peer, outcomes, target, baseline_median, build_time_s=runner.build_time_s, version=runner.version
+    )
+
+
+@dataclass(frozen=True)
 class BenchReport:
     modes: tuple[ModeResult, ...]
     monte_carlo: dict[str, Any]
     machine: dict[str, Any]
     config: BenchConfig
     total_time_s: float
+    peers: tuple[PeerResult, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         return {
+            "task": self.config.resolved_task.describe(),
             "modes": [mode.to_dict() for mode in self.modes],
+            "peers": [peer.to_dict() for peer in self.peers],
             "monte_carlo": self.monte_carlo,
             "machine": self.machine,
             "repetitions": self.config.repetitions,
             "total_time_s": self.total_time_s,
         }
+
+    def _peer_lines(self) -> list[str]:
+        lines = []
+        for peer in self.peers:
+            if peer.status != "ok":
+                lines.append(f"peer {peer.name}: {peer.status} ({peer.detail})")
+                continue
+            lines.append(
+                f"peer {peer.name:<18} {peer.step_median_s * 1e3:9.3f} {peer.step_p95_s * 1e3:9.3f} "
+                f"{peer.step_max_s * 1e3:9.3f} {peer.first_step_s * 1e3:9.2f} {peer.loop_wall_s:9.3f} "
+                f"{peer.terminal_error:9.2e} {peer.ratio_vs_baseline:8.1f} {peer.build_time_s:8.2f}  "
+                f"{peer.plant}{'; ' + peer.version if peer.version else ''}"
+                f"{'; ' + peer.detail if peer.detail else ''}"
+            )
+        return lines
 
     def table(self) -> str:
         """A readable table (times in ms)."""
@@ -492,7 +857,7 @@ class BenchReport:
             f"{'term.err':>9} {'speedup':>8} {'build':>8} {'prepare':>8}  plant"
         )
         lines = [
-            "closed loop: N = 30, h = delta = 0.1 s, soft terminal 1e7, mismatched model; "
+            f"{self.config.resolved_task.describe()}; "
             "times per MPC step in ms (warm steps; first: step 0), loop, build and prepare in s",
             header,
             "-" * len(header),
@@ -518,6 +883,18 @@ class BenchReport:
                     f"solver in {extra['feedback_qp_steps']} of {extra['feedback_steps']} steps"
                 )
             lines.append(line)
+        for m in self.modes:  # a cold start by SQP (the probe of the sqp mode)
+            if "cold_sqp_s" in m.extra:
+                extra = m.extra
+                verdict = "converged" if extra["cold_sqp_converged"] else "not converged"
+                line = (
+                    f"{m.name}: cold from the interpolated guess by SQP: {extra['cold_sqp_s'] * 1e3:.2f} ms, "
+                    f"{extra['cold_sqp_iterations']} iterations, {verdict}"
+                )
+                if "cold_sqp_vs_ipopt" in extra:
+                    line += f", max |w - IPOPT's| {extra['cold_sqp_vs_ipopt']:.1e}"
+                lines.append(line + f" (IPOPT cold, the prepare column: {m.prepare_time_s:.3f} s)")
+        lines += self._peer_lines()
         mc = self.monte_carlo
         if mc.get("runs"):
             lines.append(
@@ -560,11 +937,14 @@ class _MonteCarloWorker:
     scenario: ClosedLoopScenario
 
 
-def _build_worker(tf: float, noise: float) -> _MonteCarloWorker:
-    settings = report_settings(tf)
+def _build_worker(task: BenchTask, noise: float) -> _MonteCarloWorker:
+    settings = task.settings()
+    options = task.sqp_options()
+    if options is not None:
+        settings = replace(settings, backend=PinnedSqp(sqp=options, ipopt=PinnedIpopt(cold=settings.ipopt)))
     controller = ShrinkingHorizonMpc(settings)
     controller.prepare()  # built and prepared once per process
-    plant_model = bench_plant_model()
+    plant_model = task.plant_model()
     return _MonteCarloWorker(
         controller=controller,
         plant=Plant(plant_model, method=CompiledRK4()),
@@ -579,19 +959,19 @@ def _build_worker(tf: float, noise: float) -> _MonteCarloWorker:
     )
 
 
-def _worker(tf: float, noise: float) -> _MonteCarloWorker:
+def _worker(task: BenchTask, noise: float) -> _MonteCarloWorker:
     """This process's Monte Carlo worker (built on first use: the pool's initializer)."""
-    worker, _ = worker_cache("bench-monte-carlo", 1).get((tf, noise), lambda: _build_worker(tf, noise))
+    worker, _ = worker_cache("bench-monte-carlo", 1).get((task, noise), lambda: _build_worker(task, noise))
     return worker
 
 
-def _worker_setup(tf: float, noise: float) -> None:
-    _worker(tf, noise)
+def _worker_setup(task: BenchTask, noise: float) -> None:
+    _worker(task, noise)
 
 
-def _worker_run(tf: float, noise: float, seed: int) -> tuple[float, float, int]:
+def _worker_run(task: BenchTask, noise: float, seed: int) -> tuple[float, float, int]:
     """One noisy closed loop: (max |terminal error|, first step's solve time, failures)."""
-    worker = _worker(tf, noise)
+    worker = _worker(task, noise)
     result = simulate_closed_loop(
         worker.controller,
         worker.plant,
@@ -603,9 +983,9 @@ def _worker_run(tf: float, noise: float, seed: int) -> tuple[float, float, int]:
     return float(np.max(np.abs(result.terminal_error))), float(result.solve_times[0]), result.failures
 
 
-def _worker_scenario(tf: float, noise: float, seed: int) -> tuple[float, float, int]:
+def _worker_scenario(task: BenchTask, noise: float, seed: int) -> tuple[float, float, int]:
     """The same run as a study runs it: ``run_scenario`` with the scenario's own plant."""
-    worker = _worker(tf, noise)
+    worker = _worker(task, noise)
     result = run_scenario(replace(worker.scenario, seed=seed), worker.controller, prepare=True)
     return float(np.max(np.abs(result.terminal_error))), float(result.solve_times[0]), result.failures
 
@@ -637,7 +1017,7 @@ def _monte_carlo(config: BenchConfig) -> dict[str, Any]:
     workers = min(workers, config.mc_runs)  # no idle process started (nor a thousand by mistake)
     started = time.perf_counter()
     context = multiprocessing.get_context("spawn")
-    key = (config.tf, config.mc_noise_std)
+    key = (config.resolved_task, config.mc_noise_std)
     run = functools.partial(_worker_run, *key)
     scenario_run = functools.partial(_worker_scenario, *key)
     with context.Pool(workers, initializer=_worker_setup, initargs=key) as pool:
@@ -660,25 +1040,22 @@ def _monte_carlo(config: BenchConfig) -> dict[str, Any]:
 # -- the harness ------------------------------------------------------------------------------------
 
 
-def run_bench(
-    config: BenchConfig | None = None, *, progress: Callable[[str], None] | None = None
-) -> BenchReport:
-    """Build every mode, run them interleaved ``repetitions`` times, then the Monte Carlo."""
-    config = config or BenchConfig()
-    say = progress or (lambda message: logger.info("%s", message))
-    started = time.perf_counter()
-    settings = report_settings(config.tf)
-    plant_model = bench_plant_model()
+def _setup(task: BenchTask) -> BenchSetup:
+    settings = task.settings()
     if settings.model.default_start is None:  # pragma: no cover - the arms have one
         raise ConfigError(f"model `{settings.model.name}` has no default start")
-    setup = BenchSetup(settings, plant_model, settings.model.default_start)
-    say("building the modes' solvers")
-    runners = {mode.name: mode.build(setup) for mode in config.strategies}
+    return BenchSetup(settings, task.plant_model(), settings.model.default_start, task)
+
+
+def _sample_modes(
+    runners: Mapping[str, _Runner], repetitions: int, say: Callable[[str], None]
+) -> dict[str, dict[str, list[Any]]]:
+    """Every mode's closed loop ``repetitions`` times, interleaved repetition by repetition."""
     samples: dict[str, dict[str, list[Any]]] = {
         name: {"steps": [], "first": [], "wall": [], "x_final": [], "extra": []} for name in runners
     }
-    for repetition in range(config.repetitions):
-        say(f"repetition {repetition + 1}/{config.repetitions}")
+    for repetition in range(repetitions):
+        say(f"repetition {repetition + 1}/{repetitions}")
         for name, runner in runners.items():
             times, x_final, wall, run_extra = runner.run()
             record = samples[name]
@@ -687,39 +1064,49 @@ def run_bench(
             record["wall"].append(wall)
             record["x_final"].append(x_final)
             record["extra"].append(run_extra)
-    target = np.asarray(settings.x_target)
-    baseline_median = float(np.median(samples[BASELINE]["steps"]))
-    results: dict[str, ModeResult] = {}
-    for mode in config.strategies:
-        record = samples[mode.name]
-        runner = runners[mode.name]
-        steps = np.asarray(record["steps"]) if record["steps"] else np.asarray(record["first"])
-        error = float(np.max(np.abs(record["x_final"][-1] - target)))
-        extra: dict[str, Any] = {
-            "terminal_error_vector": (record["x_final"][-1] - target).tolist(),
-            "failures": int(sum(e.get("failures", 0) for e in record["extra"])),
-        }
-        last = record["extra"][-1].get("_result")
-        if mode.extras is not None and last is not None:
-            extra.update(mode.extras(last))
-        if mode.reference is not None and mode.reference in runners and last is not None:
-            extra.update(_rti_accuracy(last, runners[mode.reference].controller))
-        median = float(np.median(steps))
-        results[mode.name] = ModeResult(
-            name=mode.name,
-            description=mode.description,
-            step_median_s=median,
-            step_p95_s=float(np.percentile(steps, 95)),
-            step_max_s=float(np.max(steps)),
-            first_step_s=float(np.median(record["first"])),
-            loop_wall_s=float(np.median(record["wall"])),
-            terminal_error=error,
-            ratio_vs_baseline=baseline_median / median if median > 0 else math.inf,
-            build_time_s=runner.build_time_s,
-            plant=mode.plant,
-            prepare_time_s=runner.prepare_time_s,
-            extra=extra,
-        )
+    return samples
+
+
+def _mode_result(
+    mode: BenchMode,
+    record: dict[str, list[Any]],
+    runners: Mapping[str, _Runner],
+    target: NDArray[np.float64],
+    baseline_median: float,
+) -> ModeResult:
+    runner = runners[mode.name]
+    steps = np.asarray(record["steps"]) if record["steps"] else np.asarray(record["first"])
+    error = float(np.max(np.abs(record["x_final"][-1] - target)))
+    extra: dict[str, Any] = {
+        "terminal_error_vector": (record["x_final"][-1] - target).tolist(),
+        "failures": int(sum(e.get("failures", 0) for e in record["extra"])),
+        **runner.probe,
+    }
+    last = record["extra"][-1].get("_result")
+    if mode.extras is not None and last is not None:
+        extra.update(mode.extras(last))
+    if mode.reference is not None and mode.reference in runners and last is not None:
+        extra.update(_rti_accuracy(last, runners[mode.reference].controller))
+    median = float(np.median(steps))
+    return ModeResult(
+        name=mode.name,
+        description=mode.description,
+        step_median_s=median,
+        step_p95_s=float(np.percentile(steps, 95)),
+        step_max_s=float(np.max(steps)),
+        first_step_s=float(np.median(record["first"])),
+        loop_wall_s=float(np.median(record["wall"])),
+        terminal_error=error,
+        ratio_vs_baseline=baseline_median / median if median > 0 else math.inf,
+        build_time_s=runner.build_time_s,
+        plant=mode.plant,
+        prepare_time_s=runner.prepare_time_s,
+        extra=extra,
+    )
+
+
+def _with_references(config: BenchConfig, results: dict[str, ModeResult]) -> None:
+    """The terminal error of modes with a converged reference, relative to it (in place)."""
     for mode in config.strategies:
         if mode.reference is not None and mode.reference in results:
             result, converged = results[mode.name], results[mode.reference].terminal_error
@@ -727,6 +1114,35 @@ def run_bench(
             results[mode.name] = replace(
                 result, extra={**result.extra, "terminal_error_vs_converged": relative}
             )
+
+
+def run_bench(
+    config: BenchConfig | None = None, *, progress: Callable[[str], None] | None = None
+) -> BenchReport:
+    """Build every mode, run them interleaved ``repetitions`` times, then the peers (where
+    installed and ``config.peers``) and the Monte Carlo."""
+    config = config or BenchConfig()
+    say = progress or (lambda message: logger.info("%s", message))
+    started = time.perf_counter()
+    setup = _setup(config.resolved_task)
+    say("building the modes' solvers")
+    runners: dict[str, _Runner] = {}
+    for mode in config.strategies:
+        say(f"building {mode.name}")
+        runners[mode.name] = mode.build(setup)
+    samples = _sample_modes(runners, config.repetitions, say)
+    target = np.asarray(setup.settings.x_target)
+    baseline_median = float(np.median(samples[BASELINE]["steps"]))
+    results = {
+        mode.name: _mode_result(mode, samples[mode.name], runners, target, baseline_median)
+        for mode in config.strategies
+    }
+    _with_references(config, results)
+    peers: list[PeerResult] = []
+    if config.peers:
+        for peer in BENCH_PEERS.values():
+            say(f"peer {peer.name}")
+            peers.append(run_peer(peer, setup, config.repetitions, baseline_median, results))
     say("monte carlo")
     monte_carlo = _monte_carlo(config)
     machine = {
@@ -741,4 +1157,5 @@ def run_bench(
         machine=machine,
         config=config,
         total_time_s=time.perf_counter() - started,
+        peers=tuple(peers),
     )

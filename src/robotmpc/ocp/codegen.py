@@ -14,9 +14,11 @@ slower, never wrong.
 
 from __future__ import annotations
 
+import enum
 import hashlib
 import logging
 import os
+import platform
 import shutil
 import subprocess
 import tempfile
@@ -26,7 +28,14 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["CompiledFunction", "cache_directory", "compile_function", "compiler_available"]
+__all__ = [
+    "CompileLevel",
+    "CompiledFunction",
+    "cache_directory",
+    "compile_function",
+    "compiler_available",
+    "optimization_flags",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -38,11 +47,42 @@ machine for a three-link arm's SQP stage function (2.1 MB of C), -O0 builds in 2
 two-link arm's functions are far below it and always get -O2."""
 
 
+class CompileLevel(enum.Enum):
+    """The C compiler's optimisation flags (``compile_function``'s ``optimize``)."""
+
+    O0 = ("-O0",)
+    """No optimisation: large sources build in seconds, run about 3 times slower."""
+    O2 = ("-O2",)
+    """gcc's -O2 (what ``optimize=True`` means)."""
+    O2_NATIVE = ("-O2", "-march=native")
+    """-O2 for this machine's processor (vector and fused multiply-add instructions): the
+    Panda's SQP data function runs about 15 % faster than at -O2 (0.72 against 0.89 ms);
+    rounding differs from -O2 (contracted multiply-adds). The cache key then includes the
+    processor, so a library is never loaded on another one."""
+
+
 def optimization_flag(source: str, optimize: bool | None = None) -> str:
     """-O2 or -O0: ``optimize`` True or False forces one, None picks by the source's size."""
     if optimize is None:
         optimize = len(source) <= LARGE_SOURCE_CHARS
     return "-O2" if optimize else "-O0"
+
+
+def optimization_flags(source: str, optimize: bool | CompileLevel | None = None) -> tuple[str, ...]:
+    """The optimisation flags: a ``CompileLevel``'s, or ``optimization_flag``'s for a bool or None."""
+    if isinstance(optimize, CompileLevel):
+        return optimize.value
+    return (optimization_flag(source, optimize),)
+
+
+def _processor() -> str:
+    """This machine's processor, for the cache key of -march=native libraries."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as info:
+            lines = [line for line in info if line.startswith(("model name", "flags"))]
+        return "".join(sorted(set(lines)))
+    except OSError:
+        return platform.processor() or platform.machine()
 
 
 def cache_directory() -> Path:
@@ -85,12 +125,13 @@ class CompiledFunction:
 
 
 def compile_function(
-    function: ca.Function, *, enabled: bool = True, optimize: bool | None = None
+    function: ca.Function, *, enabled: bool = True, optimize: bool | CompileLevel | None = None
 ) -> CompiledFunction:
     """``function`` compiled to C and loaded back (cached on disk by a hash of its source).
 
     ``enabled=False`` returns the function uncompiled (for comparisons and tests);
-    ``optimize`` chooses -O2 (True) or -O0 (False), None by size (``LARGE_SOURCE_CHARS``).
+    ``optimize`` chooses -O2 (True) or -O0 (False), None by size (``LARGE_SOURCE_CHARS``), or
+    a ``CompileLevel``'s flags.
     """
     if not enabled:
         return CompiledFunction(function, False, 0.0, None)
@@ -103,10 +144,11 @@ def compile_function(
     generator = ca.CodeGenerator(f"{name}.c", {"with_header": False})
     generator.add(function)
     source = generator.dump()
-    flags = (optimization_flag(source, optimize), *_FLAGS)
-    key = hashlib.sha256(
-        "\n".join([source, " ".join(flags), compiler, ca.CasadiMeta.version()]).encode("utf-8")
-    ).hexdigest()[:20]
+    flags = (*optimization_flags(source, optimize), *_FLAGS)
+    parts = [source, " ".join(flags), compiler, ca.CasadiMeta.version()]
+    if "-march=native" in flags:
+        parts.append(_processor())
+    key = hashlib.sha256("\n".join(parts).encode("utf-8")).hexdigest()[:20]
     directory = cache_directory()
     library = directory / f"{name}_{key}.so"
     compile_time = 0.0

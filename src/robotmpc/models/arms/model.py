@@ -26,6 +26,28 @@ from robotmpc.models.bounds import Bounds
 __all__ = ["RobotArm"]
 
 
+def _spd_inverse(matrix: Any) -> Any:
+    """The inverse of a symmetric positive definite SX matrix (n, n) by an unrolled Cholesky
+    factorisation M = L L' (no pivoting: a mass matrix is positive definite)."""
+    n = matrix.size1()
+    lower: list[list[Any]] = [[None] * n for _ in range(n)]
+    for j in range(n):
+        diagonal = matrix[j, j] - sum((lower[j][k] ** 2 for k in range(j)), ca.SX(0))
+        lower[j][j] = ca.sqrt(diagonal)
+        for i in range(j + 1, n):
+            off = matrix[i, j] - sum((lower[i][k] * lower[j][k] for k in range(j)), ca.SX(0))
+            lower[i][j] = off / lower[j][j]
+    # L^-1 by forward substitution, then M^-1 = L^-T L^-1.
+    inv_lower: list[list[Any]] = [[ca.SX(0)] * n for _ in range(n)]
+    for j in range(n):
+        inv_lower[j][j] = 1 / lower[j][j]
+        for i in range(j + 1, n):
+            total = sum((lower[i][k] * inv_lower[k][j] for k in range(j, i)), ca.SX(0))
+            inv_lower[i][j] = -total / lower[i][i]
+    li = ca.vertcat(*[ca.horzcat(*row) for row in inv_lower])
+    return ca.mtimes(li.T, li)
+
+
 @dataclass(frozen=True)
 class RobotArm:
     """A fixed-base arm of ``chain.dof`` joints.
@@ -125,6 +147,35 @@ class RobotArm:
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
         q, dq = x[: self.nq], x[self.nq :]
         return ca.Function("f", [x, u], [ca.vertcat(dq, self.dynamics.aba(q, dq, u))], ["x", "u"], ["xdot"])
+
+    @functools.cached_property
+    def ode_jacobian(self) -> ca.Function:
+        """(x[2 dof], u[dof]) -> (xdot (2 dof,), d xdot / d(x, u) (2 dof, 3 dof)), by the
+        inverse dynamics instead of differentiating the articulated-body algorithm.
+
+        With M(q) the mass matrix and b(q, dq) = RNEA(q, dq, 0), ddq = M^-1 (u - b), and
+        since RNEA(q, dq, ddq(q, dq, u)) = u for all (q, dq, u), d ddq / d(q, dq) =
+        -M^-1 d RNEA / d(q, dq) at that ddq and d ddq / du = M^-1 (Carpentier and Mansard's
+        identity). M^-1 comes from a symbolic Cholesky factorisation. For the Panda this is
+        about 17,000 SX instructions against 46,000 for the Jacobian of the ABA expression;
+        xdot agrees with ``ode`` to rounding.
+        """
+        n = self.nq
+        x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
+        q, dq = x[:n], x[n:]
+        zero = ca.SX.zeros(n)
+        inverse_mass = _spd_inverse(self.dynamics.crba(q))
+        ddq = ca.mtimes(inverse_mass, u - self.dynamics.rnea(q, dq, zero))
+        # RNEA differentiated at a fixed acceleration symbol, then evaluated at ddq.
+        a = ca.SX.sym("a", n)
+        tau_x = ca.jacobian(self.dynamics.rnea(q, dq, a), x)
+        tau_x = ca.substitute(tau_x, a, ddq)
+        rows = ca.horzcat(-ca.mtimes(inverse_mass, tau_x), inverse_mass)
+        top = ca.horzcat(ca.SX.zeros(n, n), ca.SX.eye(n), ca.SX.zeros(n, n))
+        jac = ca.densify(ca.vertcat(top, rows))
+        return ca.Function(
+            "f_jac", [x, u], [ca.vertcat(dq, ddq), jac], ["x", "u"], ["xdot", "jac"], {"cse": True}
+        )
 
     @functools.cached_property
     def inverse(self) -> ca.Function:

@@ -38,9 +38,31 @@ Modules, by job:
   Riccati factor, backward and forward sweeps, linear solves, convergence check);
 - ``buffers``: ``FunctionBuffer``, their evaluation on fixed arrays addressed by port name;
 - ``active_set``: the QP with its bounds (active-set method, conic QP fallback);
+- ``stages``: how a stage is linearised (``ExactHessian``, ``GaussNewton`` with a flattened
+  or chained Jacobian): the strategy records of ``SqpOptions.linearization``;
 - ``engine``: ``SqpEngine``, the SQP loop, with ``SqpOptions``, ``SqpOutcome``, ``QpSolver``.
 """
 
 from robotmpc.ocp.sqp.engine import QpData, QpSolver, SqpEngine, SqpOptions, SqpOutcome
+from robotmpc.ocp.sqp.stages import (
+    AutomaticOdeJacobian,
+    ChainedJacobian,
+    ExactHessian,
+    FlatJacobian,
+    GaussNewton,
+    InverseDynamicsDerivatives,
+)
 
-__all__ = ["QpData", "QpSolver", "SqpEngine", "SqpOptions", "SqpOutcome"]
+__all__ = [
+    "AutomaticOdeJacobian",
+    "ChainedJacobian",
+    "ExactHessian",
+    "FlatJacobian",
+    "GaussNewton",
+    "InverseDynamicsDerivatives",
+    "QpData",
+    "QpSolver",
+    "SqpEngine",
+    "SqpOptions",
+    "SqpOutcome",
+]

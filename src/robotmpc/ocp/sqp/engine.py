@@ -11,7 +11,7 @@ from __future__ import annotations
 import enum
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import casadi as ca
@@ -19,12 +19,14 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from robotmpc._validation import positive_number
 from robotmpc.errors import ConfigError
-from robotmpc.ocp.codegen import compile_function
+from robotmpc.ocp.codegen import CompileLevel, compile_function
 from robotmpc.ocp.problems import SoftTerminal
 from robotmpc.ocp.sqp.active_set import MAX_ACTIVE, ActiveSetQp, ConicQp, FactorSolves, QpStep, TailBounds
 from robotmpc.ocp.sqp.buffers import FunctionBuffer
 from robotmpc.ocp.sqp.functions import build_functions
+from robotmpc.ocp.sqp.stages import ExactHessian, GaussNewton, Linearization
 from robotmpc.ocp.tail_solvers import PinnedNlp
 
 __all__ = ["QpData", "QpSolver", "SqpEngine", "SqpOptions", "SqpOutcome"]
@@ -33,6 +35,8 @@ Vector = NDArray[np.float64]
 
 # The entries of the KKT function's output "checks".
 _MAX_GAP, _MAX_STEP, _BOUND_EXCESS = 0, 1, 2
+_FROZEN_CONTRACTION = 0.5
+"""A step on a stored factorisation is taken when at most this times the step before."""
 
 
 class _StepKind(enum.Enum):
@@ -81,7 +85,18 @@ class SqpOptions:
     compile: code-generate and compile the QP data function (cached on disk).
     optimize: the C compiler's optimisation: True -O2, False -O0, None -O2 up to
         ``robotmpc.ocp.codegen.LARGE_SOURCE_CHARS`` of generated C and -O0 above (builds in
-        seconds instead of minutes for large models, runs about 3 times slower).
+        seconds instead of minutes for large models, runs about 3 times slower), or a
+        ``robotmpc.ocp.codegen.CompileLevel`` (e.g. -O2 for this processor).
+    frozen_steps: after a full linearisation whose bound-free Riccati step is taken, up to
+        this many further steps on the same factorisation (simplified Gauss-Newton: the gap
+        and the Lagrangian gradient at the new point exactly, the Jacobian and Hessian of
+        the linearisation), each also the convergence test of the step before; a step that
+        does not shrink to half the one before, or meets a bound, brings a new
+        linearisation. The fixed point is the same. 0 (the default): none.
+    linearization: how a stage's derivatives are computed (``robotmpc.ocp.sqp.stages``):
+        ``ExactHessian()`` (flattened SX, exact Newton steps; the default) or
+        ``GaussNewton(...)`` (the cost's Hessian only; its Jacobian flattened or chained
+        over the integrator's stages), the choice for many-joint arms.
     """
 
     qp_solver: QpSolver = QpSolver.QRQP
@@ -95,26 +110,34 @@ class SqpOptions:
     trust_radius: float = 250.0
     gauss_newton_fallback: bool = True
     compile: bool = True
-    optimize: bool | None = None
+    optimize: bool | CompileLevel | None = None
+    linearization: Linearization = field(default_factory=ExactHessian)
+    frozen_steps: int = 0
 
     def __post_init__(self) -> None:
+        if not isinstance(self.linearization, (ExactHessian, GaussNewton)):
+            raise ConfigError(
+                f"SQP `linearization` must be ExactHessian() or GaussNewton(...), got {self.linearization!r}"
+            )
         if not isinstance(self.qp_solver, QpSolver):
             raise ConfigError(f"`qp_solver` must be a QpSolver, got {self.qp_solver!r}")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, int) or self.max_iter < 1:
             raise ConfigError(f"SQP `max_iter` must be an integer >= 1, got {self.max_iter!r}")
-        if self.optimize is not None and not isinstance(self.optimize, bool):
-            raise ConfigError(f"SQP `optimize` must be a bool or None, got {self.optimize!r}")
+        if self.optimize is not None and not isinstance(self.optimize, (bool, CompileLevel)):
+            raise ConfigError(f"SQP `optimize` must be a bool, a CompileLevel or None, got {self.optimize!r}")
         for flag in ("active_set", "gauss_newton_fallback", "compile"):
             if not isinstance(getattr(self, flag), bool):
                 raise ConfigError(f"SQP `{flag}` must be a bool, got {getattr(self, flag)!r}")
+        frozen = self.frozen_steps
+        if isinstance(frozen, bool) or not isinstance(frozen, int) or not 0 <= frozen <= 100:
+            raise ConfigError(f"SQP `frozen_steps` must be an integer in 0..100, got {frozen!r}")
         for name, top in (("max_active", MAX_ACTIVE), ("max_active_set_iter", 1000)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= top:
                 raise ConfigError(f"SQP `{name}` must be an integer in 1..{top}, got {value!r}")
         for name in ("step_tol", "gap_tol", "stationarity_tol", "trust_radius"):
             value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ConfigError(f"SQP `{name}` must be a finite number > 0, got {value!r}")
+            positive_number(value, f"SQP {name}")  # names the field; refuses ints beyond float range
 
     def conic_options(self) -> dict[str, Any]:
         """The conic option dictionary (the one place that spells QP solver options)."""
@@ -128,7 +151,8 @@ class SqpOutcome:
     """The end of an SQP solve: iterate, multipliers, and whether it converged.
 
     ``qp_calls`` counts the iterations whose QP had active bounds (solved by the active-set
-    method or the QP solver), ``qp_solver_calls`` those of them the QP solver solved.
+    method or the QP solver), ``qp_solver_calls`` those of them the QP solver solved;
+    ``frozen_steps`` the iterations that were steps on a stored factorisation.
     """
 
     w: Vector
@@ -142,6 +166,7 @@ class SqpOutcome:
     gap_norm: float
     stationarity: float
     qp_solver_calls: int = 0
+    frozen_steps: int = 0
 
 
 @dataclass(frozen=True)
@@ -170,6 +195,8 @@ class _Iterate:
     step_norm: float = math.inf
     gap_norm: float = math.inf
     stationarity: float = math.inf
+    frozen_taken: bool = False
+    frozen_steps: int = 0
 
 
 def _csc(sparsity: ca.Sparsity, values: Vector) -> sp.csc_matrix:
@@ -194,19 +221,26 @@ class SqpEngine:
         self.options = options
         self.N, self.h = problem.N, problem.h
         self.size = nlp.layout.size
-        functions = build_functions(nlp)
+        functions = build_functions(nlp, options.linearization, frozen=options.frozen_steps > 0)
         self._h_sparsity, self._a_sparsity = functions.h_sparsity, functions.a_sparsity
+        to_compile = list(functions.all()) + ([functions.frozen] if functions.frozen is not None else [])
         compiled = [
-            compile_function(f, enabled=options.compile, optimize=options.optimize) for f in functions.all()
+            compile_function(f, enabled=options.compile, optimize=options.optimize) for f in to_compile
         ]
         self.compiled = all(c.compiled for c in compiled)
         self.compile_time_s = sum(c.compile_time_s for c in compiled)
-        kkt, solve, active2, check = (c.function for c in compiled)
+        kkt, solve, active2, check = (c.function for c in compiled[:4])
         self._kkt = FunctionBuffer(kkt)
         self._kkt.inp["curvature"][:] = 1.0  # the exact Hessian unless an iteration needs otherwise
         self._check = FunctionBuffer(check)
         for name in ("w", "lam", "p", "lam_w"):  # the same arrays as the KKT function's
             self._check.bind_input(name, self._kkt.inp[name])
+        self._frozen: FunctionBuffer | None = None
+        if len(compiled) > 4:
+            self._frozen = FunctionBuffer(compiled[4].function)
+            for name in ("w", "lam", "p", "lam_w", "x0", "lower", "upper"):
+                self._frozen.bind_input(name, self._kkt.inp[name])
+            self._frozen.bind_input("factor", self._kkt.out["factor"])
         self._bounds = TailBounds(nlp)
         self._solves = FactorSolves(self._kkt, solve, nlp.nx, self.N)
         self._active_set = ActiveSetQp(
@@ -422,6 +456,7 @@ class SqpEngine:
             iterations=it.iterations,
             qp_calls=it.qp_calls,
             qp_solver_calls=it.qp_solver_calls,
+            frozen_steps=it.frozen_steps,
             solve_time_s=time.perf_counter() - started,
             step_norm=it.step_norm,
             gap_norm=it.gap_norm,
@@ -429,19 +464,31 @@ class SqpEngine:
         )
 
     def _iterate(self, it: _Iterate, x0: Vector, first: int) -> bool:
-        """Full steps from ``it`` until converged (True) or given up (False)."""
+        """Full steps (and, with ``frozen_steps``, steps on a stored factorisation) from
+        ``it`` until converged (True) or given up (False)."""
         options = self.options
         inp, out = self._kkt.inp, self._kkt.out
         w_in, lam_in = inp["w"], inp["lam"]
         checks, dw0, lam0, lam_x0 = out["checks"], out["dw"], out["lam_gap"], out["lam_x0"]
         lbw, ubw = self.qp_bounds(first)
         nx = self.nx
+        frozen_left = 0
         while True:
             w_in[:] = it.w
             lam_in[:] = it.lam
+            if frozen_left:
+                # The convergence test at the new point and, unless converged, a step on
+                # the stored factorisation from it: one call.
+                verdict = self._frozen_step(it, first)
+                if verdict is not None:
+                    return verdict
+                frozen_left -= 1
+                if it.frozen_taken:
+                    continue
+                frozen_left = 0  # the step did not contract: a new linearisation
             # After a negligible step, test the gap and the Lagrangian gradient at the new
             # point with the last step's multipliers (without a linearisation).
-            if it.iterations and it.step_norm <= options.step_tol and self._converged(it, first):
+            elif it.iterations and it.step_norm <= options.step_tol and self._converged(it, first):
                 return True
             if it.iterations == options.max_iter:
                 return False
@@ -455,9 +502,43 @@ class SqpEngine:
                 it.lam[:] = lam0
                 it.lam_w[:] = 0.0
                 it.lam_w[:nx] = lam_x0
+                frozen_left = options.frozen_steps if self._frozen is not None else 0
                 continue
             if not self._qp_step(it, lbw, ubw, x0, first):
                 return False
+
+    def _frozen_step(self, it: _Iterate, first: int) -> bool | None:
+        """At the iterate: True when the last step converged, False when out of iterations,
+        else None, having taken the step on the stored factorisation (``it.frozen_taken``)
+        if it is at most ``_FROZEN_CONTRACTION`` times the step before and meets the bounds."""
+        options = self.options
+        frozen = self._frozen
+        assert frozen is not None
+        frozen()
+        gap, stationarity, step, excess = (float(v) for v in frozen.out["checks"])
+        it.gap_norm, it.stationarity = gap, stationarity
+        it.frozen_taken = False
+        if (
+            it.step_norm <= options.step_tol
+            and gap <= options.gap_tol
+            and stationarity <= options.stationarity_tol
+            and self.dual_feasible(it.w, it.lam_w, first)
+        ):
+            return True
+        if it.iterations == options.max_iter:
+            return False
+        contracts = step <= max(_FROZEN_CONTRACTION * it.step_norm, options.step_tol)
+        if not (math.isfinite(step) and excess <= 0 and contracts):
+            return None
+        it.iterations += 1
+        it.step_norm = step
+        it.w += frozen.out["dw"]
+        it.lam[:] = frozen.out["lam_gap"]
+        it.lam_w[:] = 0.0
+        it.lam_w[: self.nx] = frozen.out["lam_x0"]
+        it.frozen_taken = True
+        it.frozen_steps += 1
+        return None
 
     def _linearize_convex(self) -> None:
         """The QP data at the current point; with a non-positive pivot of the exact Hessian and

@@ -8,7 +8,9 @@ Stage k of the pinned problem has the state x_k (nx) and the input u_k (nu), z_k
 - ``robotmpc_sqp_solve``: another right-hand side on that factorisation (a gradient change
   G, a start-state change D0);
 - ``robotmpc_sqp_active2``: the step with up to ``FAST_ACTIVE`` bounds held active;
-- ``robotmpc_sqp_check``: the convergence test at a new point (gap, stationarity).
+- ``robotmpc_sqp_check``: the convergence test at a new point (gap, stationarity);
+- ``robotmpc_sqp_frozen`` (optional): the convergence test at a point and the step from it
+  on the last factorisation (a simplified Gauss-Newton step, ``SqpOptions.frozen_steps``).
 
 Their inputs and outputs are named: the engine addresses them by those names.
 
@@ -26,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from robotmpc.ocp.problems import SoftTerminal
+from robotmpc.ocp.sqp.stages import STAGE_INPUTS, ExactHessian, Linearization, stage_functions
 from robotmpc.ocp.tail_solvers import PinnedNlp
 
 __all__ = [
@@ -40,7 +43,7 @@ __all__ = [
 FAST_ACTIVE = 2
 """Working sets up to this size are solved in one compiled call (a 2x2 Schur system)."""
 
-_STAGE_IN = ["x", "u", "lam", "a"]
+_STAGE_IN = STAGE_INPUTS
 
 
 # -- the Riccati recursion, stage by stage -------------------------------------------------------
@@ -225,33 +228,30 @@ def _linear_solve(
 # -- the stages of the pinned problem ------------------------------------------------------------
 
 
-def _stage_switches(nlp: PinnedNlp) -> tuple[ca.Function, ca.Function]:
+def _stage_switches(nlp: PinnedNlp, linearization: Linearization) -> tuple[ca.Function, ca.Function]:
     """The stage functions mapped over the N stages, each switched on a_k (a_k = 0: elapsed,
     x_{k+1} = x_k, which skips the integrator and its derivatives, most of the cost):
 
     - linearisation: (a, x, u, lam, a) -> (F, dF/dz, Hessian of lam' F, dF/dz' lam);
     - check: (a, x, u, lam, a) -> (F, dF/dz' lam).
+
+    The live stage's functions come from ``linearization`` (``robotmpc.ocp.sqp.stages``).
     """
     nx, nu, N = nlp.nx, nlp.nu, nlp.N
     x = ca.SX.sym("x", nx)
     u = ca.SX.sym("u", nu)
     lam = ca.SX.sym("lam", nx)
     active = ca.SX.sym("a")
-    z = ca.vertcat(x, u)
-    step: Any = nlp.step
-    x_next = active * step(x, u) + (1 - active) * x
-    jac = ca.densify(ca.jacobian(x_next, z))
-    hess = ca.densify(ca.hessian(ca.dot(lam, x_next), z)[0])
+    live_functions = stage_functions(nlp, linearization)
+    live, check_live = live_functions.live, live_functions.check
     inputs = [x, u, lam, active]
     out = ["F", "J", "H", "JtL"]
-    live = ca.Function("live_stage", inputs, [x_next, jac, hess, ca.mtimes(jac.T, lam)], _STAGE_IN, out)
     pinned_jac = ca.densify(ca.horzcat(ca.SX.eye(nx), ca.SX(nx, nu)))
     pinned_jtl = ca.densify(ca.vertcat(lam, ca.SX(nu, 1)))
     pinned_hess = ca.densify(ca.SX(nx + nu, nx + nu))
     pinned = ca.Function("pinned_stage", inputs, [x, pinned_jac, pinned_hess, pinned_jtl], _STAGE_IN, out)
     # (Mapped as it is: wrapped in another SX function both branches would be inlined.)
     stages = ca.Function.conditional("stage_switch", [pinned], live).map(N)
-    check_live = ca.Function("check_live", inputs, [x_next, ca.mtimes(jac.T, lam)], _STAGE_IN, ["F", "JtL"])
     check_pinned = ca.Function(
         "check_pinned", inputs, [x, ca.densify(ca.vertcat(lam, ca.SX(nu, 1)))], _STAGE_IN, ["F", "JtL"]
     )
@@ -547,6 +547,55 @@ def _cramer2(matrix: Any, rhs: Any) -> Any:
     )
 
 
+def _frozen_function(pt: _Point, checks: ca.Function, factor: _StoredFactor) -> ca.Function:
+    """A step on a stored factorisation (a simplified Gauss-Newton step): at the point
+    (w, lambda), the gap g and the Lagrangian gradient r = grad f + A' lambda exactly, then the
+    QP of the stored factorisation (its Jacobian A_0, Hessian H_0) with the gradient
+    r - A_0' lambda and the gap g. Its fixed points are the KKT points, whatever A_0.
+
+    Outputs the step (dw, lambda, lam_x0) and the checks at the point itself (max |gap|,
+    relative stationarity with the bound multipliers lam_w: the convergence test of the
+    previous step) and of the step (max |dw|, bound excess of w + dw)."""
+    nx, nu, N = pt.nx, pt.nu, pt.N
+    F_c, JtL_c = checks(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T)
+    gap = _gap(pt, F_c)
+    residual = _residual(pt, JtL_c)
+    frozen_jtl = []
+    for k in range(N):
+        A, B, _, _, _ = split_factor(factor.stages[:, k], nx, nu)
+        lam_k = pt.Lam[:, k]
+        frozen_jtl.append(ca.vertcat(ca.mtimes(A.T, lam_k), ca.mtimes(B.T, lam_k)))
+    G = pt.grad + ca.vertcat(ca.vec(JtL_c - ca.horzcat(*frozen_jtl)), ca.MX(nx, 1))
+    x0 = ca.MX.sym("x0", nx)
+    lower = ca.MX.sym("lower", pt.w.numel())
+    upper = ca.MX.sym("upper", pt.w.numel())
+    nz = nx + nu
+    G_stages = ca.reshape(G[: nz * N], nz, N)
+    dw, lam_new, lam_x0 = _linear_solve(
+        factor.stages,
+        factor.H0,
+        G_stages[:nx, :],
+        G_stages[nx:, :],
+        ca.reshape(gap, nx, N),
+        G[nz * N :],
+        x0 - pt.X[:, 0],
+    )
+    w_next = pt.w + dw
+    out = ca.vertcat(
+        ca.mmax(ca.fabs(gap)),
+        ca.mmax(ca.fabs(residual + pt.lam_w)) / ca.fmax(1, ca.mmax(ca.fabs(pt.grad))),
+        ca.mmax(ca.fabs(dw)),
+        ca.fmax(ca.mmax(lower - w_next), ca.mmax(w_next - upper)),
+    )
+    return ca.Function(
+        "robotmpc_sqp_frozen",
+        [pt.w, pt.lam_gap, pt.p, pt.lam_w, factor.symbol, x0, lower, upper],
+        [ca.densify(e) for e in (dw, lam_new, lam_x0, out)],
+        ["w", "lam", "p", "lam_w", "factor", "x0", "lower", "upper"],
+        ["dw", "lam_gap", "lam_x0", "checks"],
+    )
+
+
 # -- all of them -----------------------------------------------------------------------------
 
 
@@ -560,14 +609,19 @@ class EngineFunctions:
     check: ca.Function
     h_sparsity: ca.Sparsity
     a_sparsity: ca.Sparsity
+    frozen: ca.Function | None = None
 
     def all(self) -> tuple[ca.Function, ca.Function, ca.Function, ca.Function]:
         return self.kkt, self.solve, self.active2, self.check
 
 
-def build_functions(nlp: PinnedNlp) -> EngineFunctions:
-    """The engine's functions for the pinned NLP (a soft terminal: its P enters H)."""
-    stages, checks = _stage_switches(nlp)
+def build_functions(
+    nlp: PinnedNlp, linearization: Linearization | None = None, *, frozen: bool = False
+) -> EngineFunctions:
+    """The engine's functions for the pinned NLP (a soft terminal: its P enters H); the
+    stages linearised as ``linearization`` says (default ``ExactHessian()``); with
+    ``frozen`` also the step on a stored factorisation (``robotmpc_sqp_frozen``)."""
+    stages, checks = _stage_switches(nlp, linearization or ExactHessian())
     pt = _point(nlp)
     kkt, h_sparsity, a_sparsity = _kkt_function(nlp, pt, stages)
     factor = _StoredFactor.symbolic(nlp.nx, nlp.nu, nlp.N)
@@ -579,4 +633,5 @@ def build_functions(nlp: PinnedNlp) -> EngineFunctions:
         check=_check_function(pt, checks),
         h_sparsity=h_sparsity,
         a_sparsity=a_sparsity,
+        frozen=_frozen_function(pt, checks, factor) if frozen else None,
     )
