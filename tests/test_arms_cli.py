@@ -215,3 +215,81 @@ def test_stability_of_an_arm_file_at_a_joint_target(capsys):
     np.testing.assert_array_equal(np.diag(record["Q"]), [1e3, 1e3, 1e2, 1e2])
     assert main(["stability", "--model", path, "--samples", "200"]) == 2
     assert "`x_target` is required" in capsys.readouterr().err
+
+
+# -- mpc --mode receding with sensor noise and the EKF -----------------------------------------
+
+# The double pendulum's URDF has no torque or velocity limits; the terminal design needs them.
+PENDULUM = ["--model", "double_pendulum", "--u-max", "5", "--dq-max", "6"]
+RECEDING = ["mpc", "--mode", "receding", "--horizon", "1.5", "--h", "0.05", "--delta", "0.05"]
+
+
+def _at_samples(record) -> np.ndarray:
+    """The plant's true states at the sampling times, (K, nx)."""
+    rows = np.rint(np.asarray(record["t_samples"]) / record["h"]).astype(int)
+    return np.asarray(record["x"])[rows]
+
+
+def test_mpc_receding_with_the_ekf_settles_the_double_pendulum(capsys):
+    """Noisy angles and velocities (sigma = 1e-3), the EKF on the controller's model: the arm
+    settles at q_f, every solve started from the filter's estimate, which beats the sensor."""
+    sigma = 1e-3
+    argv = [*RECEDING, *PENDULUM, "--duration", "3", "--estimator", "ekf", "--noise-std", str(sigma)]
+    code, record, err = _json_run(capsys, [*argv, "--ekf-process-std", "1e-3", "--seed", "1", "--json"])
+    assert code == 0, err
+    assert record["estimator"] == "ekf" and record["failures"] == 0 and record["steps"] == 60
+    arm = load_arm("double_pendulum")
+    q_f = np.asarray(arm.default_target)[: arm.nq]
+    # The library's own run (tests/test_receding_arms.py) measured |q(3 s) - q_f| <= 3.4e-4 rad.
+    assert np.max(np.abs(np.asarray(record["x"][-1])[: arm.nq] - q_f)) < 2e-3
+    assert record["values"][-1] < 1e-5 * record["values"][0]
+    # The target is held by gravity's torque, which the loop's input tends to.
+    u_s = np.asarray(arm.gravity(q_f), dtype=float).ravel()
+    np.testing.assert_allclose(record["u_target"], u_s, rtol=1e-9)
+    np.testing.assert_allclose(record["u"][-1], u_s, atol=1e-2)  # measured 5e-4 N m
+    # The solves started from estimates, not the true state: off by less than the sensor's sigma.
+    error = np.asarray(record["x_hat"]) - _at_samples(record)
+    rms = np.sqrt(np.mean(error[:, : arm.nq] ** 2))
+    assert 0.02 * sigma < rms < 0.5 * sigma
+
+
+def test_mpc_receding_with_noise_and_a_payload(capsys):
+    """Noise alone means the noisy measurement (as in the shrinking mode); the plant carries
+    the payload; the summary states how good the estimate was."""
+    argv = ["mpc", "--mode", "receding", "--model", "twodofs", "--q-target", "0.8,-0.6", "--q0", "0.75,-0.55"]
+    argv += ["--horizon", "1", "--duration", "0.2", "--noise-std", "1e-3"]
+    args = build_parser().parse_args([*argv, "--payload", "0.3"])
+    from robotmpc.cli.mpc import receding_plant
+
+    plant = receding_plant(args)
+    assert _total_mass(plant.model) == pytest.approx(_total_mass(load("twodofs")) + 0.3)
+    code, record, _ = _json_run(capsys, [*argv, "--payload", "0.3", "--json"])
+    assert code == 0 and record["plant_model"] == "twodofs+0.3kg" and record["estimator"] == "noisy"
+    error = np.asarray(record["x_hat"]) - _at_samples(record)
+    assert 0 < np.max(np.abs(error)) < 6e-3  # the raw measurement: within 6 sigma
+    assert main([*argv, "--estimator", "ekf"]) == 0
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("estimator ")]
+    assert len(lines) == 1 and "ekf: RMS error of the estimate [" in lines[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--estimator", "ekf"], "the `ekf` estimator needs `noise_std` > 0 on every state"),
+        (["--estimator", "ekf", "--noise-std", "1e-3,0,1e-3,1e-3"], "needs `noise_std` > 0 on every"),
+        (["--estimator", "exact", "--noise-std", "1e-3"], "needs the `noisy` or `ekf` estimator"),
+        (["--noise-std", "1,2,3"], "`noise_std` must be a scalar or have shape (4,), got (3,)"),
+        (["--disturbance-std", "1,2,3"], "`disturbance_std` must be a scalar or have shape (2,)"),
+        (["--open-loop"], "--open-loop applies to --mode shrinking only"),
+    ],
+)
+def test_mpc_receding_refuses_bad_estimation_options_before_work(capsys, monkeypatch, argv, message):
+    import robotmpc.cli.mpc as mpc
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("the terminal design started although the input is invalid")
+
+    monkeypatch.setattr(mpc, "design_terminal", no_work)
+    assert main(["mpc", "--mode", "receding", "--model", "twodofs", "--q-target", "0.8,-0.6", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err

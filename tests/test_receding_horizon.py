@@ -168,7 +168,7 @@ def test_cli_receding_mode_json(capsys, tmp_path):
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["--noise-std", "0.1"], "runs the nominal loop"),
+        (["--estimator", "ekf"], "the `ekf` estimator needs `noise_std` > 0 on every state"),
         (["--open-loop"], "--open-loop applies to --mode shrinking only"),
         (["--horizon", "0.25"], "must be a multiple of `h`"),
         (["--mode", "sideways"], "argument --mode: invalid choice"),

@@ -4,6 +4,9 @@
 (section 3); ``--mode receding --horizon T`` the receding-horizon NMPC with Chen and
 Allgower's terminal cost and region (section 3e, ``robotmpc.control.receding``), which
 regulates at the target for ``--duration`` s and checks that the optimal value decreases.
+Both modes take the same sensor, estimator and plant options (``--noise-std``,
+``--estimator``, ``--ekf-process-std``, ``--seed``, ``--disturbance-std``, ``--payload``,
+``--plant-integrator``).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from robotmpc._format import number
+from robotmpc._validation import std_vector
 from robotmpc.cli._poses import Task, print_json, task_from, triple
 from robotmpc.cli.common import (
     EXIT_FAILED,
@@ -36,8 +40,9 @@ from robotmpc.cli.common import (
 )
 from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, is_benchmark, terminal_from
 from robotmpc.cli.stability import add_terminal_options, design_from
+from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult
-from robotmpc.control.plant import Plant
+from robotmpc.control.plant import Plant, TorqueDisturbance
 from robotmpc.control.receding import (
     DECREASE_RTOL,
     RecedingHorizonMpc,
@@ -48,7 +53,9 @@ from robotmpc.control.receding import (
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.control.terminal import design_terminal
+from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import (
+    PLANT_METHODS,
     ClosedLoopScenario,
     EstimatorKind,
     PlantIntegrator,
@@ -112,20 +119,43 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
         guide=guide_from(args),
         integrator=integrator_from(args, model),
     )
-    noise = args.noise_std
-    estimator = args.estimator or ("noisy" if np.max(noise) > 0 else "exact")
     return ClosedLoopScenario(
         settings=settings,
         plant_model=plant,
         x0=task.x0,
-        estimator=EstimatorKind(estimator),
-        noise_std=noise,
+        estimator=estimator_kind(args),
+        noise_std=args.noise_std,
         ekf_process_std=args.ekf_process_std,
         disturbance_std=args.disturbance_std,
         seed=args.seed,
         plant_integrator=PlantIntegrator(args.plant_integrator),
         payload=args.payload or 0.0,
         payload_com=_payload_com(args),
+    )
+
+
+def estimator_kind(args: argparse.Namespace) -> EstimatorKind:
+    """``--estimator``; by default exact without sensor noise and noisy with it (either mode)."""
+    return EstimatorKind(args.estimator or ("noisy" if np.max(args.noise_std) > 0 else "exact"))
+
+
+def estimation_text(result: Any, kind: EstimatorKind) -> str | None:
+    """The summary's line on the estimate the solves started from: the RMS error of the
+    estimate and of the measurement against the plant's state at the samples, per state
+    (in the states' units); None with the exact state."""
+    if kind is EstimatorKind.EXACT or result.x_hat is None or result.y is None:
+        return None
+    rows = np.rint(np.asarray(result.t_samples) / result.settings.h).astype(int)
+    rows = rows[rows < result.x.shape[0]]
+    truth = result.x[rows]
+    count = rows.size
+
+    def rms(values: np.ndarray) -> str:
+        error = np.sqrt(np.mean((np.asarray(values)[:count] - truth) ** 2, axis=0))
+        return ", ".join(f"{v:.2e}" for v in error)
+
+    return (
+        f"{kind.value}: RMS error of the estimate [{rms(result.x_hat)}], of the measurement [{rms(result.y)}]"
     )
 
 
@@ -143,6 +173,9 @@ def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> No
     )
     variation = ", ".join(f"{v:.1f}" for v in result.input_variation())
     print(f"input variation [{variation}] over the last second ({u_units})")
+    estimation = estimation_text(result, scenario.estimator)
+    if estimation is not None:
+        print(f"estimator       {estimation}")
     if scenario.payload > 0:
         print(
             f"plant model     {scenario.true_plant_model.name} (the controller's: {result.settings.model.name})"
@@ -206,6 +239,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         record = result.to_dict(include_plans=args.plans)
         record["build_time_s"] = controller.build_time_s
         record["plant_model"] = scenario.true_plant_model.name
+        record["estimator"] = scenario.estimator.value
         print_json(record, task)
     else:
         _print_summary(result, scenario)
@@ -246,7 +280,6 @@ _SHRINKING_ONLY = (
     ("terminal", "soft", "--terminal"),
     ("terminal_weight", "fixed", "--terminal-weight"),
     ("guide", "none", "--guide"),
-    ("estimator", None, "--estimator"),
 )
 
 
@@ -254,13 +287,54 @@ def _check_receding_options(args: argparse.Namespace) -> None:
     for name, default, option in _SHRINKING_ONLY:
         if getattr(args, name) != default:
             raise UsageError(f"robotmpc mpc: {option} applies to --mode shrinking only")
-    if np.max(args.noise_std) > 0 or np.max(args.disturbance_std) > 0:
-        raise UsageError(
-            "robotmpc mpc: --mode receding runs the nominal loop (state feedback, no noise or disturbance)"
+
+
+def receding_estimation(args: argparse.Namespace, model: Model) -> tuple[Estimator | None, Sensor | None]:
+    """The estimator and sensor of ``--mode receding`` (as the shrinking mode's scenario
+    builds them): ``(None, None)`` for the exact state (the nominal loop of the stability
+    argument); the noisy measurement itself; or the EKF on the controller's ``model`` with
+    ``--ekf-process-std`` and the sensor's ``--noise-std`` (nx values or one, states' units)."""
+    kind = estimator_kind(args)
+    noise = std_vector(args.noise_std, model.nx, "noise_std")
+    if kind is EstimatorKind.EXACT and max(noise) > 0:
+        raise ConfigError("`noise_std` > 0 needs the `noisy` or `ekf` estimator, not `exact`")
+    if kind is EstimatorKind.EKF and min(noise) <= 0:
+        raise ConfigError("the `ekf` estimator needs `noise_std` > 0 on every state")
+    if kind is EstimatorKind.EXACT:
+        return None, None
+    estimator: Estimator = MeasuredState()
+    if kind is EstimatorKind.EKF:
+        estimator = ExtendedKalmanFilter(
+            model, process_noise_std=args.ekf_process_std, measurement_noise_std=noise
         )
+    return estimator, Sensor(noise)
 
 
-def _print_receding_summary(result: RecedingHorizonResult) -> None:
+def receding_plant(args: argparse.Namespace) -> Plant:
+    """The plant of ``--mode receding``: the plant's model with the payload, the input
+    disturbance ``--disturbance-std`` and the integrator ``--plant-integrator``."""
+    model = with_payload(plant_model_from(args), args.payload or 0.0, _payload_com(args))
+    disturbance_std = std_vector(args.disturbance_std, model.nu, "disturbance_std")
+    disturbance = TorqueDisturbance(disturbance_std) if max(disturbance_std) > 0 else None
+    method = PLANT_METHODS[PlantIntegrator(args.plant_integrator)]()
+    return Plant(model, disturbance=disturbance, method=method)
+
+
+def _decrease_text(result: RecedingHorizonResult, kind: EstimatorKind) -> str:
+    """The worst V_k - V_k+1 - l_k and whether it keeps ``DECREASE_RTOL``; with sensor noise
+    a shortfall is no fault (the inequality is the nominal loop's)."""
+    k = int(np.argmin(result.relative_margins))
+    verdict = "holds" if result.value_decreasing else "FAILS"
+    if kind is not EstimatorKind.EXACT and not result.value_decreasing:
+        verdict = "does not hold (it is the nominal loop's; the solves start from the estimate)"
+    return (
+        f"V_k - V_k+1 - l_k >= {result.worst_margin:.4g} (worst relative "
+        f"{result.worst_relative_margin:.3e} of V_k at t = {result.t_samples[k]:.2f} s); "
+        f"tolerance {DECREASE_RTOL:g} V_k: {verdict}"
+    )
+
+
+def _print_receding_summary(result: RecedingHorizonResult, kind: EstimatorKind) -> None:
     s = result.settings
     times = np.array([step.solve_time_s for step in result.steps])
     error = ", ".join(f"{v:+.2e}" for v in result.x_final - s.terminal.x_target)
@@ -275,15 +349,12 @@ def _print_receding_summary(result: RecedingHorizonResult) -> None:
     print(f"final error     [{error}]  (x - x_target)")
     print(f"value           V_0 = {result.values[0]:.6e}, V_end = {result.values[-1]:.6e}")
     if result.decrease_margins.size:
-        k = int(np.argmin(result.relative_margins))
-        verdict = "holds" if result.value_decreasing else "FAILS"
-        print(
-            f"decrease        V_k - V_k+1 - l_k >= {result.worst_margin:.4g} (worst relative "
-            f"{result.worst_relative_margin:.3e} of V_k at t = {result.t_samples[k]:.2f} s); "
-            f"tolerance {DECREASE_RTOL:g} V_k: {verdict}"
-        )
+        print(f"decrease        {_decrease_text(result, kind)}")
     if times.size:
         print(f"solve time      median {np.median(times) * 1e3:.1f} ms, max {np.max(times) * 1e3:.1f} ms")
+    estimation = estimation_text(result, kind)
+    if estimation is not None:
+        print(f"estimator       {estimation}")
     if not result.plant_ok:
         print(f"plant           FAILED: {result.plant_message}")
 
@@ -292,7 +363,8 @@ def _cmd_receding(args: argparse.Namespace) -> int:
     _check_receding_options(args)
     task = task_from(args, model_from(args.model), "mpc")
     design = design_from(args, x_target=task.x_target)
-    plant = Plant(with_payload(plant_model_from(args), args.payload or 0.0, _payload_com(args)))
+    plant = receding_plant(args)
+    estimator, sensor = receding_estimation(args, design.model)
     task.report(args.json)
     ingredients = design_terminal(design)
     settings = RecedingHorizonSettings(
@@ -303,7 +375,15 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         integrator=integrator_from(args, design.model),
     )
     controller = RecedingHorizonMpc(settings)
-    result = run_receding_horizon(controller, plant, task.x0, duration=args.duration)
+    result = run_receding_horizon(
+        controller,
+        plant,
+        task.x0,
+        duration=args.duration,
+        estimator=estimator,
+        sensor=sensor,
+        rng=args.seed,
+    )
     if args.json:
         record = result.to_dict()
         record["terminal"] = {
@@ -313,9 +393,10 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         }
         record["build_time_s"] = controller.build_time_s
         record["plant_model"] = plant.model.name
+        record["estimator"] = estimator_kind(args).value
         print_json(record, task)
     else:
-        _print_receding_summary(result)
+        _print_receding_summary(result, estimator_kind(args))
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_receding_horizon, save_figure

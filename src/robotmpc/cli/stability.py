@@ -99,6 +99,28 @@ def _eigen_text(values: np.ndarray) -> str:
     return ", ".join(f"{v.real:.5g}{v.imag:+.3g}j" if abs(v.imag) > 0 else f"{v.real:.5g}" for v in ordered)
 
 
+EIGEN_AXIS_RTOL = 1e-9
+"""An eigenvalue lambda counts as on the imaginary axis when |Re lambda| <= EIGEN_AXIS_RTOL
+max(1, |lambda|) (rounding leaves ~1e-15 on an undamped arm's oscillating modes)."""
+
+
+def half_plane_counts(values: Any) -> tuple[int, int]:
+    """How many of the eigenvalues ``values`` (1/s) lie in the open right half-plane and how
+    many on the imaginary axis, both up to ``EIGEN_AXIS_RTOL``."""
+    values = np.asarray(values, dtype=complex)
+    tol = EIGEN_AXIS_RTOL * np.maximum(1.0, np.abs(values))
+    return int(np.sum(values.real > tol)), int(np.sum(np.abs(values.real) <= tol))
+
+
+def half_plane_text(values: Any) -> str:
+    """``2 in the right half-plane, 6 on the imaginary axis; ...`` (the axis part only when > 0)."""
+    unstable, on_axis = half_plane_counts(values)
+    text = f"{unstable} in the right half-plane"
+    if on_axis:
+        text += f", {on_axis} on the imaginary axis; |Re| <= {EIGEN_AXIS_RTOL:g} max(1, |lambda|) counts as 0"
+    return text
+
+
 def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
     lin = ingredients.linearization
     model = ingredients.design.model
@@ -107,10 +129,9 @@ def _print_report(ingredients: TerminalIngredients, check: SampleCheck) -> None:
     print(f"steady input u_s {np.array2string(lin.u_target, precision=3)}  ({u_units}; f(x_f, u_s) = 0)")
     _matrix("A = df/dx at (x_f, u_s)", lin.A)
     _matrix("B = df/du at (x_f, u_s)", lin.B)
-    unstable = int(np.sum(lin.eigenvalues.real > 0))
-    print(f"eig(A)           {_eigen_text(lin.eigenvalues)}  1/s ({unstable} in the right half-plane)")
+    print(f"eig(A)           {_eigen_text(lin.eigenvalues)}  1/s ({half_plane_text(lin.eigenvalues)})")
     print(f"controllability  rank {ingredients.controllability_rank} of {model.nx}")
-    _matrix("Q (stage cost (x - x_f)'Q(x - x_f) + u'Ru)", ingredients.Q)
+    _matrix("Q (stage cost (x - x_f)'Q(x - x_f) + (u - u_s)'R(u - u_s))", ingredients.Q)
     print(f"R                diag({', '.join(f'{v:g}' for v in np.diag(ingredients.R))})")
     _matrix("K (LQR, u = u_s + K (x - x_f))", ingredients.K)
     print(f"eig(A + BK)      {_eigen_text(ingredients.closed_loop_eigenvalues)}  1/s")
