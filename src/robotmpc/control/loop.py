@@ -52,9 +52,11 @@ __all__ = [
     "ClosedLoopResult",
     "Controller",
     "Decision",
+    "LoopOutcome",
     "LoopPolicy",
     "LoopTrace",
     "MpcStep",
+    "StepRecord",
     "drive_loop",
     "simulate_closed_loop",
 ]
@@ -63,12 +65,9 @@ logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class MpcStep:
-    """One sampling step of the loop.
-
-    ``applied_previous`` is True when the solve failed and the plant received the rest of
-    the previous plan instead.
-    """
+class StepRecord:
+    """What every loop records of one sample's solve: the sample's index and time t (s), the
+    solver's status, its own status text, iterations and solve time (s)."""
 
     index: int
     t: float
@@ -76,13 +75,56 @@ class MpcStep:
     solver_status: str
     iterations: int
     solve_time_s: float
-    terminal_weight: float | None
-    used_fallback: bool
-    applied_previous: bool
 
     @property
     def failed(self) -> bool:
         return not self.status.success
+
+
+@dataclass(frozen=True)
+class MpcStep(StepRecord):
+    """One sampling step of the loop.
+
+    ``applied_previous`` is True when the solve failed and the plant received the rest of
+    the previous plan instead.
+    """
+
+    terminal_weight: float | None
+    used_fallback: bool
+    applied_previous: bool
+
+
+class LoopOutcome:
+    """The properties every closed-loop result derives from its ``settings`` (with the
+    controller's ``model``), ``steps``, states ``x`` (n+1, nx) and ``plant_ok`` (a mixin)."""
+
+    settings: Any
+    steps: tuple[StepRecord, ...]
+    x: NDArray[np.float64]
+    plant_ok: bool
+
+    @property
+    def x_final(self) -> NDArray[np.float64]:
+        """The state at the end of the run, (nx,)."""
+        return self.x[-1]
+
+    @property
+    def failures(self) -> int:
+        """Number of steps whose solve did not succeed."""
+        return sum(step.failed for step in self.steps)
+
+    @property
+    def variables(self) -> Variables:
+        """Names and units of the controller model's states and inputs."""
+        return Variables.of(self.settings.model)
+
+    @property
+    def outcome(self) -> str:
+        """``ok``; ``plant_failed`` when the plant integration failed; ``solve_failures`` when
+        a step's solve found no (feasible) plan."""
+        if not self.plant_ok:
+            return "plant_failed"
+        return "solve_failures" if self.failures else "ok"
 
 
 class Controller(Protocol):
@@ -96,7 +138,7 @@ class Controller(Protocol):
 
 
 @dataclass(frozen=True)
-class ClosedLoopResult:
+class ClosedLoopResult(LoopOutcome):
     """A closed-loop run.
 
     Attributes
@@ -136,15 +178,6 @@ class ClosedLoopResult:
     plant_message: str = ""
 
     @property
-    def x_final(self) -> NDArray[np.float64]:
-        return self.x[-1]
-
-    @property
-    def failures(self) -> int:
-        """Number of steps whose solve did not succeed."""
-        return sum(step.failed for step in self.steps)
-
-    @property
     def solve_times(self) -> NDArray[np.float64]:
         return np.array([step.solve_time_s for step in self.steps])
 
@@ -172,19 +205,6 @@ class ClosedLoopResult:
             if common.shape == later.u.shape and common.size:
                 worst = max(worst, float(np.max(np.abs(common - later.u))))
         return worst
-
-    @property
-    def variables(self) -> Variables:
-        """Names and units of the controller model's states and inputs."""
-        return Variables.of(self.settings.model)
-
-    @property
-    def outcome(self) -> str:
-        """``ok``; ``plant_failed`` when the plant integration failed; ``solve_failures`` when
-        a step's solve did not succeed."""
-        if not self.plant_ok:
-            return "plant_failed"
-        return "solve_failures" if self.failures else "ok"
 
     def __repr__(self) -> str:
         s = self.settings

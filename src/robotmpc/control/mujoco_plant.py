@@ -63,12 +63,19 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.signal import lfilter
 
 from robotmpc._random import RngLike, as_generator
-from robotmpc._validation import MAX_TIME_S, within_limit
 from robotmpc._validation import finite_array as _finite_array
-from robotmpc._validation import finite_number as _finite_float
 from robotmpc._validation import positive_number as _positive_float
+from robotmpc._validation import within_limit
 from robotmpc.control.effects import PlantEffects, per_joint
-from robotmpc.control.plant import InputHold, PlantTrajectory, TorqueDisturbance
+from robotmpc.control.plant import (
+    InputHold,
+    ModelSizes,
+    PlantTrajectory,
+    TorqueDisturbance,
+    check_disturbance,
+    simulate_arguments,
+    start_time,
+)
 from robotmpc.errors import ConfigError
 from robotmpc.models.arms.chain import BodyInertia, Chain
 from robotmpc.models.arms.mjcf_writer import (
@@ -159,7 +166,7 @@ def _make_plant(model: Model, options: dict[str, Any]) -> MujocoPlant:
 
 
 @dataclass(frozen=True)
-class MujocoPlant:
+class MujocoPlant(ModelSizes):
     """The true arm simulated by MuJoCo (see the module docstring).
 
     Parameters
@@ -256,12 +263,7 @@ class MujocoPlant:
             raise ConfigError(f"`integrator` must be a MujocoIntegrator, got {self.integrator!r}")
         if not isinstance(self.joint_limits, bool):
             raise ConfigError(f"`joint_limits` must be True or False, got {self.joint_limits!r}")
-        if self.disturbance is not None and not isinstance(self.disturbance, TorqueDisturbance):
-            raise ConfigError(
-                f"`disturbance` must be a TorqueDisturbance or None, got {type(self.disturbance).__name__}"
-            )
-        if self.disturbance is not None:
-            self.disturbance.std_for(self.model.nu)
+        check_disturbance(self.disturbance, self.model.nu)
         if self.hold is not InputHold.ZERO_ORDER:
             raise ConfigError(
                 "`hold`: the MuJoCo plant applies the zero-order hold only (InputHold.ZERO_ORDER)"
@@ -361,16 +363,6 @@ class MujocoPlant:
     # -- the model's numbers ---------------------------------------------------------------------
 
     @property
-    def nx(self) -> int:
-        """The model's state count."""
-        return int(self.model.nx)
-
-    @property
-    def nu(self) -> int:
-        """The model's input count."""
-        return int(self.model.nu)
-
-    @property
     def joint_names(self) -> tuple[str, ...]:
         """The arm's joints, in the order of the state and the input."""
         return tuple(j.name for j in self.chain.joints)
@@ -409,7 +401,7 @@ class MujocoPlant:
         on from where the last one ended (see the module docstring); ``rng`` seeds what the
         run draws at its start (the wind, the random load)."""
         x_start = _finite_array(x0, (self.nx,), "x0")
-        return MujocoRun(self, x_start, _start_time(t0), as_generator(rng))
+        return MujocoRun(self, x_start, start_time(t0), as_generator(rng))
 
     def simulate(
         self,
@@ -446,15 +438,10 @@ class MujocoPlant:
 
     def _call(self, x0: ArrayLike, u: ArrayLike, h: float, t0: float, spi: int) -> _Call:
         """A call's arguments, checked, and its plant steps per dense sample."""
-        x_start = _finite_array(x0, (self.nx,), "x0")
-        u_in = _finite_array(u, (None, self.nu), "u")
-        step = _positive_float(h, "h", maximum=MAX_TIME_S)
-        start = _start_time(t0)
-        if isinstance(spi, bool) or not isinstance(spi, (int, np.integer)) or spi < 1:
-            raise ConfigError(f"`samples_per_interval` must be an integer >= 1, got {spi!r}")
-        per_sample = max(1, math.ceil(step / (int(spi) * self.timestep) - 1e-9))
-        within_limit(math.ceil(per_sample * int(spi) / 10), "intervals", "h / (10 timestep)")
-        return _Call(x_start, u_in, step, start, int(spi), per_sample)
+        x_start, u_in, step, start, dense = simulate_arguments(self, x0, u, h, t0, spi)
+        per_sample = max(1, math.ceil(step / (dense * self.timestep) - 1e-9))
+        within_limit(math.ceil(per_sample * dense / 10), "intervals", "h / (10 timestep)")
+        return _Call(x_start, u_in, step, start, dense, per_sample)
 
     def _commanded(self, call: _Call, rng: np.random.Generator) -> NDArray[np.float64]:
         """The call's inputs plus the disturbance, (n, nu)."""
@@ -573,13 +560,6 @@ class _Call:
     t0: float
     spi: int
     per_sample: int
-
-
-def _start_time(t0: float) -> float:
-    start = _finite_float(t0, "t0")
-    if abs(start) > MAX_TIME_S:
-        raise ConfigError(f"`t0` must lie within +-{MAX_TIME_S:g} s, got {start:g}")
-    return start
 
 
 def _recursion(start: NDArray[np.float64], inputs: NDArray[np.float64], decay: float) -> NDArray[np.float64]:

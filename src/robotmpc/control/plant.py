@@ -211,6 +211,59 @@ class PlantWithRuns(Protocol):
         ...
 
 
+# -- what every plant checks ---------------------------------------------------------------------
+
+
+class ModelSizes:
+    """``nx`` and ``nu`` of a plant's ``model`` (a mixin of the plants)."""
+
+    model: Model
+
+    @property
+    def nx(self) -> int:
+        """The model's state count."""
+        return int(self.model.nx)
+
+    @property
+    def nu(self) -> int:
+        """The model's input count."""
+        return int(self.model.nu)
+
+
+def check_disturbance(disturbance: object, nu: int) -> None:
+    """A ``ConfigError`` unless ``disturbance`` is None or a ``TorqueDisturbance`` that fits nu inputs."""
+    if disturbance is None:
+        return
+    if not isinstance(disturbance, TorqueDisturbance):
+        raise ConfigError(
+            f"`disturbance` must be a TorqueDisturbance or None, got {type(disturbance).__name__}"
+        )
+    disturbance.std_for(nu)
+
+
+def start_time(t0: float) -> float:
+    """A simulation's start time t0 (s), finite and within +-``MAX_TIME_S``."""
+    start = _finite_float(t0, "t0")
+    if abs(start) > MAX_TIME_S:
+        raise ConfigError(f"`t0` must lie within +-{MAX_TIME_S:g} s, got {start:g}")
+    return start
+
+
+def simulate_arguments(
+    plant: ModelSizes, x0: ArrayLike, u: ArrayLike, h: float, t0: float, samples_per_interval: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float, int]:
+    """A ``simulate`` call's arguments, checked against the plant's sizes: x0 (nx,), u (n, nu),
+    h (s, > 0), t0 (s) and the dense samples per interval (an integer >= 1)."""
+    x_start = _finite_array(x0, (plant.nx,), "x0")
+    u_in = _finite_array(u, (None, plant.nu), "u")
+    step = _positive_float(h, "h", maximum=MAX_TIME_S)
+    start = start_time(t0)
+    spi = samples_per_interval
+    if isinstance(spi, bool) or not isinstance(spi, (int, np.integer)) or spi < 1:
+        raise ConfigError(f"`samples_per_interval` must be an integer >= 1, got {spi!r}")
+    return x_start, u_in, step, start, int(spi)
+
+
 # -- the plant ------------------------------------------------------------------------------------
 
 
@@ -327,7 +380,7 @@ def _takes_jacobian(method: str | type[OdeSolver] | CompiledRK4) -> bool:
 
 
 @dataclass(frozen=True)
-class Plant:
+class Plant(ModelSizes):
     """The simulated system: its model, integrator options, disturbance and input hold.
 
     Parameters
@@ -391,12 +444,7 @@ class Plant:
             raise ConfigError(
                 f"`method` must be a solve_ivp method name or an OdeSolver subclass, got {self.method!r}"
             )
-        if self.disturbance is not None and not isinstance(self.disturbance, TorqueDisturbance):
-            raise ConfigError(
-                f"`disturbance` must be a TorqueDisturbance or None, got {type(self.disturbance).__name__}"
-            )
-        if self.disturbance is not None:
-            self.disturbance.std_for(model.nu)
+        check_disturbance(self.disturbance, model.nu)
         if not isinstance(self.hold, InputHold):
             raise ConfigError(f"`hold` must be an InputHold, got {self.hold!r}")
         object.__setattr__(self, "max_evaluations", integer_count(self.max_evaluations, "max_evaluations"))
@@ -412,16 +460,6 @@ class Plant:
             object.__setattr__(self, "_block", _rk4_block(f))  # compiled per run length, on first use
 
     # -- numeric model ------------------------------------------------------------------------
-
-    @property
-    def nx(self) -> int:
-        """The model's state count."""
-        return int(self.model.nx)
-
-    @property
-    def nu(self) -> int:
-        """The model's input count."""
-        return int(self.model.nu)
 
     def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
         """dx/dt at state x (nx,) and input u (nu,), shape (nx,)."""
@@ -468,16 +506,7 @@ class Plant:
         -------
         PlantTrajectory; a failed integration is reported there (``success`` False), not raised.
         """
-        x_start = _finite_array(x0, (self.nx,), "x0")
-        u_in = _finite_array(u, (None, self.nu), "u")
-        step = _positive_float(h, "h", maximum=MAX_TIME_S)
-        start = _finite_float(t0, "t0")
-        if abs(start) > MAX_TIME_S:
-            raise ConfigError(f"`t0` must lie within +-{MAX_TIME_S:g} s, got {start:g}")
-        spi = samples_per_interval
-        if isinstance(spi, bool) or not isinstance(spi, (int, np.integer)) or spi < 1:
-            raise ConfigError(f"`samples_per_interval` must be an integer >= 1, got {spi!r}")
-        spi = int(spi)
+        x_start, u_in, step, start, spi = simulate_arguments(self, x0, u, h, t0, samples_per_interval)
         generator = as_generator(rng)
 
         n = u_in.shape[0]

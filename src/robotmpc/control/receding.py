@@ -91,7 +91,7 @@ from robotmpc._random import RngLike
 from robotmpc._validation import finite_vector as _vector
 from robotmpc._validation import time_span, within_limit
 from robotmpc.control.estimators import Estimator, Sensor
-from robotmpc.control.loop import Decision, drive_loop
+from robotmpc.control.loop import Decision, LoopOutcome, StepRecord, drive_loop
 from robotmpc.control.plant import PlantLike
 from robotmpc.control.terminal import TerminalIngredients
 from robotmpc.errors import ConfigError
@@ -472,7 +472,7 @@ class RecedingHorizonMpc:
 
 
 @dataclass(frozen=True)
-class RecedingStep:
+class RecedingStep(StepRecord):
     """One sample of the loop.
 
     ``value`` is the optimal value V_k (NaN when no feasible plan was found); ``retried`` says
@@ -480,24 +480,14 @@ class RecedingStep:
     plant received the previous plan's shifted candidate instead.
     """
 
-    index: int
-    t: float
-    status: SolveStatus
-    solver_status: str
-    iterations: int
-    solve_time_s: float
     value: float
     terminal_level: float
     retried: bool
     applied_candidate: bool
 
-    @property
-    def failed(self) -> bool:
-        return not self.status.success
-
 
 @dataclass(frozen=True, eq=False)
-class RecedingHorizonResult:
+class RecedingHorizonResult(LoopOutcome):
     """A receding-horizon closed loop.
 
     Attributes
@@ -551,10 +541,6 @@ class RecedingHorizonResult:
         return bool(np.all(self.levels[self.entered_index :] <= self.settings.terminal.alpha))
 
     @property
-    def failures(self) -> int:
-        return sum(step.failed for step in self.steps)
-
-    @property
     def relative_margins(self) -> NDArray[np.float64]:
         """decrease_margins / V_k, (K-1,)."""
         return self.decrease_margins / self.values[:-1]
@@ -575,26 +561,9 @@ class RecedingHorizonResult:
         return self.failures == 0 and bool(np.all(self.relative_margins >= -DECREASE_RTOL))
 
     @property
-    def x_final(self) -> NDArray[np.float64]:
-        return self.x[-1]
-
-    @property
-    def variables(self) -> Variables:
-        """Names and units of the controller model's states and inputs."""
-        return Variables.of(self.settings.model)
-
-    @property
     def error_final(self) -> NDArray[np.float64]:
         """x(end) - x_f, signed, (nx,)."""
         return self.x_final - np.asarray(self.settings.terminal.x_target)
-
-    @property
-    def outcome(self) -> str:
-        """``ok``; ``plant_failed`` when the plant integration failed; ``solve_failures`` when
-        a sample found no feasible plan."""
-        if not self.plant_ok:
-            return "plant_failed"
-        return "solve_failures" if self.failures else "ok"
 
     def __repr__(self) -> str:
         s = self.settings

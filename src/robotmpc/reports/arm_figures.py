@@ -160,6 +160,10 @@ def _new_figure(figsize: tuple[float, float]) -> Figure:
     return fig
 
 
+_PanelData = tuple[list[list[NDArray[np.float64]]], list[list[NDArray[np.float64]]]]
+"""The data drawn in each state panel and each input panel (a list of arrays per panel)."""
+
+
 def _grid(fig: Figure, joints: int) -> NDArray[np.object_]:
     return np.asarray(fig.subplots(joints, len(COLUMNS), sharex=True, squeeze=False), dtype=object)
 
@@ -179,7 +183,7 @@ def _decorate_grid(
     labels: tuple[Sequence[str], Sequence[str]],
     bounds: Bounds | None,
     target: NDArray[np.float64] | None,
-    data: tuple[list[list[NDArray[np.float64]]], list[list[NDArray[np.float64]]]],
+    data: _PanelData,
 ) -> None:
     """Every panel's bounds, target and title; ``data`` the drawn x columns and u columns."""
     nq = grid.shape[0]
@@ -238,6 +242,38 @@ def results_target(results: Sequence[OcpResult]) -> NDArray[np.float64] | None:
     return None
 
 
+def _joint_canvas(
+    variables: Variables,
+) -> tuple[int, Figure, NDArray[np.object_], _PanelData]:
+    """An empty joint figure: nq, the figure, its (nq, 3) grid of axes, and one empty list per
+    state and per input for the plotted data (what ``_decorate_grid`` scales the panels to)."""
+    nq = variables.nq
+    assert nq is not None  # joint_layout_applies checked it
+    fig = _new_figure((_WIDTH_IN, joint_figure_height(nq)))
+    x_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nx)]
+    u_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nu)]
+    return nq, fig, _grid(fig, nq), (x_data, u_data)
+
+
+def _finish_joint_figure(
+    fig: Figure,
+    grid: NDArray[np.object_],
+    variables: Variables,
+    labels: tuple[Sequence[str], Sequence[str]],
+    bounds: Bounds | None,
+    target: NDArray[np.float64] | None,
+    data: _PanelData,
+    span: tuple[float, float],
+    handles: list[Line2D],
+    title: str | None,
+) -> None:
+    """Titles, bounds and targets on the panels, the time axis over ``span`` (s), and the
+    legend: ``handles`` then the bounds' and target's guides."""
+    _decorate_grid(grid, variables, labels, bounds, target, data)
+    grid[-1, 0].set_xlim(*span)
+    _legend(fig, [*handles, *_guides(bounds, target)], title)
+
+
 def plot_joint_trajectories(
     results: Sequence[OcpResult],
     legend_names: Sequence[str],
@@ -251,12 +287,7 @@ def plot_joint_trajectories(
     """Open-loop solutions of an arm, one row per joint; ``labels`` the states' and inputs'
     names for the panels' titles (checked inputs: see
     ``robotmpc.reports.figures.plot_trajectories``, which calls this)."""
-    nq = variables.nq
-    assert nq is not None  # joint_layout_applies checked it
-    fig = _new_figure((_WIDTH_IN, joint_figure_height(nq)))
-    grid = _grid(fig, nq)
-    x_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nx)]
-    u_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nu)]
+    nq, fig, grid, (x_data, u_data) = _joint_canvas(variables)
     handles = []
     for k, result in enumerate(results):
         colour = f"C{k % 10}"
@@ -267,16 +298,8 @@ def plot_joint_trajectories(
             grid[j, 2].stairs(result.u[:, j], result.t, baseline=None, color=colour, linewidth=1.6)
             u_data[j].append(result.u[:, j])
         handles.append(Line2D([], [], color=colour, linewidth=2.0, label=legend_names[k]))
-    _decorate_grid(
-        grid,
-        variables,
-        labels,
-        bounds,
-        target,
-        (x_data, u_data),
-    )
-    grid[-1, 0].set_xlim(min(float(r.t[0]) for r in results), max(float(r.t[-1]) for r in results))
-    _legend(fig, [*handles, *_guides(bounds, target)], title)
+    span = (min(float(r.t[0]) for r in results), max(float(r.t[-1]) for r in results))
+    _finish_joint_figure(fig, grid, variables, labels, bounds, target, (x_data, u_data), span, handles, title)
     return fig
 
 
@@ -293,12 +316,7 @@ def plot_joint_closed_loop(
     the sampling times, the applied inputs with every step's plan; ``labels`` as for
     ``plot_joint_trajectories`` (checked inputs: see
     ``robotmpc.reports.figures.plot_closed_loop``, which calls this)."""
-    nq = variables.nq
-    assert nq is not None  # joint_layout_applies checked it
-    fig = _new_figure((_WIDTH_IN, joint_figure_height(nq)))
-    grid = _grid(fig, nq)
-    x_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nx)]
-    u_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nu)]
+    nq, fig, grid, (x_data, u_data) = _joint_canvas(variables)
     applied = result.u.shape[0]
     estimates = result.t_samples.shape[0] > 1  # an open loop's one sample is its start
     for j in range(nq):
@@ -316,15 +334,6 @@ def plot_joint_closed_loop(
         if applied:
             ax.stairs(result.u[:, j], result.t[: applied + 1], baseline=None, color="C0", linewidth=1.6)
             u_data[j].append(result.u[:, j])
-    _decorate_grid(
-        grid,
-        variables,
-        labels,
-        bounds,
-        target,
-        (x_data, u_data),
-    )
-    grid[-1, 0].set_xlim(0.0, float(result.settings.tf))
     handles = [
         Line2D([], [], color="C0", linewidth=2.0, label="plant (states, applied input)"),
         *(
@@ -333,7 +342,7 @@ def plot_joint_closed_loop(
             else []
         ),
         Line2D([], [], color="0.55", alpha=0.6, linewidth=1.0, label="plans"),
-        *_guides(bounds, target),
     ]
-    _legend(fig, handles, title)
+    span = (0.0, float(result.settings.tf))
+    _finish_joint_figure(fig, grid, variables, labels, bounds, target, (x_data, u_data), span, handles, title)
     return fig

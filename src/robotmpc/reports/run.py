@@ -24,7 +24,7 @@ import platform
 import subprocess
 import time
 import tomllib
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -253,27 +253,31 @@ def check_scenario(scenario: MainScenario) -> ArmRun | TwoLinkRun | None:
     return None
 
 
-def _check_two_link_scenario(scenario: MainScenario) -> TwoLinkRun:
+def _first_changed(scenario: MainScenario, keys: Iterable[str]) -> str | None:
+    """The first of ``keys`` whose value in ``scenario`` is not the default one (None if none)."""
     defaults = MainScenario()
-    for key in REPRODUCTION_KEYS:
-        if getattr(scenario, key) != getattr(defaults, key):
-            raise ConfigError(
-                f"{key}: applies to the report's reproduction, not to a two-link problem of your own "
-                f"(params = {scenario.params!r}{', with [task] or [loop]' if scenario.task or scenario.loop else ''}); "
-                'its task is [task], its closed loop [loop] (or declare reference = "report" '
-                "without them to reproduce the report with these parameters)"
-            )
+    return next((key for key in keys if getattr(scenario, key) != getattr(defaults, key)), None)
+
+
+def _check_two_link_scenario(scenario: MainScenario) -> TwoLinkRun:
+    key = _first_changed(scenario, REPRODUCTION_KEYS)
+    if key is not None:
+        raise ConfigError(
+            f"{key}: applies to the report's reproduction, not to a two-link problem of your own "
+            f"(params = {scenario.params!r}{', with [task] or [loop]' if scenario.task or scenario.loop else ''}); "
+            'its task is [task], its closed loop [loop] (or declare reference = "report" '
+            "without them to reproduce the report with these parameters)"
+        )
     return TwoLinkRun.of(scenario.params, scenario.task, scenario.loop)
 
 
 def _check_arm_scenario(scenario: MainScenario) -> ArmRun:
-    defaults = MainScenario()
-    for key in BENCHMARK_KEYS:
-        if getattr(scenario, key) != getattr(defaults, key):
-            raise ConfigError(
-                f"{key}: applies to the report's two-link benchmark, not to an arm run "
-                f"(model = {scenario.model!r}); the arm's task is [task], its closed loop [loop]"
-            )
+    key = _first_changed(scenario, BENCHMARK_KEYS)
+    if key is not None:
+        raise ConfigError(
+            f"{key}: applies to the report's two-link benchmark, not to an arm run "
+            f"(model = {scenario.model!r}); the arm's task is [task], its closed loop [loop]"
+        )
     if scenario.parts != PARTS:
         skipped = [part for part in scenario.parts if part not in ARM_PARTS]
         if skipped:
