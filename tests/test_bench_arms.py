@@ -16,7 +16,9 @@ import casadi as ca
 import numpy as np
 import pytest
 
+import robotmpc.ocp.tail_solvers as tail_solvers
 from robotmpc.cli import main
+from robotmpc.control.backends import PinnedEngine, PinnedIpopt, PinnedSqp
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.bench import (
     BENCH_PEERS,
@@ -186,6 +188,50 @@ def test_steps_on_a_stored_factorisation_converge_to_the_same_point():
         max(plain.stationarity, frozen.stationarity) < 1e-9 and max(plain.gap_norm, frozen.gap_norm) < 1e-12
     )
     np.testing.assert_allclose(frozen.w, plain.w, rtol=0, atol=1e-7 * np.abs(plain.w).max())
+
+
+@pytest.fixture
+def nlpsol_builds(monkeypatch):
+    """The pinned NLP solvers (``nlpsol``) built while the test runs, by options type."""
+    built: list[str] = []
+    build = tail_solvers.build_nlpsol
+
+    def counting(name, nlp, options, equality=None):
+        built.append(type(options).__name__)
+        return build(name, nlp, options, equality)
+
+    monkeypatch.setattr(tail_solvers, "build_nlpsol", counting)
+    return built
+
+
+def test_a_pinned_sqp_engine_builds_ipopt_only_when_a_fallback_needs_it(nlpsol_builds):
+    """Building builds no IPOPT; the cold solve (``prepare``) builds the cold one, converged
+    SQP solves none, the first unconverged SQP solve the warm one, and both are kept."""
+    arm = load("twodofs")
+    problem = FixedTimeProblem(model=arm, tf=1.0, N=8, R=1.0, terminal=SoftTerminal(1e4))
+    x0, target = np.asarray(problem.x0), np.asarray(problem.x_target)
+    nearby = x0 + np.array([0.05, -0.05, 0.0, 0.0])
+    converging = PinnedEngine(problem, RK4(), PinnedSqp(sqp=SqpOptions(compile=False)))
+    assert nlpsol_builds == [] and converging.built_solvers == ()
+    prepared = converging.prepare(x0, target, 1e4)
+    assert prepared.success and converging.built_solvers == ("cold",) and len(nlpsol_builds) == 1
+    assert converging.fallback_build_time_s > 0  # the cold IPOPT's build, reported apart
+    sqp = converging.solve(nearby, target, 1e4, 0, prepared)
+    assert sqp.stats["sqp_converged"] and len(nlpsol_builds) == 1
+
+    # One SQP iteration does not converge from the nearby start: IPOPT (warm) takes over.
+    limited = PinnedEngine(problem, RK4(), PinnedSqp(sqp=SqpOptions(compile=False, max_iter=1)))
+    assert len(nlpsol_builds) == 1 and limited.built_solvers == ()
+    limited.prepare(x0, target, 1e4)
+    fallbacks = [limited.solve(nearby, target, 1e4, first, prepared) for first in (0, 1)]
+    assert limited.built_solvers == ("cold", "warm") and len(nlpsol_builds) == 3
+    assert all(r.success and r.stats["sqp_fallback_to_ipopt"] for r in fallbacks)
+    # The same problem's solution: the SQP stops within its step tolerance (1e-4 in w).
+    np.testing.assert_allclose(fallbacks[0].u, sqp.u, rtol=0, atol=SqpOptions().step_tol)
+
+    # IPOPT's own backend still builds both of its solvers with the engine.
+    eager = PinnedEngine(problem, RK4(), PinnedIpopt())
+    assert eager.built_solvers == ("cold", "warm") and len(nlpsol_builds) == 5
 
 
 def test_a_chained_jacobian_must_use_the_controllers_integrator():

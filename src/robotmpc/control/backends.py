@@ -10,7 +10,8 @@ A backend is a typed record that says how ``ShrinkingHorizonMpc`` solves its tai
 - ``PinnedSqp`` -- full-step exact-Hessian SQP (``robotmpc.ocp.sqp``: compiled QP data, Riccati
   steps, an active-set method on the Riccati factorisation for active bounds, qrqp when that
   cannot) from the previous step's solution, to convergence; IPOPT on the pinned NLP for the
-  cold first step and whenever SQP does not converge within its iteration limit.
+  cold first step and whenever SQP does not converge within its iteration limit (these IPOPT
+  solvers are built on first use, not with the controller).
 
 ``PinnedEngine.prepare`` solves the first step's problem once from a nominal start before
 any loop; a run's first step then solves from its own estimate by SQP (or the warm solver)
@@ -139,6 +140,13 @@ class PinnedEngine:
 
     ``solve`` takes the tail's first interval; a previous result of this engine (any step)
     is a warm start as it is.
+
+    With ``PinnedSqp`` the engine builds only the SQP; its IPOPT solvers (the cold one, and
+    the warm one for an SQP solve that does not converge) are built on first use and kept,
+    their seconds in ``fallback_build_time_s``, apart from the engine's own ``build_time_s``
+    (``built_solvers`` says which exist). The cold solves are still IPOPT's, so ``prepare``
+    (or an unprepared first step) builds the cold one; a loop whose SQP solves all converge
+    never builds the warm one.
     """
 
     def __init__(
@@ -154,19 +162,55 @@ class PinnedEngine:
         ipopt = backend.ipopt if isinstance(backend, PinnedSqp) else backend
         self.compile_time_s = 0.0
         self._sqp: SqpEngine | None = None
+        self._cold_options: IpoptOptions
+        self._warm_options: IpoptOptions | FatropOptions
         if isinstance(ipopt, PinnedIpopt):
-            self._cold = PinnedNlpSolver(self.nlp, ipopt.cold)
-            self._warm = PinnedNlpSolver(self.nlp, ipopt.warm)
+            self._cold_options, self._warm_options = ipopt.cold, ipopt.warm
         else:
             assert isinstance(backend, PinnedFatrop)
             # fatrop from the interpolated cold guess often stops short: IPOPT starts the run.
-            self._cold = PinnedNlpSolver(self.nlp, IpoptOptions())
-            self._warm = PinnedNlpSolver(self.nlp, backend.options)
+            self._cold_options, self._warm_options = IpoptOptions(), backend.options
+        self._cold_solver: PinnedNlpSolver | None = None
+        self._warm_solver: PinnedNlpSolver | None = None
         if isinstance(backend, PinnedSqp):
             self._sqp = SqpEngine(self.nlp, backend.sqp)
             self.compile_time_s = self._sqp.compile_time_s
+        else:  # the backend's own solvers: built with the engine
+            self._cold_solver = PinnedNlpSolver(self.nlp, self._cold_options)
+            self._warm_solver = PinnedNlpSolver(self.nlp, self._warm_options)
         self._prepared: tuple[OcpResult, NDArray[np.float64], float] | None = None
+        self.fallback_build_time_s = 0.0
         self.build_time_s = time.perf_counter() - started
+
+    @property
+    def _cold(self) -> PinnedNlpSolver:
+        """IPOPT for solves without a previous solution of this engine; with ``PinnedSqp``
+        built on first use (a run's first step or ``prepare``), kept after."""
+        if self._cold_solver is None:
+            self._cold_solver = self._build_fallback("cold", self._cold_options)
+        return self._cold_solver
+
+    @property
+    def _warm(self) -> PinnedNlpSolver:
+        """The warm solver (IPOPT or fatrop); with ``PinnedSqp`` built on the first SQP
+        solve that does not converge, kept after."""
+        if self._warm_solver is None:
+            self._warm_solver = self._build_fallback("warm", self._warm_options)
+        return self._warm_solver
+
+    def _build_fallback(self, role: str, options: IpoptOptions | FatropOptions) -> PinnedNlpSolver:
+        """The ``PinnedSqp`` fallback solver of ``role``, built inside a solve: its seconds go
+        to ``fallback_build_time_s`` (not to the solve's time, nor to ``build_time_s``)."""
+        solver = PinnedNlpSolver(self.nlp, options)
+        self.fallback_build_time_s += solver.build_time_s
+        logger.info("built the %s %s solver on first use (%.2f s)", role, solver.name, solver.build_time_s)
+        return solver
+
+    @property
+    def built_solvers(self) -> tuple[str, ...]:
+        """The NLP solvers built so far: "cold", "warm" (``PinnedSqp`` builds them on first use)."""
+        built = (("cold", self._cold_solver), ("warm", self._warm_solver))
+        return tuple(role for role, solver in built if solver is not None)
 
     def prepare(self, x0: NDArray[np.float64], x_target: NDArray[np.float64], weight: float) -> OcpResult:
         """Solve the full problem (first = 0) from a nominal start, cold, and keep the solution
