@@ -40,6 +40,7 @@ from robotmpc.cli.common import (
 )
 from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, is_benchmark, terminal_from
 from robotmpc.cli.stability import add_terminal_options, design_from
+from robotmpc.control.arm_options import with_arm_sqp
 from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult
 from robotmpc.control.plant import Plant, TorqueDisturbance
@@ -120,7 +121,7 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
         integrator=integrator_from(args, model),
     )
     return ClosedLoopScenario(
-        settings=settings,
+        settings=with_arm_sqp(settings),
         plant_model=plant,
         x0=task.x0,
         estimator=estimator_kind(args),

@@ -9,8 +9,9 @@ interleaved repetition by repetition. The loop is a task (a strategy record):
   terminal), every controller with its own defaults;
 - ``ArmTask`` (``--model ARM``) -- a rest-to-rest move of a real arm (N = 30, h = delta =
   0.05 s, home -> target, the file's bounds, a payload on the plant); the SQP and RTI modes
-  take the arm options (``arm_sqp_options``: Gauss-Newton steps, the Jacobian chained over
-  the integrator's stages from the inverse dynamics), see ``ArmTask``.
+  take the arm options (``robotmpc.control.arm_options.arm_sqp_options``: Gauss-Newton
+  steps, the Jacobian chained over the integrator's stages from the inverse dynamics), see
+  ``ArmTask``.
 
 The modes (``BENCH_MODES``):
 
@@ -64,6 +65,7 @@ from numpy.typing import NDArray
 
 from robotmpc._cache import worker_cache
 from robotmpc._validation import integer_count
+from robotmpc.control.arm_options import arm_sqp_options
 from robotmpc.control.backends import (
     ControllerBackend,
     PerHorizonIpopt,
@@ -94,9 +96,8 @@ from robotmpc.models.integrators import Heun, Integrator
 from robotmpc.models.loading import load
 from robotmpc.models.ode import OdeModel
 from robotmpc.models.two_link import ArmParameters, arm_model
-from robotmpc.ocp.codegen import CompileLevel
 from robotmpc.ocp.problems import SoftTerminal
-from robotmpc.ocp.sqp import ChainedJacobian, GaussNewton, InverseDynamicsDerivatives, SqpOptions
+from robotmpc.ocp.sqp import SqpOptions
 
 __all__ = [
     "BENCH_MODES",
@@ -171,19 +172,6 @@ class TwoLinkTask:
 
     def describe(self) -> str:
         return "closed loop: N = 30, h = delta = 0.1 s, soft terminal 1e7, mismatched model"
-
-
-def arm_sqp_options(integrator: Integrator) -> SqpOptions:
-    """The SQP options for a many-joint arm, measured on the Panda (``robotmpc bench --model
-    panda``): Gauss-Newton steps (the exact Hessian of one RK4 step is 1.1 million SX
-    instructions), the Jacobian chained over ``integrator``'s stages with the ODE's Jacobian
-    from the inverse dynamics (16,821 instructions against 45,877 for differentiating the
-    ABA), up to 8 steps on each factorisation (the linear convergence of Gauss-Newton costs
-    3 to 5 iterations per step under the payload mismatch: a step on a stored factorisation
-    costs a third of a linearisation), compiled at -O2 for this processor whatever the source
-    size (``CompileLevel.O2_NATIVE``)."""
-    linearization = GaussNewton(ChainedJacobian(integrator, InverseDynamicsDerivatives()))
-    return SqpOptions(linearization=linearization, optimize=CompileLevel.O2_NATIVE, frozen_steps=8)
 
 
 def _default_arm_integrator() -> Integrator:
