@@ -7,10 +7,12 @@ circle (``tests/test_layers.py`` walks the imports)::
     reports/      figures, animations, the HTML report and the main job
     experiments/  scenarios, studies, bench, the report's reproductions
     control/      settings, backends, shrinking and receding horizon, RTI,
-                  terminal ingredients, plant, estimators, the one loop driver
+                  terminal ingredients, plant (and the MuJoCo plant with the report's
+                  Table 1 effects), estimators, the one loop driver
     ocp/          problems, one transcription, results, solvers (nlpsol, SQP, codegen)
-    models/       the Model protocol, TwoLinkArm, OdeModel, bounds, integrators
-    errors, _validation, _random, _cache                                    (base)
+    models/       the Model protocol, TwoLinkArm, OdeModel, bounds, integrators;
+                  arms/: any URDF or MJCF arm (RNEA, CRBA, ABA in CasADi), RobotArm
+    errors, _validation, _random, _cache, _files, _format, _export          (base)
 
 This module re-exports the public names of every layer.
 """

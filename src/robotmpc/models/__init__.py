@@ -5,7 +5,8 @@
 - ``two_link``: the report's eight-parameter two-link arm (``TwoLinkArm``, ``ArmParameters``);
 - ``ode``: ``OdeModel``, any user ODE given as a CasADi function or expression;
 - ``integrators``: one-interval integration schemes (strategies);
-- ``loading``: ``load(spec)``, a model from a name, a parameter file or ``module:callable``.
+- ``arms``: real arms from URDF or MJCF files (``RobotArm``, the example-robot-data catalogue);
+- ``loading``: ``load(spec)``, a model from a name, a parameter file, an arm or ``module:callable``.
 """
 
 from robotmpc.models.base import Model, Variables
