@@ -355,3 +355,9 @@ def test_a_two_link_parameter_file_with_an_arm_table_stays_two_link(tmp_path: Pa
     model = load(str(_write(tmp_path, "params.toml", "[arm]\n" + body)))
     assert isinstance(model, TwoLinkArm)
     assert all(getattr(model.params, n) == getattr(values, n) for n in PARAMETER_NAMES)
+
+
+def test_damping_must_be_a_bool() -> None:
+    """``damping="yes"`` is refused by name instead of being read as true."""
+    with pytest.raises(ConfigError, match=r"`damping` must be true or false, got 'yes'"):
+        load_arm("twodofs", damping="yes")  # type: ignore[arg-type]

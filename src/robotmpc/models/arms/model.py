@@ -66,6 +66,8 @@ class RobotArm:
     def __post_init__(self) -> None:
         if not isinstance(self.chain, Chain):
             raise ConfigError(f"`chain` must be a Chain, got {type(self.chain).__name__}")
+        if not isinstance(self.damping, bool):
+            raise ConfigError(f"`damping` must be true or false, got {self.damping!r}")
         object.__setattr__(self, "home", finite_vector(self.home, self.chain.dof, "home"))
         if self.target is not None:
             object.__setattr__(self, "target", finite_vector(self.target, self.chain.dof, "target"))
