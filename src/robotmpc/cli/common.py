@@ -374,6 +374,17 @@ class StepBar:
             self._bar.close()
 
 
+def print_note(note: str | None, as_json: bool) -> None:
+    """A note: a line of the summary table on stdout, or with --json one line on stderr
+    (stdout holds only the JSON object). Nothing for None."""
+    if note is None:
+        return
+    if as_json:
+        print(f"robotmpc: note: {note}", file=sys.stderr)
+    else:
+        print(f"note            {note}")
+
+
 def progress_printer(quiet: bool) -> Callable[[str], None]:
     """A progress callback that writes one line per message to stderr (unless quiet)."""
 

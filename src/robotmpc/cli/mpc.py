@@ -36,6 +36,7 @@ from robotmpc.cli.common import (
     numbers,
     plot_file,
     positive_float,
+    print_note,
     write_tables,
 )
 from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, is_benchmark, terminal_from
@@ -207,16 +208,6 @@ def report_weight_note(scenario: ClosedLoopScenario) -> str | None:
     )
 
 
-def _print_note(note: str | None, as_json: bool) -> None:
-    """A note: a line of the summary on stdout, or with --json one line on stderr."""
-    if note is None:
-        return
-    if as_json:
-        print(f"robotmpc: note: {note}", file=sys.stderr)
-    else:
-        print(f"note            {note}")
-
-
 def _resolve_legacy_controller(args: argparse.Namespace) -> None:
     """``--controller-params X`` is ``--model X`` with the benchmark arm as the default plant."""
     if args.legacy_controller is None:
@@ -244,7 +235,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         print_json(record, task)
     else:
         _print_summary(result, scenario)
-    _print_note(report_weight_note(scenario), args.json)
+    print_note(report_weight_note(scenario), args.json)
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_closed_loop, save_figure

@@ -30,6 +30,7 @@ from robotmpc.cli.common import (
     plot_file,
     positive_float,
     positive_int,
+    print_note,
     solver_output_to_stderr,
     write_tables,
 )
@@ -254,16 +255,6 @@ def multistart_note(problem: FixedTimeProblem, args: argparse.Namespace) -> str 
     return f"the benchmark arm's transfers can have several local optima; a single solve finds one; {search}"
 
 
-def _print_note(note: str | None, as_json: bool) -> None:
-    """A note: a line of the table on stdout, or with --json one line on stderr (stdout is JSON)."""
-    if note is None:
-        return
-    if as_json:
-        print(f"robotmpc: note: {note}", file=sys.stderr)
-    else:
-        print(f"note            {note}")
-
-
 def _print_result(result: OcpResult, as_json: bool, model: Model, task: Task) -> None:
     defect = PlanDefect.of(result, model) if result.success and isinstance(model, RobotArm) else None
     if defect is not None:
@@ -304,7 +295,7 @@ def _solve_and_report(
     with solver_output_to_stderr(args.json and args.verbose):
         result = solver.solve()
     _print_result(result, args.json, problem.model, task)
-    _print_note(note, args.json)
+    print_note(note, args.json)
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_trajectories, save_figure

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from robotmpc.errors import ConfigError
 
-__all__ = ["BodyInertia", "Chain", "ChainJoint", "Frame", "Placement", "rpy_matrix"]
+__all__ = ["BodyInertia", "Chain", "ChainJoint", "Frame", "Placement", "rpy_matrix", "skew"]
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -31,6 +31,11 @@ def _vec(value: NDArray[np.float64]) -> Vec3:
 def _mat(value: NDArray[np.float64]) -> Mat3:
     a = np.asarray(value, dtype=float).reshape(3, 3)
     return (_vec(a[0]), _vec(a[1]), _vec(a[2]))
+
+
+def skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The cross-product matrix of a 3-vector: ``skew(a) @ b == cross(a, b)``, (3, 3)."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
 
 
 def rpy_matrix(roll: float, pitch: float, yaw: float) -> NDArray[np.float64]:
@@ -109,7 +114,7 @@ class BodyInertia:
     def spatial(self) -> NDArray[np.float64]:
         """The 6x6 spatial inertia about the frame's origin, [angular; linear] order."""
         c = np.array(self.com)
-        cx = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+        cx = skew(c)
         top = np.array(self.inertia) + self.mass * cx @ cx.T
         return np.block([[top, self.mass * cx], [self.mass * cx.T, self.mass * np.eye(3)]])
 
@@ -145,6 +150,10 @@ class ChainJoint:
     @property
     def effort_unit(self) -> str:
         return "N m" if self.kind == REVOLUTE else "N"
+
+    def carrying(self, extra: BodyInertia) -> ChainJoint:
+        """The joint with ``extra`` (in its joint frame) added to the body it moves."""
+        return replace(self, body=self.body.plus(extra))
 
 
 @dataclass(frozen=True)
@@ -219,5 +228,5 @@ class Chain:
             raise ConfigError(f"frame `{where.name}` is fixed to the base: a load there does nothing")
         joints = list(self.joints)
         carrier = joints[where.body]
-        joints[where.body] = replace(carrier, body=carrier.body.plus(load.moved(where.placement)))
+        joints[where.body] = carrier.carrying(load.moved(where.placement))
         return replace(self, joints=tuple(joints))

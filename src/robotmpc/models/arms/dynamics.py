@@ -15,7 +15,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from robotmpc.models.arms.chain import PRISMATIC, Chain, ChainJoint
+from robotmpc.models.arms.chain import PRISMATIC, Chain, ChainJoint, skew
 
 __all__ = ["ArmDynamics"]
 
@@ -39,12 +39,8 @@ def _axis_rotation(axis: tuple[float, float, float], angle: Sym) -> Sym:
         out[i, i], out[j, j] = c, c
         out[i, j], out[j, i] = -sign * s, sign * s
         return out
-    kx = ca.DM(_skew_np(a))
-    return ca.DM.eye(3) + s * kx + (1 - c) * ca.DM(_skew_np(a) @ _skew_np(a))
-
-
-def _skew_np(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    cross = skew(a)
+    return ca.DM.eye(3) + s * ca.DM(cross) + (1 - c) * ca.DM(cross @ cross)
 
 
 @dataclass

@@ -100,7 +100,7 @@ class _MjcfBuilder:
         own = BodyInertia.of(m.body_mass[body], com, rotation @ about_com @ rotation.T)
         if carrier >= 0:
             old = self.joints[carrier]
-            self.joints[carrier] = _replace_body(old, old.body.plus(own))
+            self.joints[carrier] = old.carrying(own)
 
     def _moving_joint(self, body: int) -> int | None:
         m, mj = self.model, self.mj
@@ -159,9 +159,3 @@ class _MjcfBuilder:
 def _unit(axis: np.ndarray) -> tuple[float, float, float]:
     a = axis / np.linalg.norm(axis)
     return (float(a[0]), float(a[1]), float(a[2]))
-
-
-def _replace_body(joint: ChainJoint, body: BodyInertia) -> ChainJoint:
-    from dataclasses import replace
-
-    return replace(joint, body=body)

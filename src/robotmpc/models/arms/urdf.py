@@ -25,6 +25,7 @@ from robotmpc.models.arms.chain import (
     Frame,
     Placement,
     rpy_matrix,
+    skew,
 )
 
 __all__ = ["chain_from_urdf", "read_urdf"]
@@ -246,7 +247,7 @@ class _ChainBuilder:
         if body >= 0:
             carrier = self.chain_joints[body]
             moved = _inertial(self.links[link]).moved(offset)
-            self.chain_joints[body] = _with_body(carrier, carrier.body.plus(moved))
+            self.chain_joints[body] = carrier.carrying(moved)
         if depth >= self._depth and body >= 0 and not self.children.get(link):
             self.deepest, self._depth = link, depth  # the last leaf link of the deepest body
         for joint in self.children.get(link, []):
@@ -286,12 +287,6 @@ class _ChainBuilder:
         )
 
 
-def _with_body(joint: ChainJoint, body: BodyInertia) -> ChainJoint:
-    from dataclasses import replace
-
-    return replace(joint, body=body)
-
-
 def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    k = skew(axis)
     return np.eye(3) + math.sin(angle) * k + (1.0 - math.cos(angle)) * k @ k
