@@ -41,7 +41,7 @@ from robotmpc._validation import finite_array as _finite_array
 from robotmpc._validation import positive_number as _positive_float
 from robotmpc._validation import std_vector as _std_vector
 from robotmpc.errors import ConfigError
-from robotmpc.models.base import Model
+from robotmpc.models.base import Model, ModelSizes
 from robotmpc.models.integrators import RK4, Integrator
 from robotmpc.models.two_link import as_model
 
@@ -214,7 +214,7 @@ class MeasuredState:
 
 
 @dataclass(frozen=True)
-class ExtendedKalmanFilter:
+class ExtendedKalmanFilter(ModelSizes):
     """An extended Kalman filter on the controller's model, with full-state measurement.
 
     Predict: for each applied input u_k, ``x <- Phi(x, u_k, h)`` with ``Phi`` the
@@ -283,16 +283,6 @@ class ExtendedKalmanFilter:
             ["x_next", "F"],
         )
         object.__setattr__(self, "_transition", transition)
-
-    @property
-    def nx(self) -> int:
-        """The model's state count."""
-        return int(self.model.nx)
-
-    @property
-    def nu(self) -> int:
-        """The model's input count."""
-        return int(self.model.nu)
 
     @property
     def Q_rate(self) -> NDArray[np.float64]:

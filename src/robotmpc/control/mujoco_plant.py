@@ -69,7 +69,6 @@ from robotmpc._validation import within_limit
 from robotmpc.control.effects import PlantEffects, per_joint
 from robotmpc.control.plant import (
     InputHold,
-    ModelSizes,
     PlantTrajectory,
     TorqueDisturbance,
     check_disturbance,
@@ -87,7 +86,7 @@ from robotmpc.models.arms.mjcf_writer import (
     rigid_two_link_chain,
 )
 from robotmpc.models.arms.model import RobotArm
-from robotmpc.models.base import Model
+from robotmpc.models.base import Model, ModelSizes
 from robotmpc.models.two_link import ArmParameters, TwoLinkArm, as_model
 
 __all__ = ["MujocoIntegrator", "MujocoPlant", "MujocoRun", "MujocoTrajectory"]

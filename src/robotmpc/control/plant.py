@@ -54,7 +54,7 @@ from robotmpc._validation import finite_array as _finite_array
 from robotmpc._validation import finite_number as _finite_float
 from robotmpc._validation import positive_number as _positive_float
 from robotmpc.errors import ConfigError, SolveFailedError
-from robotmpc.models.base import Model
+from robotmpc.models.base import Model, ModelSizes
 from robotmpc.models.two_link import as_model
 
 __all__ = [
@@ -212,22 +212,6 @@ class PlantWithRuns(Protocol):
 
 
 # -- what every plant checks ---------------------------------------------------------------------
-
-
-class ModelSizes:
-    """``nx`` and ``nu`` of a plant's ``model`` (a mixin of the plants)."""
-
-    model: Model
-
-    @property
-    def nx(self) -> int:
-        """The model's state count."""
-        return int(self.model.nx)
-
-    @property
-    def nu(self) -> int:
-        """The model's input count."""
-        return int(self.model.nu)
 
 
 def check_disturbance(disturbance: object, nu: int) -> None:

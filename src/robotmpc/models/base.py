@@ -30,6 +30,7 @@ from robotmpc.models.bounds import Bounds
 
 __all__ = [
     "Model",
+    "ModelSizes",
     "Variables",
     "batched_call",
     "inverse_dynamics",
@@ -85,6 +86,22 @@ class Model(Protocol):
     def equilibrium_input(self, x: ArrayLike) -> NDArray[np.float64]: ...
 
     def guide_expression(self, x: Any) -> Any | None: ...
+
+
+class ModelSizes:
+    """``nx`` and ``nu`` of the ``model`` an object holds (a mixin of plants and estimators)."""
+
+    model: Model
+
+    @property
+    def nx(self) -> int:
+        """The model's state count."""
+        return int(self.model.nx)
+
+    @property
+    def nu(self) -> int:
+        """The model's input count."""
+        return int(self.model.nu)
 
 
 @dataclass(frozen=True)
