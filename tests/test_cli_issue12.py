@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -183,7 +184,8 @@ def test_one_run_is_one_run(tmp_path, capsys):
     path.write_text(TINY_STUDY)
     assert main(["study", str(path), "--out", str(tmp_path / "s"), "--workers", "1", "--quiet"]) == 0
     out = capsys.readouterr().out
-    assert "1 run done" in out and "1 runs" not in out
+    # a count of one is never "1 runs"; a rate such as "518.1 runs/min" is not a count
+    assert "1 run done" in out and not re.search(r"(?<![\d.])1 runs\b", out)
 
 
 # -- 3. one run per results folder -------------------------------------------------------------
