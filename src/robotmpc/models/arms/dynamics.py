@@ -92,13 +92,17 @@ def _motion_subspace(joint: ChainJoint) -> ca.DM:
 
 class ArmDynamics:
     """The dynamics of ``chain`` as expressions; ``damping`` switches the joints' viscous
-    damping in (N m s/rad or N s/m, from the file)."""
+    damping in (N m s/rad or N s/m, from the file). ``extra_inertia`` maps a joint's index to
+    a 6x6 spatial inertia (in its frame, possibly symbolic: a payload whose mass and centre
+    are parameters) added to the body it carries."""
 
-    def __init__(self, chain: Chain, *, damping: bool = False):
+    def __init__(self, chain: Chain, *, damping: bool = False, extra_inertia: dict[int, Sym] | None = None):
         self.chain = chain
         self.dof = chain.dof
         self.subspaces = [_motion_subspace(j) for j in chain.joints]
-        self.inertias = [ca.DM(j.body.spatial) for j in chain.joints]
+        self.inertias: list[Sym] = [ca.DM(j.body.spatial) for j in chain.joints]
+        for body, inertia in (extra_inertia or {}).items():
+            self.inertias[body] = self.inertias[body] + inertia
         self.damping = ca.DM([j.damping if damping else 0.0 for j in chain.joints])
         self.armature = ca.DM([j.armature for j in chain.joints])
         self.base_acceleration = ca.DM([0.0, 0.0, 0.0, *(-np.asarray(chain.gravity))])

@@ -23,7 +23,7 @@ from robotmpc.models.arms.dynamics import ArmDynamics
 from robotmpc.models.base import batched_call
 from robotmpc.models.bounds import Bounds
 
-__all__ = ["RobotArm"]
+__all__ = ["RobotArm", "ode_and_jacobian"]
 
 
 def _spd_inverse(matrix: Any) -> Any:
@@ -46,6 +46,22 @@ def _spd_inverse(matrix: Any) -> Any:
             inv_lower[i][j] = -total / lower[i][i]
     li = ca.vertcat(*[ca.horzcat(*row) for row in inv_lower])
     return ca.mtimes(li.T, li)
+
+
+def ode_and_jacobian(dynamics: ArmDynamics, x: Any, u: Any) -> tuple[Any, Any]:
+    """xdot = [dq, ddq] (2 dof,) and d xdot / d(x, u) (2 dof, 3 dof) of ``dynamics`` at the
+    SX symbols x (2 dof,) and u (dof,), by the inverse dynamics (``RobotArm.ode_jacobian``)."""
+    n = dynamics.dof
+    q, dq = x[:n], x[n:]
+    zero = ca.SX.zeros(n)
+    inverse_mass = _spd_inverse(dynamics.crba(q))
+    ddq = ca.mtimes(inverse_mass, u - dynamics.rnea(q, dq, zero))
+    # RNEA differentiated at a fixed acceleration symbol, then evaluated at ddq.
+    a = ca.SX.sym("a", n)
+    tau_x = ca.substitute(ca.jacobian(dynamics.rnea(q, dq, a), x), a, ddq)
+    rows = ca.horzcat(-ca.mtimes(inverse_mass, tau_x), inverse_mass)
+    top = ca.horzcat(ca.SX.zeros(n, n), ca.SX.eye(n), ca.SX.zeros(n, n))
+    return ca.vertcat(dq, ddq), ca.densify(ca.vertcat(top, rows))
 
 
 @dataclass(frozen=True)
@@ -162,22 +178,9 @@ class RobotArm:
         about 17,000 SX instructions against 46,000 for the Jacobian of the ABA expression;
         xdot agrees with ``ode`` to rounding.
         """
-        n = self.nq
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
-        q, dq = x[:n], x[n:]
-        zero = ca.SX.zeros(n)
-        inverse_mass = _spd_inverse(self.dynamics.crba(q))
-        ddq = ca.mtimes(inverse_mass, u - self.dynamics.rnea(q, dq, zero))
-        # RNEA differentiated at a fixed acceleration symbol, then evaluated at ddq.
-        a = ca.SX.sym("a", n)
-        tau_x = ca.jacobian(self.dynamics.rnea(q, dq, a), x)
-        tau_x = ca.substitute(tau_x, a, ddq)
-        rows = ca.horzcat(-ca.mtimes(inverse_mass, tau_x), inverse_mass)
-        top = ca.horzcat(ca.SX.zeros(n, n), ca.SX.eye(n), ca.SX.zeros(n, n))
-        jac = ca.densify(ca.vertcat(top, rows))
-        return ca.Function(
-            "f_jac", [x, u], [ca.vertcat(dq, ddq), jac], ["x", "u"], ["xdot", "jac"], {"cse": True}
-        )
+        xdot, jac = ode_and_jacobian(self.dynamics, x, u)
+        return ca.Function("f_jac", [x, u], [xdot, jac], ["x", "u"], ["xdot", "jac"], {"cse": True})
 
     @functools.cached_property
     def inverse(self) -> ca.Function:
