@@ -132,6 +132,7 @@ class HorizonSolver(Protocol):
         x_target: ArrayLike | None = None,
         terminal_weight: float | None = None,
         initial_guess: InitialGuess | OcpResult | None = None,
+        theta: ArrayLike | None = None,
     ) -> OcpResult: ...
 
 
@@ -212,7 +213,13 @@ class PinnedEngine:
         built = (("cold", self._cold_solver), ("warm", self._warm_solver))
         return tuple(role for role, solver in built if solver is not None)
 
-    def prepare(self, x0: NDArray[np.float64], x_target: NDArray[np.float64], weight: float) -> OcpResult:
+    def prepare(
+        self,
+        x0: NDArray[np.float64],
+        x_target: NDArray[np.float64],
+        weight: float,
+        theta: ArrayLike | None = None,
+    ) -> OcpResult:
         """Solve the full problem (first = 0) from a nominal start, cold, and keep the solution
         as the warm start of every later first step without one (``solve(start=None)`` at
         ``first = 0`` with the same target and weight): that step then solves the problem
@@ -223,7 +230,7 @@ class PinnedEngine:
         self._prepared = None
         target = np.array(x_target, dtype=float)
         weight = finite_weight(weight)
-        result = self.solve(np.asarray(x0, dtype=float), target, weight, 0, None)
+        result = self.solve(np.asarray(x0, dtype=float), target, weight, 0, None, theta)
         if result.success:
             self._prepared = (result, target, weight)
         return result
@@ -252,15 +259,19 @@ class PinnedEngine:
         weight: float,
         first: int,
         start: OcpResult | InitialGuess | None = None,
+        theta: ArrayLike | None = None,
     ) -> OcpResult:
-        """Solve the tail from interval ``first`` at the measured state x0."""
+        """Solve the tail from interval ``first`` at the measured state x0, with the model's
+        parameters theta (n_theta,; None: nominal)."""
         nlp = self.nlp
         first = check_first(nlp, first)
         weight = finite_weight(weight)
-        p = nlp.parameters(x0, x_target, weight, first)
+        p = nlp.parameters(x0, x_target, weight, first, theta)
         prepared = self._prepared_for(first, x_target, weight) if start is None else None
         if prepared is not None:
-            attempt = self._solve_warm(x0, x_target, weight, first, prepared, p, cold_fallback=True)
+            attempt = self._solve_warm(
+                x0, x_target, weight, first, prepared, p, cold_fallback=True, theta=theta
+            )
             if attempt.success:
                 return attempt
             logger.info("the first step from the prepared solution failed (%s): cold", attempt.solver_status)
@@ -280,7 +291,7 @@ class PinnedEngine:
             raw = self._cold.solve(p, first, w0)
             return self._result(raw, first, x_target, weight)
         assert isinstance(start, OcpResult)
-        return self._solve_warm(x0, x_target, weight, first, start, p, cold_fallback=False)
+        return self._solve_warm(x0, x_target, weight, first, start, p, cold_fallback=False, theta=theta)
 
     def _result(
         self,
@@ -302,6 +313,7 @@ class PinnedEngine:
         p: NDArray[np.float64],
         *,
         cold_fallback: bool,
+        theta: ArrayLike | None = None,
     ) -> OcpResult:
         """From a previous (or prepared) solution of this engine; when SQP does not converge,
         the warm solver from the same point, or (``cold_fallback``) a failed result."""
@@ -319,7 +331,7 @@ class PinnedEngine:
         if self._sqp is not None:
             sqp = self._sqp
             outcome = sqp.solve(
-                x0, x_target, weight, first, w0, sqp.multipliers_from_nlp(warm.lam_g), warm.lam_w
+                x0, x_target, weight, first, w0, sqp.multipliers_from_nlp(warm.lam_g), warm.lam_w, theta
             )
             if outcome.converged:
                 lam_w, lam_g = sqp.nlp_multipliers(outcome.lam_gap, outcome.lam_w)
@@ -409,6 +421,7 @@ class TailSolver:
         x_target: ArrayLike | None = None,
         terminal_weight: float | None = None,
         initial_guess: InitialGuess | OcpResult | None = None,
+        theta: ArrayLike | None = None,
     ) -> OcpResult:
         problem = self.problem
         nx = problem.model.nx
@@ -419,4 +432,4 @@ class TailSolver:
             weight = terminal.weight if isinstance(terminal, SoftTerminal) else 0.0
         else:
             weight = finite_weight(terminal_weight)
-        return self.engine.solve(x0_vec, target, weight, self.first, initial_guess)
+        return self.engine.solve(x0_vec, target, weight, self.first, initial_guess, theta)

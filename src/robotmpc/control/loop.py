@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import os
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -133,8 +133,14 @@ class Controller(Protocol):
     settings: ShrinkingHorizonSettings
 
     def plan(
-        self, step: int, x_hat: NDArray[np.float64], previous: OcpResult | None
-    ) -> tuple[OcpResult, bool, float | None]: ...
+        self,
+        step: int,
+        x_hat: NDArray[np.float64],
+        previous: OcpResult | None,
+        theta: NDArray[np.float64] | None = None,
+    ) -> tuple[OcpResult, bool, float | None]:
+        """The plan at sampling step ``step`` from the estimate x_hat (nx,) and the model
+        parameters' estimate theta (n_theta,; passed only by estimators of parameters)."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +157,9 @@ class ClosedLoopResult(LoopOutcome):
     t_samples: sampling times, shape (K,); y and x_hat the measurements and estimates there.
     plans: every step's optimal plan (for the report's figure 10).
     steps: per-step solver records.
+    theta_hat, theta_std: with an estimator of model parameters (offset-free or adaptive
+        NMPC), their estimate at each sampling time and its standard deviation, (K, n_theta)
+        in the parameters' units (``settings.model.parameters``); (0, 0) otherwise.
     terminal_error: x(tf) - x_target, signed, shape (nx,).
     energy: integral of u'Ru dt of the commanded input (the report's "energy").
     plant_ok: False when the plant integration failed (the run then stops early).
@@ -176,6 +185,8 @@ class ClosedLoopResult(LoopOutcome):
     energy: float
     plant_ok: bool = True
     plant_message: str = ""
+    theta_hat: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    theta_std: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
 
     @property
     def solve_times(self) -> NDArray[np.float64]:
@@ -422,7 +433,11 @@ class Decision:
 class LoopPolicy(Protocol):
     """One horizon's way through a sample: plan from the estimate, fall back, choose inputs."""
 
-    def decide(self, k: int, t: float, x_hat: NDArray[np.float64]) -> Decision: ...
+    def decide(
+        self, k: int, t: float, x_hat: NDArray[np.float64], theta: NDArray[np.float64] | None = None
+    ) -> Decision:
+        """Plan at sample k (time t, s) from the estimate x_hat (nx,) and, with an estimator
+        of model parameters, their estimate theta (n_theta,)."""
 
     def advance(self, decision: Decision, x_next: NDArray[np.float64]) -> None:
         """After the plant moved: update what the next sample starts from."""
@@ -432,8 +447,10 @@ class LoopPolicy(Protocol):
 class LoopTrace:
     """What ``drive_loop`` saw: the true states on the OCP grid ``x`` (n+1, nx), the commanded
     inputs ``u`` (n, nu) and those the plant received ``u_plant``, the dense trajectory, the
-    sampling times with measurements ``y`` and estimates ``x_hat``, every decision, and each
-    sample's grid states (``sample_states``, (count+1, nx) each)."""
+    sampling times with measurements ``y`` and estimates ``x_hat``, the parameter estimates
+    ``theta_hat`` and their standard deviations ``theta_std`` ((K, n_theta); n_theta = 0
+    without an estimator of parameters), every decision, and each sample's grid states
+    (``sample_states``, (count+1, nx) each)."""
 
     x: NDArray[np.float64]
     u: NDArray[np.float64]
@@ -447,6 +464,21 @@ class LoopTrace:
     sample_states: tuple[NDArray[np.float64], ...]
     plant_ok: bool
     plant_message: str
+    theta_hat: NDArray[np.float64]
+    theta_std: NDArray[np.float64]
+
+
+def _parameter_estimate(state: EstimatorState, nx: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The estimator state's model-parameter estimate (n_theta,) and its standard deviations
+    (from the covariance's last n_theta diagonal entries; NaN without a covariance)."""
+    theta = getattr(state, "theta", None)
+    if theta is None:
+        return np.zeros(0), np.zeros(0)
+    theta = np.asarray(theta, dtype=float)
+    covariance = state.covariance
+    if covariance is None or covariance.shape[0] != nx + theta.shape[0]:
+        return theta, np.full(theta.shape, np.nan)
+    return theta, np.sqrt(np.clip(np.diag(covariance)[nx:], 0.0, None))
 
 
 def drive_loop(
@@ -483,6 +515,8 @@ def drive_loop(
     commanded: list[NDArray[np.float64]] = []
     received: list[NDArray[np.float64]] = []
     times, measurements, estimates, per_sample = [], [], [], []
+    parameters: list[NDArray[np.float64]] = []
+    parameter_stds: list[NDArray[np.float64]] = []
     decisions: list[Decision] = []
     state: EstimatorState | None = None
     last_segment = np.zeros((0, nu))
@@ -495,7 +529,13 @@ def drive_loop(
             x_hat = np.array(state.x_hat)
         else:
             x_hat, state = estimator.update(state, y, last_segment, h)
-        decision = policy.decide(k, tk, np.asarray(x_hat, dtype=float))
+        theta_hat, theta_std = _parameter_estimate(state, x_true.shape[0])
+        parameters.append(theta_hat)
+        parameter_stds.append(theta_std)
+        if theta_hat.size:
+            decision = policy.decide(k, tk, np.asarray(x_hat, dtype=float), theta_hat)
+        else:
+            decision = policy.decide(k, tk, np.asarray(x_hat, dtype=float))
         decisions.append(decision)
         times.append(tk)
         measurements.append(y)
@@ -529,6 +569,8 @@ def drive_loop(
         sample_states=tuple(per_sample),
         plant_ok=plant_ok,
         plant_message=plant_message,
+        theta_hat=np.array(parameters) if parameters else np.zeros((0, 0)),
+        theta_std=np.array(parameter_stds) if parameter_stds else np.zeros((0, 0)),
     )
 
 
@@ -543,9 +585,14 @@ class _ShrinkingPolicy:
         self.offset = 0  # intervals of `active` already applied
         self.previous: OcpResult | None = None  # the latest successful plan, for warm starts
 
-    def decide(self, k: int, t: float, x_hat: NDArray[np.float64]) -> Decision:
+    def decide(
+        self, k: int, t: float, x_hat: NDArray[np.float64], theta: NDArray[np.float64] | None = None
+    ) -> Decision:
         s = self.settings
-        plan, used_fallback, weight = self.controller.plan(k, x_hat, self.previous)
+        if theta is None:
+            plan, used_fallback, weight = self.controller.plan(k, x_hat, self.previous)
+        else:
+            plan, used_fallback, weight = self.controller.plan(k, x_hat, self.previous, theta)
         count = min(s.intervals_per_step, s.intervals_total - k * s.intervals_per_step)
         applied_previous = not plan.success and self.active is not None
         if applied_previous:
@@ -642,4 +689,6 @@ def simulate_closed_loop(
         energy=energy,
         plant_ok=trace.plant_ok,
         plant_message=trace.plant_message,
+        theta_hat=trace.theta_hat,
+        theta_std=trace.theta_std,
     )

@@ -98,6 +98,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.models.base import Model, Variables, batched_call, inverse_dynamics
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import RK4, Integrator
+from robotmpc.models.parametric import ParametricModel
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
 from robotmpc.ocp.problems import (
@@ -284,6 +285,11 @@ class RecedingHorizonSettings:
             raise ConfigError(f"`delta` must be at most the horizon {self.horizon:g} s, got {self.delta:g}")
         if not isinstance(self.integrator, Integrator):
             raise ConfigError(f"`integrator` must be an Integrator, got {type(self.integrator).__name__}")
+        if isinstance(self.terminal.design.model, ParametricModel):
+            raise ConfigError(
+                "the receding horizon does not take a model with estimated parameters yet "
+                "(offset-free and adaptive NMPC run with the shrinking horizon)"
+            )
 
     @property
     def N(self) -> int:
@@ -879,7 +885,11 @@ class _RecedingPolicy:
         self.previous: OcpResult | None = None
         self.candidate: InitialGuess | None = None
 
-    def decide(self, k: int, t: float, x_hat: NDArray[np.float64]) -> Decision:
+    def decide(
+        self, k: int, t: float, x_hat: NDArray[np.float64], theta: NDArray[np.float64] | None = None
+    ) -> Decision:
+        if theta is not None:
+            raise ConfigError("the receding horizon takes no estimator of model parameters")
         controller, s = self.controller, self.controller.settings
         ing, m = s.terminal, s.intervals_per_step
         started = time.perf_counter()

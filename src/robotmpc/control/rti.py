@@ -92,6 +92,7 @@ class RealTimeIterationMpc:
         self.prepared_start: tuple[float, ...] | None = None
         self._engine: PinnedEngine | None = None
         self._prepared: _Prepared | None = None
+        self._theta: NDArray[np.float64] | None = None  # the latest model-parameter estimate
 
     # -- construction ------------------------------------------------------------------------
 
@@ -132,9 +133,16 @@ class RealTimeIterationMpc:
     # -- the loop's contract -----------------------------------------------------------------
 
     def plan(
-        self, step: int, x_hat: NDArray[np.float64], previous: OcpResult | None
+        self,
+        step: int,
+        x_hat: NDArray[np.float64],
+        previous: OcpResult | None,
+        theta: NDArray[np.float64] | None = None,
     ) -> tuple[OcpResult, bool, float | None]:
-        """Feedback at sampling step ``step`` from the estimate, then the next preparation."""
+        """Feedback at sampling step ``step`` from the estimate, then the next preparation
+        (with the model parameters' estimate theta, (n_theta,), when given: the feedback is
+        on the linearisation prepared with the previous estimate)."""
+        self._theta = theta
         s = self.settings
         first = step * s.intervals_per_step
         weight = s.terminal_weight_at(step * s.delta)
@@ -143,7 +151,7 @@ class RealTimeIterationMpc:
         x_hat = np.asarray(x_hat, dtype=float)
         prepared = self._prepared
         if step == 0 or prepared is None or prepared.first != first:
-            result = self.engine.solve(x_hat, target, weight, first, None)
+            result = self.engine.solve(x_hat, target, weight, first, None, theta)
             if result.success and result.warm_start is not None:
                 sqp = self._sqp
                 lam = sqp.multipliers_from_nlp(result.warm_start.lam_g)
@@ -188,7 +196,7 @@ class RealTimeIterationMpc:
         if first >= s.intervals_total or weight is None:
             self._prepared = None
             return
-        p = sqp.parameters(np.asarray(s.x_target), weight, first)
+        p = sqp.parameters(np.asarray(s.x_target), weight, first, self._theta)
         lbw, ubw = sqp.qp_bounds(first)
         x_pred = np.array(w[sqp.nlp.layout.x_index(first)])
         sqp.linearize(w, lam, p, x_pred)

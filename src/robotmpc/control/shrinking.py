@@ -143,9 +143,15 @@ class ShrinkingHorizonMpc:
         return _shifted_guess(previous, self.settings.intervals_per_step, x_hat, intervals)
 
     def plan(
-        self, step: int, x_hat: NDArray[np.float64], previous: OcpResult | None
+        self,
+        step: int,
+        x_hat: NDArray[np.float64],
+        previous: OcpResult | None,
+        theta: NDArray[np.float64] | None = None,
     ) -> tuple[OcpResult, bool, float | None]:
-        """Solve at sampling step ``step`` from the estimate; returns (plan, used_fallback, weight)."""
+        """Solve at sampling step ``step`` from the estimate (and the model parameters' estimate
+        theta, (n_theta,), for a ``ParametricModel``; None: nominal); returns (plan,
+        used_fallback, weight)."""
         s = self.settings
         intervals = s.intervals_total - step * s.intervals_per_step
         tk = step * s.delta
@@ -155,20 +161,20 @@ class ShrinkingHorizonMpc:
         # With fewer inputs than terminal conditions the exact terminal state is out of reach.
         if can_fall_back and intervals * s.model.nu < s.model.nx:
             return (
-                self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess),
+                self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess, theta=theta),
                 True,
                 s.fallback_weight,
             )
         if step == 0 and previous is None and self._prepared is not None:
             guess = self._prepared  # (pinned backends keep theirs in the engine)
-        result = self.solver(intervals).solve(x_hat, terminal_weight=weight, initial_guess=guess)
+        result = self.solver(intervals).solve(x_hat, terminal_weight=weight, initial_guess=guess, theta=theta)
         if not result.success and guess is not None and guess is self._prepared:
             logger.info("step 0 from the prepared solution failed (%s): cold", result.solver_status)
-            retry = self.solver(intervals).solve(x_hat, terminal_weight=weight)
+            retry = self.solver(intervals).solve(x_hat, terminal_weight=weight, theta=theta)
             result = replace(retry, solve_time_s=retry.solve_time_s + result.solve_time_s)
         if not result.success and can_fall_back:
             logger.info("step %d: exact terminal failed (%s), soft fallback", step, result.solver_status)
-            result = self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess)
+            result = self.solver(intervals, fallback=True).solve(x_hat, initial_guess=guess, theta=theta)
             return result, True, s.fallback_weight
         return result, False, weight
 

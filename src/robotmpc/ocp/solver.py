@@ -13,6 +13,7 @@ from numpy.typing import ArrayLike, NDArray
 from robotmpc._validation import is_number, nonnegative_number, positive_number, real_array
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Variables
+from robotmpc.models.parametric import parameter_vector
 from robotmpc.ocp.nlpsol import FatropOptions, IpoptOptions, build_nlpsol, classify, plain_stats
 from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem, OcpProblem, SoftTerminal, _vector
 from robotmpc.ocp.results import InitialGuess, OcpResult, WarmStart
@@ -103,6 +104,7 @@ class OcpSolver:
         x_target: ArrayLike | None = None,
         terminal_weight: float | None = None,
         initial_guess: InitialGuess | OcpResult | None = None,
+        theta: ArrayLike | None = None,
     ) -> OcpResult:
         """Solve from x0 (the problem's own when omitted).
 
@@ -113,6 +115,7 @@ class OcpSolver:
         terminal_weight: the soft terminal weight w (ignored for an exact terminal).
         initial_guess: an ``InitialGuess``, or a previous ``OcpResult`` of this solver to
             warm-start from (primal and dual).
+        theta: the model's parameters (n_theta,) for a ``ParametricModel`` (None: nominal).
         """
         problem = self.problem
         nx = problem.model.nx
@@ -120,7 +123,7 @@ class OcpSolver:
         target = np.asarray(_vector(problem.x_target if x_target is None else x_target, nx, "x_target"))
         weight = self._terminal_weight(terminal_weight)
         args: dict[str, Any] = {
-            "p": np.concatenate([x0_vec, target, [weight]]),
+            "p": np.concatenate([x0_vec, target, [weight], parameter_vector(problem.model, theta)]),
             "lbx": self.nlp.lbw,
             "ubx": self.nlp.ubw,
             "lbg": self.nlp.lbg,

@@ -25,11 +25,12 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import offers_guide
 from robotmpc.models.integrators import RK4, Integrator
+from robotmpc.models.parametric import model_parameters, parameter_vector, parametric_ode
 from robotmpc.ocp.problems import (
     ExactTerminal,
     FixedTimeProblem,
@@ -123,7 +124,8 @@ class ParametricNlp:
     ``gap_rows`` are the rows of g holding x_{k+1} - F(x_k, u_k) (nx per interval, in
     interval order) and ``guide_rows`` those of the guiding constraints (the model's guide
     expression at the nodes 0..N); ``equality`` marks the equality rows. The first nx rows
-    are x_0 - x0. ``step`` is the one-interval map F of a pinned NLP (None otherwise).
+    are x_0 - x0. ``step`` is the one-interval map F(x, u, theta) of a pinned NLP (None
+    otherwise). p ends with the model's parameters theta (none for a plain model).
     """
 
     problem: OcpProblem
@@ -164,12 +166,23 @@ class PinnedNlp(ParametricNlp):
     def nu(self) -> int:
         return self.layout.nu
 
+    @property
+    def n_theta(self) -> int:
+        """The model's parameter count (0 for a model without parameters)."""
+        return model_parameters(self.problem.model).size
+
     def parameters(
-        self, x0: NDArray[np.float64], x_target: NDArray[np.float64], weight: float, first: int
+        self,
+        x0: NDArray[np.float64],
+        x_target: NDArray[np.float64],
+        weight: float,
+        first: int,
+        theta: ArrayLike | None = None,
     ) -> NDArray[np.float64]:
-        """p for a tail that starts at interval ``first`` (0 <= first < N)."""
+        """p = [x0, x_target, weight, active mask, theta] for a tail that starts at interval
+        ``first`` (0 <= first < N); theta (n_theta,) the model's parameters (None: nominal)."""
         active = (np.arange(self.N) >= first).astype(float)
-        return np.concatenate([x0, x_target, [weight], active])
+        return np.concatenate([x0, x_target, [weight], active, parameter_vector(self.problem.model, theta)])
 
     def bounds(self, first: int) -> tuple[NDArray, NDArray, NDArray, NDArray]:
         """(lbw, ubw, lbg, ubg) for a tail from interval ``first``.
@@ -257,6 +270,22 @@ def _node_fraction(problem: OcpProblem, k: int) -> float:
     return (problem.t0 + k * problem.h) / problem.tf
 
 
+def _input_extended(ode_p: ca.Function) -> ca.Function:
+    """(x, [u; theta]) -> xdot of an ODE (x, u, theta) -> xdot: integrators hold theta over
+    an interval as they hold u."""
+    x = ca.SX.sym("x", ode_p.size1_in(0))
+    u = ca.SX.sym("u", ode_p.size1_in(1))
+    theta = ca.SX.sym("theta", ode_p.size1_in(2))
+    return ca.Function("f", [x, ca.vertcat(u, theta)], [ode_p(x, u, theta)], ["x", "u"], ["xdot"])
+
+
+def _parametric_step(step: ca.Function, nx: int, nu: int) -> ca.Function:
+    """(x, u, theta) -> x_next of a step (x, [u; theta]) -> x_next."""
+    x, u = ca.SX.sym("x", nx), ca.SX.sym("u", nu)
+    theta = ca.SX.sym("theta", step.size1_in(1) - nu)
+    return ca.Function("F", [x, u, theta], [step(x, ca.vertcat(u, theta))], ["x", "u", "theta"], ["x_next"])
+
+
 def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = None) -> ParametricNlp:
     """Build the parametric NLP of a problem by direct multiple shooting (a ``PinnedNlp``
     for ``MultipleShooting(pinned=True)``)."""
@@ -275,7 +304,9 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     p_target = ca.SX.sym("x_target", nx)
     p_weight = ca.SX.sym("terminal_weight")
     p_active = ca.SX.sym("active", N if pinned else 0)
-    p = ca.vertcat(p_x0, p_target, p_weight, p_active)
+    p_theta = ca.SX.sym("theta", model_parameters(model).size)
+    p = ca.vertcat(p_x0, p_target, p_weight, p_active, p_theta)
+    ode = _input_extended(parametric_ode(model))  # (x, [u; theta]): integrators hold theta as u
 
     end_time = ca.SX.sym("tf") if free_time else None
     if end_time is not None:
@@ -285,7 +316,7 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
         assert isinstance(problem, FixedTimeProblem)
         h = problem.h
         stage_scale = h
-    step = integrator.step_function(model.ode, h) if pinned else None
+    step = _parametric_step(integrator.step_function(ode, h), nx, nu) if pinned else None
     # The guide rows: interleaved in stage order and only when guided in the pinned variant
     # (fatrop's structure detection trips over free state-only rows); after the terminal
     # rows, at every node, wherever the model offers a guide expression otherwise (unguided
@@ -311,10 +342,10 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     extra_guess = None
     for k in range(N):
         if step is not None:
-            x_end: Any = p_active[k] * step(xs[k], us[k]) + (1 - p_active[k]) * xs[k]
+            x_end: Any = p_active[k] * step(xs[k], us[k], p_theta) + (1 - p_active[k]) * xs[k]
             variables: Any = ca.SX(0, 1)
         else:
-            piece = integrator.interval(model.ode, xs[k], us[k], h, tag=str(k))
+            piece = integrator.interval(ode, xs[k], ca.vertcat(us[k], p_theta), h, tag=str(k))
             x_end, variables = piece.x_end, piece.variables
             n_extra = int(piece.variables.numel())
             extra_guess = piece.variable_guess

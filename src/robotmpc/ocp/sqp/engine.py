@@ -17,10 +17,11 @@ from typing import Any
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from robotmpc._validation import positive_number
 from robotmpc.errors import ConfigError
+from robotmpc.models.parametric import parameter_vector
 from robotmpc.ocp.codegen import CompileLevel, compile_function
 from robotmpc.ocp.problems import SoftTerminal
 from robotmpc.ocp.sqp.active_set import MAX_ACTIVE, ActiveSetQp, ConicQp, FactorSolves, QpStep, TailBounds
@@ -278,20 +279,26 @@ class SqpEngine:
 
     # -- numbers ---------------------------------------------------------------------------
 
-    def parameters(self, x_target: Vector, weight: float, first: int) -> Vector:
-        """The engine's parameter vector [x_target, weight, active mask]."""
+    def parameters(
+        self, x_target: Vector, weight: float, first: int, theta: ArrayLike | None = None
+    ) -> Vector:
+        """The engine's parameter vector [x_target, weight, active mask, theta] (theta: the
+        model's parameters, (n_theta,); None: nominal)."""
         active = (np.arange(self.N) >= first).astype(float)
-        return np.concatenate([x_target, [weight], active])
+        return np.concatenate([x_target, [weight], active, parameter_vector(self.nlp.problem.model, theta)])
 
     def qp_bounds(self, first: int) -> tuple[Vector, Vector]:
         """The NLP's variable bounds for a tail from ``first`` (x_0 is pinned separately);
         cached per ``first``, read-only."""
         return self._bounds.qp(first)
 
-    def set_problem(self, x0: Vector, x_target: Vector, weight: float, first: int) -> None:
-        """Set the start state, target, weight and tail of the next linearisations."""
+    def set_problem(
+        self, x0: Vector, x_target: Vector, weight: float, first: int, theta: ArrayLike | None = None
+    ) -> None:
+        """Set the start state, target, weight, tail and model parameters of the next
+        linearisations."""
         inp = self._kkt.inp
-        inp["p"][:] = self.parameters(x_target, weight, first)
+        inp["p"][:] = self.parameters(x_target, weight, first, theta)
         inp["x0"][:] = x0
         lower, upper = self._bounds.free(first)
         inp["lower"][:] = lower
@@ -430,15 +437,17 @@ class SqpEngine:
         w: Vector,
         lam_gap: Vector,
         lam_w0: Vector | None = None,
+        theta: ArrayLike | None = None,
     ) -> SqpOutcome:
         """Full-step SQP from (w, lambda) until converged or ``max_iter`` (no globalisation:
         meant for warm starts near the solution; the caller falls back otherwise).
 
         ``lam_w0``, the bound multipliers of the warm start, gives the active-set method its
         first working set (it only changes how fast the QPs are solved, not their solutions).
+        ``theta``: the model's parameters (n_theta,) for this solve (None: nominal).
         """
         started = time.perf_counter()
-        self.set_problem(x0, x_target, weight, first)
+        self.set_problem(x0, x_target, weight, first, theta)
         lam_w = self._kkt.inp["lam_w"]
         lam_w[:] = 0.0
         it = _Iterate(

@@ -242,9 +242,10 @@ def _stage_switches(nlp: PinnedNlp, linearization: Linearization) -> tuple[ca.Fu
     u = ca.SX.sym("u", nu)
     lam = ca.SX.sym("lam", nx)
     active = ca.SX.sym("a")
+    theta = ca.SX.sym("theta", nlp.n_theta)
     live_functions = stage_functions(nlp, linearization)
     live, check_live = live_functions.live, live_functions.check
-    inputs = [x, u, lam, active]
+    inputs = [x, u, lam, active, theta]
     out = ["F", "J", "H", "JtL"]
     pinned_jac = ca.densify(ca.horzcat(ca.SX.eye(nx), ca.SX(nx, nu)))
     pinned_jtl = ca.densify(ca.vertcat(lam, ca.SX(nu, 1)))
@@ -276,6 +277,7 @@ class _Point:
     x_last: Any
     Lam: Any
     mask: Any
+    theta: Any
     weight: Any
     r2: Any
     P: Any
@@ -293,8 +295,8 @@ def _point(nlp: PinnedNlp) -> _Point:
     size = nlp.layout.size
     w = ca.MX.sym("w", size)
     lam_gap = ca.MX.sym("lam", nx * N)
-    p = ca.MX.sym("p", nx + 1 + N)  # x_target, weight, active mask
-    target, weight, mask = p[0:nx], p[nx], p[nx + 1 :]
+    p = ca.MX.sym("p", nx + 1 + N + nlp.n_theta)  # x_target, weight, active mask, theta
+    target, weight, mask, theta = p[0:nx], p[nx], p[nx + 1 : nx + 1 + N], p[nx + 1 + N :]
     Z = ca.reshape(w[: nz * N], nz, N)
     X, U = Z[:nx, :], Z[nx:, :]
     x_last = w[nz * N :]
@@ -321,6 +323,7 @@ def _point(nlp: PinnedNlp) -> _Point:
         x_last=x_last,
         Lam=Lam,
         mask=mask,
+        theta=theta,
         weight=weight,
         r2=r2,
         P=P,
@@ -401,7 +404,7 @@ def _kkt_function(
     # 1: the exact Hessian of the Lagrangian; 0: the cost's alone (Gauss-Newton), positive
     # semidefinite, for iterations where the exact one is not positive on the dynamics.
     curvature = ca.MX.sym("curvature")
-    F, J, Hs, JtL = stages(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T)
+    F, J, Hs, JtL = stages(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T, pt.theta)
     gap = _gap(pt, F)
     terminal_H = 2 * pt.weight * pt.P
     cost_block = ca.DM(ca.diagcat(ca.DM.zeros(nx, nx), pt.r2))
@@ -435,7 +438,7 @@ def _kkt_function(
 def _check_function(pt: _Point, checks: ca.Function) -> ca.Function:
     """The convergence test at a new point: max |gap| and the relative stationarity only,
     without the Hessian and the factorisation (a quarter of the cost of the KKT data)."""
-    F_c, JtL_c = checks(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T)
+    F_c, JtL_c = checks(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T, pt.theta)
     gap_c = _gap(pt, F_c)
     residual_c = _residual(pt, JtL_c)
     return ca.Function(
@@ -557,7 +560,7 @@ def _frozen_function(pt: _Point, checks: ca.Function, factor: _StoredFactor) -> 
     relative stationarity with the bound multipliers lam_w: the convergence test of the
     previous step) and of the step (max |dw|, bound excess of w + dw)."""
     nx, nu, N = pt.nx, pt.nu, pt.N
-    F_c, JtL_c = checks(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T)
+    F_c, JtL_c = checks(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T, pt.theta)
     gap = _gap(pt, F_c)
     residual = _residual(pt, JtL_c)
     frozen_jtl = []

@@ -31,6 +31,7 @@ import numpy as np
 
 from robotmpc.errors import ConfigError
 from robotmpc.models.integrators import RK4, Integrator
+from robotmpc.models.parametric import ParametricModel, model_parameters, parametric_ode
 from robotmpc.ocp.tail_solvers import PinnedNlp
 
 __all__ = [
@@ -46,7 +47,7 @@ __all__ = [
     "stage_functions",
 ]
 
-STAGE_INPUTS = ["x", "u", "lam", "a"]
+STAGE_INPUTS = ["x", "u", "lam", "a", "theta"]
 _LIVE_OUT = ["F", "J", "H", "JtL"]
 _CHECK_OUT = ["F", "JtL"]
 _CONSISTENCY_TOL = 1e-9
@@ -54,31 +55,39 @@ _CONSISTENCY_TOL = 1e-9
 
 @dataclass(frozen=True)
 class AutomaticOdeJacobian:
-    """The ODE's Jacobian by CasADi's symbolic differentiation of ``model.ode``."""
+    """The ODE's Jacobian by CasADi's symbolic differentiation of the model's ODE."""
 
     def function(self, model: Any) -> ca.Function:
-        """(x, u) -> (xdot, d xdot / d(x, u)) as one SX function."""
-        ode: ca.Function = model.ode
+        """(x, u, theta) -> (xdot, d xdot / d(x, u)) as one SX function."""
+        ode = parametric_ode(model)
         x = ca.SX.sym("x", ode.size1_in(0))
         u = ca.SX.sym("u", ode.size1_in(1))
-        xdot = ode(x, u)
+        theta = ca.SX.sym("theta", ode.size1_in(2))
+        xdot = ode(x, u, theta)
         jac = ca.densify(ca.jacobian(xdot, ca.vertcat(x, u)))
-        return ca.Function("f_jac", [x, u], [xdot, jac], ["x", "u"], ["xdot", "jac"])
+        return ca.Function("f_jac", [x, u, theta], [xdot, jac], ["x", "u", "theta"], ["xdot", "jac"])
 
 
 @dataclass(frozen=True)
 class InverseDynamicsDerivatives:
     """The ODE's Jacobian that the model offers (``model.ode_jacobian``: an arm's, from its
-    inverse dynamics, a third of the cost of differentiating the forward dynamics)."""
+    inverse dynamics, a third of the cost of differentiating the forward dynamics; a
+    parametric model's ``ode_jacobian_p``)."""
 
     def function(self, model: Any) -> ca.Function:
+        """(x, u, theta) -> (xdot, d xdot / d(x, u))."""
+        if isinstance(model, ParametricModel):
+            return model.ode_jacobian_p
         jac = getattr(model, "ode_jacobian", None)
         if not isinstance(jac, ca.Function):
             raise ConfigError(
                 f"InverseDynamicsDerivatives needs a model with `ode_jacobian` (a robot arm); "
                 f"model `{getattr(model, 'name', model)}` has none (use AutomaticOdeJacobian())"
             )
-        return jac
+        x, u, theta = ca.SX.sym("x", jac.size1_in(0)), ca.SX.sym("u", jac.size1_in(1)), ca.SX.sym("theta", 0)
+        xdot, jac_xu = jac(x, u)
+        names = ["x", "u", "theta"]
+        return ca.Function("f_jac", [x, u, theta], [xdot, jac_xu], names, ["xdot", "jac"], {"cse": True})
 
 
 OdeDerivatives = AutomaticOdeJacobian | InverseDynamicsDerivatives
@@ -130,7 +139,8 @@ Linearization = ExactHessian | GaussNewton
 @dataclass(frozen=True)
 class StageFunctions:
     """One live stage's functions, before they are switched on the activity a_k and mapped:
-    ``live`` (x, u, lam, a) -> (F, J, H, J' lam) and ``check`` (x, u, lam, a) -> (F, J' lam)."""
+    ``live`` (x, u, lam, a, theta) -> (F, J, H, J' lam) and ``check`` (x, u, lam, a, theta) ->
+    (F, J' lam), theta the model's parameters (not differentiated)."""
 
     live: ca.Function
     check: ca.Function
@@ -156,15 +166,16 @@ def _flat(nlp: PinnedNlp, *, hessian: bool) -> StageFunctions:
     u = ca.SX.sym("u", nu)
     lam = ca.SX.sym("lam", nx)
     active = ca.SX.sym("a")
+    theta = ca.SX.sym("theta", nlp.n_theta)
     z = ca.vertcat(x, u)
     step: Any = nlp.step
-    x_next = active * step(x, u) + (1 - active) * x
+    x_next = active * step(x, u, theta) + (1 - active) * x
     jac = ca.densify(ca.jacobian(x_next, z))
     if hessian:
         hess = ca.densify(ca.hessian(ca.dot(lam, x_next), z)[0])
     else:
         hess = ca.densify(ca.SX(nx + nu, nx + nu))
-    inputs = [x, u, lam, active]
+    inputs = [x, u, lam, active, theta]
     jtl = ca.mtimes(jac.T, lam)
     live = ca.Function("live_stage", inputs, [x_next, jac, hess, jtl], STAGE_INPUTS, _LIVE_OUT)
     check = ca.Function("check_live", inputs, [x_next, jtl], STAGE_INPUTS, _CHECK_OUT)
@@ -172,15 +183,17 @@ def _flat(nlp: PinnedNlp, *, hessian: bool) -> StageFunctions:
 
 
 def _variational_ode(f_jac: ca.Function, nx: int, nu: int) -> ca.Function:
-    """(x_aug, u) -> d x_aug / dt for x_aug = [x; vec S], dS/dt = df/dx S + [0, df/du]."""
+    """(x_aug, [u; theta]) -> d x_aug / dt for x_aug = [x; vec S], dS/dt = df/dx S + [0, df/du]
+    (theta held as u is: the integrators see one input)."""
     nz = nx + nu
     xa = ca.MX.sym("xa", nx + nx * nz)
-    u = ca.MX.sym("u", nu)
+    u_theta = ca.MX.sym("u", nu + f_jac.size1_in(2))
+    u = u_theta[:nu]
     x = xa[:nx]
     S = ca.reshape(xa[nx:], nx, nz)
-    xdot, jac = f_jac(x, u)
+    xdot, jac = f_jac(x, u, u_theta[nu:])
     dS = ca.mtimes(jac[:, :nx], S) + ca.horzcat(ca.MX(nx, nx), jac[:, nx:])
-    return ca.Function("variational_ode", [xa, u], [ca.vertcat(xdot, ca.vec(dS))], ["x", "u"], ["xdot"])
+    return ca.Function("variational_ode", [xa, u_theta], [ca.vertcat(xdot, ca.vec(dS))], ["x", "u"], ["xdot"])
 
 
 def _chained(nlp: PinnedNlp, chained: ChainedJacobian) -> StageFunctions:
@@ -194,14 +207,15 @@ def _chained(nlp: PinnedNlp, chained: ChainedJacobian) -> StageFunctions:
     u = ca.MX.sym("u", nu)
     lam = ca.MX.sym("lam", nx)
     active = ca.MX.sym("a")
+    theta = ca.MX.sym("theta", nlp.n_theta)
     start = ca.vertcat(x, ca.vec(ca.DM.eye(nx)), ca.MX(nx * nu, 1))
-    end = chained.integrator.interval(variational, start, u, nlp.problem.h, "chain").x_end
+    end = chained.integrator.interval(variational, start, ca.vertcat(u, theta), nlp.problem.h, "chain").x_end
     step_x, step_jac = end[:nx], ca.reshape(end[nx:], nx, nz)
-    _check_consistent(nlp, ca.Function("chained_step", [x, u], [step_x]))
+    _check_consistent(nlp, ca.Function("chained_step", [x, u, theta], [step_x]))
     x_next = active * step_x + (1 - active) * x
     jac = active * step_jac + (1 - active) * ca.horzcat(ca.MX.eye(nx), ca.MX(nx, nu))
     jtl = ca.mtimes(jac.T, lam)
-    inputs = [x, u, lam, active]
+    inputs = [x, u, lam, active, theta]
     hess = ca.MX(ca.DM.zeros(nz, nz))
     live = ca.Function("live_stage", inputs, [x_next, jac, hess, jtl], STAGE_INPUTS, _LIVE_OUT)
     return StageFunctions(live, _reverse_check(nlp, chained.integrator, inputs))
@@ -211,12 +225,20 @@ def _reverse_check(nlp: PinnedNlp, integrator: Integrator, inputs: list[Any]) ->
     """The convergence test's stage: F by the integrator with the ODE a function call, and
     J' lambda by reverse mode through it (the ODE's adjoint, not its Jacobian: for the
     Panda's explicit Euler step 14,000 SX instructions against 21,000 with J)."""
-    x, u, lam, active = inputs
-    ode: ca.Function = nlp.problem.model.ode
-    step = integrator.interval(ode, x, u, nlp.problem.h, "check").x_end
+    x, u, lam, active, theta = inputs
+    ode = _held_parameters(parametric_ode(nlp.problem.model))
+    step = integrator.interval(ode, x, ca.vertcat(u, theta), nlp.problem.h, "check").x_end
     x_next = active * step + (1 - active) * x
     jtl = ca.jtimes(x_next, ca.vertcat(x, u), lam, True)
     return ca.Function("check_live", inputs, [x_next, jtl], STAGE_INPUTS, _CHECK_OUT)
+
+
+def _held_parameters(ode_p: ca.Function) -> ca.Function:
+    """(x, [u; theta]) -> xdot (MX) of (x, u, theta) -> xdot, the ODE a function call."""
+    nu = ode_p.size1_in(1)
+    x = ca.MX.sym("x", ode_p.size1_in(0))
+    u_theta = ca.MX.sym("u", nu + ode_p.size1_in(2))
+    return ca.Function("f", [x, u_theta], [ode_p(x, u_theta[:nu], u_theta[nu:])], ["x", "u"], ["xdot"])
 
 
 def _check_consistent(nlp: PinnedNlp, chained_step: ca.Function) -> None:
@@ -226,9 +248,10 @@ def _check_consistent(nlp: PinnedNlp, chained_step: ca.Function) -> None:
     u_max = np.minimum(np.abs(np.asarray(bounds.u_max, dtype=float)), 1.0)
     x = 0.1 * rng.standard_normal(nlp.nx)
     u = u_max * rng.uniform(-1.0, 1.0, nlp.nu)
+    theta = np.array(model_parameters(nlp.problem.model).nominal, dtype=float)
     step: Any = nlp.step
-    expected = np.asarray(step(x, u), dtype=float).ravel()
-    got = np.asarray(chained_step(x, u), dtype=float).ravel()
+    expected = np.asarray(step(x, u, theta), dtype=float).ravel()
+    got = np.asarray(chained_step(x, u, theta), dtype=float).ravel()
     if np.abs(got - expected).max() > _CONSISTENCY_TOL * max(1.0, float(np.abs(expected).max())):
         raise ConfigError(
             "ChainedJacobian `integrator` must be the controller's integrator: its step differs "
