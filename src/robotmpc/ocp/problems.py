@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
 
+import casadi as ca
 import numpy as np
 
 from robotmpc._validation import broadcast_vector, integer_count, real_array, real_number, time_span
@@ -44,6 +45,7 @@ __all__ = [
     "JointOrder",
     "MinimumTimeProblem",
     "SoftTerminal",
+    "StateConstraint",
     "TerminalCondition",
     "grid_count",
     "terminal_from_name",
@@ -222,7 +224,75 @@ def _common_checks(problem: FixedTimeProblem | MinimumTimeProblem) -> Model:
             raise ConfigError("`guide` must be GuidingConstraints or None")
         if not offers_guide(model):
             raise ConfigError(f"`guide`: model `{model.name}` offers no guiding constraints")
+    _check_constraints(problem, nx)
     return model
+
+
+@dataclass(frozen=True)
+class StateConstraint:
+    """A path constraint c(x, t) >= lower on the states.
+
+    It holds at every node after the start (the start is the measured state) and at
+    ``intermediate`` equally spaced points inside every interval, the state there taken by
+    one RK4 step from the interval's start node under its input, so that a fast motion cannot
+    pass through a thin obstacle between two nodes.
+
+    Parameters
+    ----------
+    function: a CasADi ``Function`` (x[nx], t[1]) -> c[m], t the absolute time in s.
+    lower: the margin(s), one value or m values, in c's units.
+    intermediate: points per interval (>= 0, at most 20).
+    names: the m rows' names (default c1..cm), for results and messages.
+    """
+
+    function: ca.Function
+    lower: float | tuple[float, ...] = 0.0
+    intermediate: int = 0
+    names: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        f = self.function
+        if not isinstance(f, ca.Function) or f.n_in() != 2 or f.n_out() != 1:
+            raise ConfigError("StateConstraint `function` must be a CasADi Function (x, t) -> c")
+        if f.size2_in(0) != 1 or f.numel_in(1) != 1 or f.size2_out(0) != 1:
+            raise ConfigError(
+                "StateConstraint `function` must take a column x and a scalar t and return a column c"
+            )
+        m = f.size1_out(0)
+        object.__setattr__(self, "lower", tuple(broadcast_vector(self.lower, m, "StateConstraint `lower`")))
+        count = integer_count(self.intermediate, "StateConstraint `intermediate`", minimum=0)
+        if count > 20:
+            raise ConfigError(f"StateConstraint `intermediate` must be at most 20, got {count}")
+        object.__setattr__(self, "intermediate", count)
+        names = tuple(self.names) or tuple(f"c{i + 1}" for i in range(m))
+        if len(names) != m or not all(isinstance(n, str) and n for n in names):
+            raise ConfigError(f"StateConstraint `names` must be {m} non-empty strings, got {self.names!r}")
+        object.__setattr__(self, "names", names)
+
+    @property
+    def size(self) -> int:
+        """Rows per point, m."""
+        return int(self.function.size1_out(0))
+
+    @property
+    def margins(self) -> tuple[float, ...]:
+        """``lower`` as m values."""
+        lower = self.lower
+        return tuple(lower) if isinstance(lower, tuple) else (float(lower),) * self.size
+
+
+def _check_constraints(problem: FixedTimeProblem | MinimumTimeProblem, nx: int) -> None:
+    constraints = problem.constraints
+    if not isinstance(constraints, (tuple, list)) or not all(
+        isinstance(c, StateConstraint) for c in constraints
+    ):
+        raise ConfigError("`constraints` must be a tuple of StateConstraint")
+    for c in constraints:
+        if c.function.size1_in(0) != nx:
+            raise ConfigError(
+                f"StateConstraint `function` takes x of {c.function.size1_in(0)} states, the model has {nx}"
+            )
+    object.__setattr__(problem, "constraints", tuple(constraints))
 
 
 @dataclass(frozen=True)
@@ -236,7 +306,8 @@ class FixedTimeProblem:
 
     With ``Q`` the stage cost also weights the state error, integral (x - x_target)' Q
     (x - x_target) dt by the trapezoidal rule on the grid (for regulation, Chen-Allgower);
-    ``terminal_set`` adds the constraint x(tf) in an ellipsoid around the target.
+    ``terminal_set`` adds the constraint x(tf) in an ellipsoid around the target;
+    ``constraints`` are path constraints on the states (``StateConstraint``).
 
     The horizon is [t0, tf] in s, split into N equal intervals of piecewise-constant input.
     ``t0 > 0`` describes the tail of a shrinking-horizon MPC problem; guiding-constraint
@@ -255,6 +326,7 @@ class FixedTimeProblem:
     t0: float = 0.0
     Q: tuple[tuple[float, ...], ...] | None = None
     terminal_set: EllipsoidalTerminalSet | None = None
+    constraints: tuple[StateConstraint, ...] = ()
 
     def __post_init__(self) -> None:
         model = _common_checks(self)
@@ -288,7 +360,8 @@ class FixedTimeProblem:
 class MinimumTimeProblem:
     """A transfer in minimum time through t = tau tf: min tf + integral_0^1 u'Ru dtau.
 
-    ``model``, ``x0``, ``x_target``, ``R`` and ``bounds`` as in ``FixedTimeProblem``.
+    ``model``, ``x0``, ``x_target``, ``R``, ``bounds`` and ``constraints`` as in
+    ``FixedTimeProblem``.
 
     The end time is a decision variable within [tf_min, tf_max] s; ``tf_guess`` starts
     the solver. R = 0 is the pure minimum-time problem.
@@ -305,6 +378,7 @@ class MinimumTimeProblem:
     tf_guess: float = 3.0
     tf_min: float = 0.1
     tf_max: float = 20.0
+    constraints: tuple[StateConstraint, ...] = ()
 
     def __post_init__(self) -> None:
         _common_checks(self)

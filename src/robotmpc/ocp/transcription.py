@@ -40,6 +40,8 @@ from robotmpc.ocp.problems import (
 )
 from robotmpc.ocp.results import InitialGuess
 
+_RK4 = RK4()
+
 __all__ = ["DecisionLayout", "MultipleShooting", "ParametricNlp", "PinnedNlp", "transcribe"]
 
 
@@ -123,7 +125,9 @@ class ParametricNlp:
 
     ``gap_rows`` are the rows of g holding x_{k+1} - F(x_k, u_k) (nx per interval, in
     interval order) and ``guide_rows`` those of the guiding constraints (the model's guide
-    expression at the nodes 0..N); ``equality`` marks the equality rows. The first nx rows
+    expression at the nodes 0..N); ``constraint_rows`` those of the path constraints
+    (``StateConstraint``), each at ``constraint_positions`` (in intervals from the start: k at
+    node k, k + j / (m + 1) inside interval k); ``equality`` marks the equality rows. The first nx rows
     are x_0 - x0. ``step`` is the one-interval map F(x, u, theta) of a pinned NLP (None
     otherwise). p ends with the model's parameters theta (none for a plain model).
     """
@@ -144,6 +148,8 @@ class ParametricNlp:
     guide_rows: NDArray[np.intp]
     equality: tuple[bool, ...]
     step: ca.Function | None = None
+    constraint_rows: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
+    constraint_positions: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 @dataclass(frozen=True)
@@ -189,7 +195,8 @@ class PinnedNlp(ParametricNlp):
 
         The nodes 0..first hold the measured state: unbounded, as the start state of an
         ordinary transcription is, and their guiding constraints are dropped except at
-        node ``first`` itself.
+        node ``first`` itself; their path constraints (node ``first`` included) and those
+        inside the elapsed intervals are dropped.
         """
         lbw, ubw = self.lbw.copy(), self.ubw.copy()
         for k in range(first + 1):
@@ -199,6 +206,8 @@ class PinnedNlp(ParametricNlp):
         lbg, ubg = self.lbg.copy(), self.ubg.copy()
         lbg[self.guide_rows[:first]] = -np.inf
         ubg[self.guide_rows[:first]] = np.inf
+        elapsed = self.constraint_rows[self.constraint_positions <= first]
+        lbg[elapsed] = -np.inf  # the path constraints of the elapsed stages and of the start
         return lbw, ubw, lbg, ubg
 
     def full_guess(self, x0: NDArray[np.float64], first: int, guess: InitialGuess) -> NDArray[np.float64]:
@@ -232,6 +241,8 @@ class _Rows:
         self.equality: list[bool] = []
         self.gaps: list[int] = []
         self.guides: list[int] = []
+        self.constraints: list[int] = []
+        self.positions: list[float] = []
 
     def add(
         self, expression: Any, lower: float, upper: float, size: int, group: list[int] | None = None
@@ -243,9 +254,33 @@ class _Rows:
         self.upper += [upper] * size
         self.equality += [lower == upper] * size
 
+    def at_least(self, expression: Any, lower: tuple[float, ...], position: float) -> None:
+        """Rows expression >= lower (a path constraint at ``position``, in intervals from 0)."""
+        size = len(lower)
+        self.constraints += list(range(len(self.lower), len(self.lower) + size))
+        self.positions += [position] * size
+        self.parts.append(expression)
+        self.lower += list(lower)
+        self.upper += [np.inf] * size
+        self.equality += [False] * size
+
     def guide(self, expression: Any, sign: int) -> None:
         """A guiding-constraint row: >= 0 for sign > 0, <= 0 for sign < 0, free for 0."""
         self.add(expression, 0.0 if sign > 0 else -np.inf, 0.0 if sign < 0 else np.inf, 1, self.guides)
+
+
+def _path_constraints(
+    rows: _Rows, problem: OcpProblem, ode: ca.Function, x: Any, u: Any, h: Any, k: int
+) -> None:
+    """The path constraints of interval k: at node k (unless k = 0, the measured start) and
+    at the intermediate points, each state by one RK4 step from node k under u (= [u; theta])."""
+    for c in problem.constraints:
+        if k > 0:
+            rows.at_least(c.function(x, problem.t0 + k * h), c.margins, float(k))
+        for j in range(1, c.intermediate + 1):
+            fraction = j / (c.intermediate + 1)
+            inside = _RK4.interval(ode, x, u, fraction * h, f"c{k}_{j}").x_end
+            rows.at_least(c.function(inside, problem.t0 + (k + fraction) * h), c.margins, k + fraction)
 
 
 def _check_pinnable(problem: OcpProblem, integrator: Integrator) -> FixedTimeProblem:
@@ -358,6 +393,7 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
             rows.guide(model.guide_expression(xs[k]), guide_sign(k))
         if n_extra:
             rows.add(piece.equalities, 0.0, 0.0, n_extra)
+        _path_constraints(rows, problem, ode, xs[k], ca.vertcat(us[k], p_theta), h, k)
         rows.add(xs[k + 1] - x_end, 0.0, 0.0, nx, rows.gaps)
         stage_cost += stage_scale * ca.bilin(r_weight, us[k], us[k])
 
@@ -366,6 +402,8 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     ubw += list(x_max)
     if pinned and guided_rows:
         rows.guide(model.guide_expression(xs[N]), guide_sign(N))
+    for c in problem.constraints:
+        rows.at_least(c.function(xs[N], problem.t0 + N * h), c.margins, float(N))
     if end_time is not None:
         assert isinstance(problem, MinimumTimeProblem)
         w_parts.append(end_time)
@@ -419,6 +457,8 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
         guide_rows=np.asarray(rows.guides, dtype=np.intp),
         equality=tuple(rows.equality),
         step=step,
+        constraint_rows=np.asarray(rows.constraints, dtype=np.intp),
+        constraint_positions=np.asarray(rows.positions, dtype=float),
     )
 
 

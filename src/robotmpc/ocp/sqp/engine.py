@@ -217,6 +217,8 @@ class SqpEngine:
             raise ConfigError("the SQP engine needs a soft terminal (use IPOPT for an exact terminal)")
         if problem.guide is not None:
             raise ConfigError("the SQP engine does not support guiding constraints (use IPOPT)")
+        if problem.constraints:
+            raise ConfigError("the SQP engine does not take path constraints yet (use IPOPT: PinnedIpopt)")
         started = time.perf_counter()
         self.nlp = nlp
         self.options = options
