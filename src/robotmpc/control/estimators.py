@@ -22,6 +22,12 @@ stored in the estimator object, so one estimator serves any number of runs, in a
 - ``MeasuredState`` -- the estimate is the measurement (the report's scheme).
 - ``ExtendedKalmanFilter`` -- predicts with the controller's model over the inputs applied
   since the previous sample and corrects with the measurement (H = I).
+- ``robotmpc.control.adaptation.AugmentedKalmanFilter`` -- the same on [x, theta], theta
+  the parameters of a ``ParametricModel`` (an input offset, inertias, a payload); its states
+  carry ``theta`` and a covariance over [x, theta].
+
+Both filters are ``KalmanSteps``: ``explicit_transition`` (one hold interval and its
+Jacobian, CasADi), ``propagate`` (the prediction) and ``joseph_correction`` (H = [I 0]).
 """
 
 from __future__ import annotations
@@ -152,19 +158,50 @@ class EstimatorState:
     Attributes
     ----------
     x_hat: the state estimate, shape (nx,).
-    covariance: its error covariance, shape (nx, nx), or None for estimators without one.
+    covariance: its error covariance, or None for estimators without one: shape (nx, nx),
+        or (nx + n_theta, nx + n_theta) over [x, theta] when the state holds ``theta``.
+    theta: the estimate of the model's parameters (``robotmpc.models.parametric``),
+        shape (n_theta,), in the parameters' units; None for estimators of x alone. A
+        closed loop passes it to a controller on a ``ParametricModel``.
     """
 
     x_hat: NDArray[np.float64]
     covariance: NDArray[np.float64] | None = None
+    theta: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
         x_hat = _finite_array(self.x_hat, (None,), "x_hat")
         object.__setattr__(self, "x_hat", _frozen(x_hat))
+        size = x_hat.shape[0]
+        if self.theta is not None:
+            theta = _finite_array(self.theta, (None,), "theta")
+            object.__setattr__(self, "theta", _frozen(theta))
+            size += theta.shape[0]
         if self.covariance is not None:
-            nx = x_hat.shape[0]
-            covariance = _finite_array(self.covariance, (nx, nx), "covariance")
+            covariance = _finite_array(self.covariance, (size, size), "covariance")
             object.__setattr__(self, "covariance", _frozen(covariance))
+
+    @property
+    def n_theta(self) -> int:
+        """The number of estimated parameters (0 without ``theta``)."""
+        return 0 if self.theta is None else int(self.theta.shape[0])
+
+    @property
+    def x_std(self) -> NDArray[np.float64] | None:
+        """The standard deviations of x_hat, sqrt(diag P_xx), shape (nx,); None without a covariance."""
+        if self.covariance is None:
+            return None
+        nx = self.x_hat.shape[0]
+        return np.sqrt(np.clip(np.diag(self.covariance)[:nx], 0.0, None))
+
+    @property
+    def theta_std(self) -> NDArray[np.float64] | None:
+        """The standard deviations of theta, sqrt(diag P_theta theta), shape (n_theta,), in the
+        parameters' units; None without ``theta`` or a covariance."""
+        if self.covariance is None or self.theta is None:
+            return None
+        nx = self.x_hat.shape[0]
+        return np.sqrt(np.clip(np.diag(self.covariance)[nx:], 0.0, None))
 
 
 @runtime_checkable
@@ -213,8 +250,139 @@ class MeasuredState:
         return yv.copy(), EstimatorState(x_hat=yv)
 
 
+def explicit_transition(f: ca.Function, integrator: Integrator, tag: str) -> ca.Function:
+    """One hold interval of ``dz/dt = f(z, u)`` by an explicit ``integrator``.
+
+    Returns the CasADi function (z (nz,), u (nu,), h s) -> (z_next (nz,), F = dz_next/dz
+    (nz, nz)), built once; a ``ConfigError`` naming ``integrator`` when it is not an
+    ``Integrator`` or not explicit. ``tag`` names the function (``"<tag>_transition"``).
+    """
+    if not isinstance(integrator, Integrator):
+        raise ConfigError(f"`integrator` must be an Integrator, got {type(integrator).__name__}")
+    z = ca.SX.sym("z", f.size1_in(0))
+    u = ca.SX.sym("u", f.size1_in(1))
+    h = ca.SX.sym("h")
+    step = integrator.interval(f, z, u, h, tag)
+    if step.variables.numel() != 0:
+        raise ConfigError(
+            f"`integrator` must be an explicit scheme (ExplicitEuler, Heun, RK4), "
+            f"got {type(integrator).__name__}"
+        )
+    return ca.Function(
+        f"{tag}_transition",
+        [z, u, h],
+        [ca.densify(step.x_end), ca.densify(ca.jacobian(step.x_end, z))],
+        ["x", "u", "h"],
+        ["x_next", "F"],
+    )
+
+
+def propagate(
+    transition: ca.Function,
+    z: NDArray[np.float64],
+    p: NDArray[np.float64],
+    u: NDArray[np.float64],
+    h: float,
+    q_rate: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The EKF prediction of z (nz,) and its covariance p (nz, nz) over the inputs u (m, nu),
+    each held h s: ``z <- Phi(z, u_k, h)``, ``P <- F P F' + q_rate h`` per input."""
+    q = q_rate * h
+    for uk in u:
+        z_next, F = transition(z, uk, h)
+        z = np.asarray(z_next, dtype=float).ravel()
+        F = np.asarray(F, dtype=float)
+        p = F @ p @ F.T + q
+        p = 0.5 * (p + p.T)
+    if not (np.all(np.isfinite(z)) and np.all(np.isfinite(p))):
+        logger.warning("Kalman prediction is not finite (estimate = %s)", z)
+    return z, p
+
+
+def joseph_correction(
+    z: NDArray[np.float64], p: NDArray[np.float64], y: NDArray[np.float64], r: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The Kalman correction of z (nz,), p (nz, nz) by a measurement y (m,) of z's first m
+    components (H = [I 0]) with noise covariance r (m, m), the covariance in Joseph form:
+    ``K = P H' (H P H' + R)^-1``, ``z <- z + K (y - H z)``,
+    ``P <- (I - K H) P (I - K H)' + K R K'``."""
+    m = y.shape[0]
+    s = p[:m, :m] + r
+    gain = np.linalg.solve(s, p[:m, :]).T  # K = P H' S^-1, with P and S symmetric
+    z = z + gain @ (y - z[:m])
+    i_minus_kh = np.eye(z.shape[0])
+    i_minus_kh[:, :m] -= gain
+    p = i_minus_kh @ p @ i_minus_kh.T + gain @ r @ gain.T
+    p = 0.5 * (p + p.T)
+    return z, p
+
+
+class KalmanSteps(ModelSizes):
+    """Predict, correct and update of an extended Kalman filter whose state z holds the
+    model's state x first (measured in full, H = [I 0]) and possibly more (parameters).
+
+    A filter gives ``_transition`` (``explicit_transition``), ``Q_rate`` (over z, per second),
+    ``R`` (over x), and ``_unpack``/``_pack`` between an ``EstimatorState`` and (z, P).
+    """
+
+    _transition: ca.Function
+
+    @property
+    def Q_rate(self) -> NDArray[np.float64]:
+        """Process-noise covariance per second over z, shape (nz, nz)."""
+        raise NotImplementedError
+
+    @property
+    def R(self) -> NDArray[np.float64]:
+        """Measurement-noise covariance over x, shape (nx, nx)."""
+        raise NotImplementedError
+
+    def _unpack(self, state: EstimatorState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        raise NotImplementedError
+
+    def _pack(self, z: NDArray[np.float64], p: NDArray[np.float64]) -> EstimatorState:
+        raise NotImplementedError
+
+    def _checked_covariance(self, state: EstimatorState, size: int) -> NDArray[np.float64]:
+        if not isinstance(state, EstimatorState):
+            raise ConfigError(f"`state` must be an EstimatorState, got {type(state).__name__}")
+        if state.covariance is None:
+            raise ConfigError(f"`state` has no {size}x{size} covariance; make it with `initial_state`")
+        if state.x_hat.shape != (self.nx,):
+            raise ConfigError(f"`state` holds {state.x_hat.shape[0]} states, the model has {self.nx}")
+        return np.array(state.covariance, dtype=float)
+
+    def predict(self, state: EstimatorState, u_applied: ArrayLike, h: float) -> EstimatorState:
+        """The state propagated over the inputs u_applied (m, nu), each held h s."""
+        z, p = self._unpack(state)
+        u = _applied_inputs(u_applied, self.nu)
+        step = _positive_float(h, "h", maximum=MAX_TIME_S)
+        return self._pack(*propagate(self._transition, z, p, u, step, self.Q_rate))
+
+    def correct(self, state: EstimatorState, y: ArrayLike) -> EstimatorState:
+        """The state after the measurement y (nx,) (H = [I 0], Joseph form)."""
+        z, p = self._unpack(state)
+        yv = _measurement(y, self.nx)
+        return self._pack(*joseph_correction(z, p, yv, self.R))
+
+    def update(
+        self, state: EstimatorState, y: ArrayLike, u_applied: ArrayLike, h: float
+    ) -> tuple[NDArray[np.float64], EstimatorState]:
+        """Predict over u_applied (m, nu), each held h s, then correct with y (nx,).
+
+        Returns the estimate x_hat (nx,) and the next state.
+        """
+        new = self.correct(self.predict(state, u_applied, h), y)
+        return np.array(new.x_hat), new
+
+
+def diagonal_covariance(std: ArrayLike) -> NDArray[np.float64]:
+    """diag(std^2) for standard deviations std (n,), shape (n, n)."""
+    return np.diag(np.asarray(std, dtype=float) ** 2)
+
+
 @dataclass(frozen=True)
-class ExtendedKalmanFilter(ModelSizes):
+class ExtendedKalmanFilter(KalmanSteps):
     """An extended Kalman filter on the controller's model, with full-state measurement.
 
     Predict: for each applied input u_k, ``x <- Phi(x, u_k, h)`` with ``Phi`` the
@@ -263,88 +431,33 @@ class ExtendedKalmanFilter(ModelSizes):
         )
         initial = self.measurement_noise_std if self.initial_std is None else self.initial_std
         object.__setattr__(self, "initial_std", _std_vector(initial, nx, "initial_std", positive=True))
-        if not isinstance(self.integrator, Integrator):
-            raise ConfigError(f"`integrator` must be an Integrator, got {type(self.integrator).__name__}")
-        f = model.ode
-        x = ca.SX.sym("x", nx)
-        u = ca.SX.sym("u", model.nu)
-        h = ca.SX.sym("h")
-        step = self.integrator.interval(f, x, u, h, "ekf")
-        if step.variables.numel() != 0:
-            raise ConfigError(
-                f"`integrator` must be an explicit scheme (ExplicitEuler, Heun, RK4), "
-                f"got {type(self.integrator).__name__}"
-            )
-        transition = ca.Function(
-            "ekf_transition",
-            [x, u, h],
-            [ca.densify(step.x_end), ca.densify(ca.jacobian(step.x_end, x))],
-            ["x", "u", "h"],
-            ["x_next", "F"],
-        )
-        object.__setattr__(self, "_transition", transition)
+        object.__setattr__(self, "_transition", explicit_transition(model.ode, self.integrator, "ekf"))
 
     @property
     def Q_rate(self) -> NDArray[np.float64]:
         """Process-noise covariance per second, diag(process_noise_std^2), shape (nx, nx)."""
-        return np.diag(np.asarray(self.process_noise_std, dtype=float) ** 2)
+        return diagonal_covariance(cast(Sequence[float], self.process_noise_std))
 
     @property
     def R(self) -> NDArray[np.float64]:
         """Measurement-noise covariance, diag(measurement_noise_std^2), shape (nx, nx)."""
-        return np.diag(np.asarray(self.measurement_noise_std, dtype=float) ** 2)
+        return diagonal_covariance(cast(Sequence[float], self.measurement_noise_std))
 
     def initial_state(self, y0: ArrayLike) -> EstimatorState:
         """x_hat = y0 (nx,) with covariance diag(initial_std^2)."""
         yv = _measurement(y0, self.nx, "y0")
-        p0 = np.diag(np.asarray(self.initial_std, dtype=float) ** 2)
-        return EstimatorState(x_hat=yv, covariance=p0)
+        return EstimatorState(
+            x_hat=yv, covariance=diagonal_covariance(cast(Sequence[float], self.initial_std))
+        )
 
-    def _check_state(self, state: EstimatorState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        if not isinstance(state, EstimatorState):
-            raise ConfigError(f"`state` must be an EstimatorState, got {type(state).__name__}")
-        nx = self.nx
-        if state.covariance is None:
-            raise ConfigError(f"`state` has no {nx}x{nx} covariance; make it with `initial_state`")
-        if state.x_hat.shape != (nx,):
-            raise ConfigError(f"`state` holds {state.x_hat.shape[0]} states, the model has {nx}")
-        return np.array(state.x_hat, dtype=float), np.array(state.covariance, dtype=float)
+    def _unpack(self, state: EstimatorState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        p = self._checked_covariance(state, self.nx)
+        if state.theta is not None:
+            raise ConfigError(
+                "`state` holds parameters theta; this filter estimates x alone (use the "
+                "AugmentedKalmanFilter of robotmpc.control.adaptation)"
+            )
+        return np.array(state.x_hat, dtype=float), p
 
-    def predict(self, state: EstimatorState, u_applied: ArrayLike, h: float) -> EstimatorState:
-        """The state propagated over the inputs u_applied (m, nu), each held h s."""
-        x, p = self._check_state(state)
-        u = _applied_inputs(u_applied, self.nu)
-        step = _positive_float(h, "h", maximum=MAX_TIME_S)
-        q = self.Q_rate * step
-        for uk in u:
-            x_next, F = self._transition(x, uk, step)
-            x = np.asarray(x_next, dtype=float).ravel()
-            F = np.asarray(F, dtype=float)
-            p = F @ p @ F.T + q
-            p = 0.5 * (p + p.T)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(p))):
-            logger.warning("EKF prediction is not finite (x_hat = %s)", x)
-        return EstimatorState(x_hat=x, covariance=p)
-
-    def correct(self, state: EstimatorState, y: ArrayLike) -> EstimatorState:
-        """The state after the measurement y (nx,) (H = I, Joseph form)."""
-        x, p = self._check_state(state)
-        yv = _measurement(y, self.nx)
-        r = self.R
-        s = p + r
-        gain = np.linalg.solve(s, p).T  # K = P S^-1, with P and S symmetric
-        x = x + gain @ (yv - x)
-        i_minus_k = np.eye(self.nx) - gain
-        p = i_minus_k @ p @ i_minus_k.T + gain @ r @ gain.T
-        p = 0.5 * (p + p.T)
-        return EstimatorState(x_hat=x, covariance=p)
-
-    def update(
-        self, state: EstimatorState, y: ArrayLike, u_applied: ArrayLike, h: float
-    ) -> tuple[NDArray[np.float64], EstimatorState]:
-        """Predict over u_applied (m, nu), each held h s, then correct with y (nx,).
-
-        Returns the estimate x_hat (nx,) and the next state.
-        """
-        new = self.correct(self.predict(state, u_applied, h), y)
-        return np.array(new.x_hat), new
+    def _pack(self, z: NDArray[np.float64], p: NDArray[np.float64]) -> EstimatorState:
+        return EstimatorState(x_hat=z, covariance=p)
