@@ -28,6 +28,7 @@ __all__ = [
     "UsageError",
     "add_bound_options",
     "add_model_option",
+    "add_plant_options",
     "arm_parameters",
     "bounds_from",
     "check_output_folder",
@@ -265,6 +266,33 @@ def add_model_option(
         default="benchmark",
         metavar="SPEC",
         help=f"{role}: {MODEL_SPEC_HELP} (default benchmark)",
+    )
+
+
+PLANT_CHOICES = ("ode", "mujoco")
+"""``--plant``: robotmpc's ODE plant (``Plant``) or MuJoCo (``MujocoPlant``)."""
+
+
+def add_plant_options(parser: argparse.ArgumentParser) -> None:
+    """``--plant {ode,mujoco}`` and ``--plant-effects FILE.toml`` (the report's Table 1
+    effects; docs/plant.md)."""
+    parser.add_argument(
+        "--plant",
+        choices=PLANT_CHOICES,
+        default="ode",
+        help="the true arm: ode, the plant's model integrated by --plant-integrator (default), or mujoco, "
+        "MuJoCo at 1 ms steps (RK4) with the effects of --plant-effects; mujoco needs a URDF, MJCF or "
+        "catalogue arm or a rigid two-link arm (a [physical] parameter file), not the benchmark's "
+        "eight parameters",
+    )
+    parser.add_argument(
+        "--plant-effects",
+        type=Path,
+        default=None,
+        metavar="FILE.toml",
+        help="with --plant mujoco: the plant's effects, a TOML file of one [effects] table ([effects.payload], "
+        "friction, load, elasticity, delay, lag, torque, wind, impact, sensor; docs/plant.md); "
+        "default none",
     )
 
 

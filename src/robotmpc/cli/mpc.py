@@ -6,12 +6,20 @@ Allgower's terminal cost and region (section 3e, ``robotmpc.control.receding``),
 regulates at the target for ``--duration`` s and checks that the optimal value decreases.
 Both modes take the same sensor, estimator and plant options (``--noise-std``,
 ``--estimator``, ``--ekf-process-std``, ``--seed``, ``--disturbance-std``, ``--payload``,
-``--plant-integrator``).
+``--plant-integrator``, ``--plant``, ``--plant-effects``).
+
+The plant (``--plant``): ``ode`` (default) integrates the plant's model (``Plant``);
+``mujoco`` simulates it with MuJoCo (``MujocoPlant``) with the report's Table 1 effects of
+``--plant-effects FILE.toml`` (docs/plant.md). With ``mujoco``, ``--payload`` becomes the
+plant's payload effect (refused beside the file's ``[effects.payload]``), and the sensor noise
+is ``--noise-std`` or the file's ``[effects.sensor] noise_std`` (giving both is refused); the
+file's encoder quantisation applies on top of either.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import sys
 from typing import Any
@@ -27,6 +35,7 @@ from robotmpc.cli.common import (
     EXIT_USAGE,
     UsageError,
     add_model_option,
+    add_plant_options,
     add_table_options,
     bounds_from,
     counted,
@@ -42,8 +51,10 @@ from robotmpc.cli.common import (
 from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, is_benchmark, terminal_from
 from robotmpc.cli.stability import add_terminal_options, design_from
 from robotmpc.control.arm_options import with_arm_sqp
+from robotmpc.control.effects import Payload, PlantEffects
 from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult
+from robotmpc.control.mujoco_plant import MujocoPlant
 from robotmpc.control.plant import Plant, TorqueDisturbance
 from robotmpc.control.receding import (
     DECREASE_RTOL,
@@ -64,6 +75,7 @@ from robotmpc.experiments.scenarios import (
     run_scenario,
     with_payload,
 )
+from robotmpc.experiments.studies.config import MujocoScenario, mujoco_plant_of, sensor_steps
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.two_link import REPORT_START
@@ -88,15 +100,92 @@ def _payload_com(args: argparse.Namespace) -> tuple[float, ...]:
 
 
 def plant_model_from(args: argparse.Namespace) -> Model:
-    """The plant's model (``plant_spec``) without the payload; ``--payload`` checked on it."""
+    """The plant's model (``plant_spec``) without the payload; ``--payload`` checked on it
+    (with ``--plant mujoco`` the MuJoCo plant checks it: a rigid two-link arm may carry one)."""
     plant = model_from(plant_spec(args))
     _payload_com(args)
-    if args.payload is not None and not isinstance(plant, RobotArm):
+    if args.payload is not None and args.plant != "mujoco" and not isinstance(plant, RobotArm):
         raise UsageError(
             f"robotmpc mpc: --payload: the plant's model `{plant.name}` is no robot arm with a tip frame "
             "(give a URDF, MJCF or catalogue arm as --model or --plant-model)"
         )
     return plant
+
+
+def plant_effects_from(args: argparse.Namespace) -> PlantEffects | None:
+    """The MuJoCo plant's effects (None for ``--plant ode``): ``--plant-effects`` read, with
+    ``--payload`` as its payload; the combinations that contradict each other refused."""
+    if args.plant != "mujoco":
+        if args.plant_effects is not None:
+            raise UsageError(
+                "robotmpc mpc: --plant-effects needs --plant mujoco (the ODE plant has none of these effects; "
+                "its payload is --payload, its sensor noise --noise-std)"
+            )
+        return None
+    if args.plant_integrator is not None:
+        raise UsageError(
+            "robotmpc mpc: --plant-integrator integrates the ODE plant (--plant ode); the MuJoCo plant "
+            "steps RK4 at 1 ms"
+        )
+    effects = PlantEffects()
+    if args.plant_effects is not None:
+        try:
+            effects = PlantEffects.from_toml(args.plant_effects)
+        except ConfigError as exc:
+            raise ConfigError(f"--plant-effects {args.plant_effects}: {exc}") from None
+    source = f"--plant-effects {args.plant_effects}"
+    if args.payload:
+        if effects.payload is not None:
+            raise UsageError(
+                f"robotmpc mpc: --payload and effects.payload of {source} both give the plant's payload; "
+                "give one of the two"
+            )
+        com = _payload_com(args)
+        effects = dataclasses.replace(effects, payload=Payload(args.payload, (com[0], com[1], com[2])))
+    sensor = effects.sensor
+    if sensor is not None and np.max(sensor.noise_std) > 0 and np.max(args.noise_std) > 0:
+        raise UsageError(
+            f"robotmpc mpc: --noise-std and effects.sensor.noise_std of {source} both set the sensor noise; "
+            "give one of the two (the file's quantisation applies on top of --noise-std)"
+        )
+    return effects
+
+
+def mujoco_plant_from(args: argparse.Namespace, model: Model, effects: PlantEffects) -> MujocoPlant:
+    """The MuJoCo plant of ``model`` with ``effects`` and ``--disturbance-std``."""
+    disturbance_std = std_vector(args.disturbance_std, model.nu, "disturbance_std")
+    disturbance = TorqueDisturbance(disturbance_std) if max(disturbance_std) > 0 else None
+    try:
+        mujoco_plant_of(model)
+    except ConfigError as exc:
+        raise ConfigError(f"--plant mujoco: {exc}") from None
+    try:
+        return mujoco_plant_of(model, effects, disturbance=disturbance)
+    except ConfigError as exc:
+        where = f"--plant-effects {args.plant_effects}" if args.plant_effects is not None else "--payload"
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def plant_record(plant: Plant | MujocoPlant, args: argparse.Namespace) -> dict[str, Any]:
+    """The JSON output's ``plant``: its kind and model; MuJoCo's step, integrator and effects
+    (the file's, the payload of ``--payload`` included), or the ODE plant's integrator."""
+    if isinstance(plant, MujocoPlant):
+        return {
+            "kind": "mujoco",
+            "model": plant.model.name,
+            "timestep_s": plant.timestep,
+            "integrator": plant.integrator.value,
+            "effects": plant.effects.to_mapping(),
+        }
+    return {"kind": "ode", "model": plant.model.name, "integrator": args.plant_integrator or "rk45"}
+
+
+def _plant_text(plant: Plant | MujocoPlant) -> str | None:
+    """The summary's line on a MuJoCo plant (None for the ODE plant)."""
+    if not isinstance(plant, MujocoPlant):
+        return None
+    effects = ", ".join(plant.effects.active) or "none"
+    return f"mujoco ({plant.integrator.value}, {plant.timestep * 1e3:g} ms steps), effects: {effects}"
 
 
 def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedLoopScenario:
@@ -106,6 +195,9 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
     model = model_from(args.model)
     task = task or task_from(args, model, "mpc")
     plant = plant_model_from(args)
+    effects = plant_effects_from(args)
+    if effects is not None:
+        mujoco_plant_from(args, plant, effects)  # the model and effects refused before any work
     terminal = terminal_from(args)
     settings = ShrinkingHorizonSettings(
         model=model,
@@ -121,24 +213,38 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
         guide=guide_from(args),
         integrator=integrator_from(args, model),
     )
-    return ClosedLoopScenario(
+    common: dict[str, Any] = dict(
         settings=with_arm_sqp(settings),
         plant_model=plant,
         x0=task.x0,
-        estimator=estimator_kind(args),
+        estimator=estimator_kind(args, effects),
         noise_std=args.noise_std,
         ekf_process_std=args.ekf_process_std,
         disturbance_std=args.disturbance_std,
         seed=args.seed,
-        plant_integrator=PlantIntegrator(args.plant_integrator),
+    )
+    if effects is not None:
+        return MujocoScenario(**common, effects=effects)
+    return ClosedLoopScenario(
+        **common,
+        plant_integrator=PlantIntegrator(args.plant_integrator or "rk45"),
         payload=args.payload or 0.0,
         payload_com=_payload_com(args),
     )
 
 
-def estimator_kind(args: argparse.Namespace) -> EstimatorKind:
-    """``--estimator``; by default exact without sensor noise and noisy with it (either mode)."""
-    return EstimatorKind(args.estimator or ("noisy" if np.max(args.noise_std) > 0 else "exact"))
+def _sensor_noisy(args: argparse.Namespace, effects: PlantEffects | None) -> bool:
+    """True when the sensor adds noise (``--noise-std``, ``effects.sensor``) or quantises."""
+    if np.max(args.noise_std) > 0:
+        return True
+    sensor = None if effects is None else effects.sensor
+    return sensor is not None and (float(np.max(sensor.noise_std)) > 0 or any(sensor_steps(effects)))
+
+
+def estimator_kind(args: argparse.Namespace, effects: PlantEffects | None = None) -> EstimatorKind:
+    """``--estimator``; by default exact without sensor noise and noisy with it (either mode;
+    the sensor effects of ``--plant-effects`` count as noise)."""
+    return EstimatorKind(args.estimator or ("noisy" if _sensor_noisy(args, effects) else "exact"))
 
 
 def estimation_text(result: Any, kind: EstimatorKind) -> str | None:
@@ -182,6 +288,8 @@ def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> No
         print(
             f"plant model     {scenario.true_plant_model.name} (the controller's: {result.settings.model.name})"
         )
+    if isinstance(scenario, MujocoScenario):
+        print(f"plant           {_plant_text(scenario.plant())}")
     if not result.plant_ok:
         print(f"plant           FAILED: {result.plant_message}")
 
@@ -231,6 +339,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         record = result.to_dict(include_plans=args.plans)
         record["build_time_s"] = controller.build_time_s
         record["plant_model"] = scenario.true_plant_model.name
+        record["plant"] = plant_record(scenario.plant(), args)
         record["estimator"] = scenario.estimator.value
         print_json(record, task)
     else:
@@ -281,34 +390,52 @@ def _check_receding_options(args: argparse.Namespace) -> None:
             raise UsageError(f"robotmpc mpc: {option} applies to --mode shrinking only")
 
 
-def receding_estimation(args: argparse.Namespace, model: Model) -> tuple[Estimator | None, Sensor | None]:
+def receding_estimation(
+    args: argparse.Namespace, model: Model, effects: PlantEffects | None = None
+) -> tuple[Estimator | None, Sensor | None]:
     """The estimator and sensor of ``--mode receding`` (as the shrinking mode's scenario
     builds them): ``(None, None)`` for the exact state (the nominal loop of the stability
     argument); the noisy measurement itself; or the EKF on the controller's ``model`` with
-    ``--ekf-process-std`` and the sensor's ``--noise-std`` (nx values or one, states' units)."""
-    kind = estimator_kind(args)
+    ``--ekf-process-std`` and the sensor's ``--noise-std`` (nx values or one, states' units).
+    With the MuJoCo plant's ``effects``: their sensor noise (in place of ``--noise-std``) and
+    quantisation, which the EKF's measurement noise includes (sqrt(noise^2 + step^2 / 12))."""
+    kind = estimator_kind(args, effects)
+    sensor_effect = None if effects is None else effects.sensor
     noise = std_vector(args.noise_std, model.nx, "noise_std")
-    if kind is EstimatorKind.EXACT and max(noise) > 0:
-        raise ConfigError("`noise_std` > 0 needs the `noisy` or `ekf` estimator, not `exact`")
+    if sensor_effect is not None and max(noise) == 0:
+        noise = std_vector(sensor_effect.noise_std, model.nx, "effects.sensor.noise_std")
+    if kind is EstimatorKind.EXACT and (max(noise) > 0 or any(sensor_steps(effects))):
+        raise ConfigError(
+            "`noise_std` > 0 or a quantising sensor (effects.sensor) needs the `noisy` or `ekf` estimator, "
+            "not `exact`"
+        )
     if kind is EstimatorKind.EKF and min(noise) <= 0:
         raise ConfigError("the `ekf` estimator needs `noise_std` > 0 on every state")
     if kind is EstimatorKind.EXACT:
         return None, None
+    sensor = Sensor(noise)
+    if sensor_effect is not None:
+        nq = model.nq if model.nq is not None else model.nx // 2
+        sensor = dataclasses.replace(sensor_effect, noise_std=noise).sensor(nq)
     estimator: Estimator = MeasuredState()
     if kind is EstimatorKind.EKF:
+        std = tuple(float(v) for v in np.sqrt(np.diag(sensor.covariance_for(model.nx))))
         estimator = ExtendedKalmanFilter(
-            model, process_noise_std=args.ekf_process_std, measurement_noise_std=noise
+            model, process_noise_std=args.ekf_process_std, measurement_noise_std=std
         )
-    return estimator, Sensor(noise)
+    return estimator, sensor
 
 
-def receding_plant(args: argparse.Namespace) -> Plant:
+def receding_plant(args: argparse.Namespace, effects: PlantEffects | None = None) -> Plant | MujocoPlant:
     """The plant of ``--mode receding``: the plant's model with the payload, the input
-    disturbance ``--disturbance-std`` and the integrator ``--plant-integrator``."""
+    disturbance ``--disturbance-std`` and the integrator ``--plant-integrator``; or with
+    ``effects`` (``--plant mujoco``) the MuJoCo plant with them."""
+    if effects is not None:
+        return mujoco_plant_from(args, plant_model_from(args), effects)
     model = with_payload(plant_model_from(args), args.payload or 0.0, _payload_com(args))
     disturbance_std = std_vector(args.disturbance_std, model.nu, "disturbance_std")
     disturbance = TorqueDisturbance(disturbance_std) if max(disturbance_std) > 0 else None
-    method = PLANT_METHODS[PlantIntegrator(args.plant_integrator)]()
+    method = PLANT_METHODS[PlantIntegrator(args.plant_integrator or "rk45")]()
     return Plant(model, disturbance=disturbance, method=method)
 
 
@@ -355,8 +482,10 @@ def _cmd_receding(args: argparse.Namespace) -> int:
     _check_receding_options(args)
     task = task_from(args, model_from(args.model), "mpc")
     design = design_from(args, x_target=task.x_target)
-    plant = receding_plant(args)
-    estimator, sensor = receding_estimation(args, design.model)
+    effects = plant_effects_from(args)
+    plant = receding_plant(args, effects)
+    estimator, sensor = receding_estimation(args, design.model, effects)
+    kind = estimator_kind(args, effects)
     task.report(args.json)
     ingredients = design_terminal(design)
     settings = RecedingHorizonSettings(
@@ -385,10 +514,14 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         }
         record["build_time_s"] = controller.build_time_s
         record["plant_model"] = plant.model.name
-        record["estimator"] = estimator_kind(args).value
+        record["plant"] = plant_record(plant, args)
+        record["estimator"] = kind.value
         print_json(record, task)
     else:
-        _print_receding_summary(result, estimator_kind(args))
+        _print_receding_summary(result, kind)
+        plant_text = _plant_text(plant)
+        if plant_text is not None:
+            print(f"plant           {plant_text}")
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_receding_horizon, save_figure
@@ -442,7 +575,9 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
         type=numbers(),
         default=0.0,
         metavar="S or S1,S2,...",
-        help="sensor noise standard deviation, one value or one per state, in the states' units (default 0)",
+        help="sensor noise standard deviation, one value or one per state, in the states' units (default 0); "
+        "with --plant mujoco, the --plant-effects file's [effects.sensor] noise_std takes its place (giving "
+        "both is refused) and the file's encoder quantisation applies on top of either",
     )
     parser.add_argument(
         "--estimator",
@@ -467,7 +602,8 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="KG",
         help="a point mass the plant's arm carries at its tip, kg (the controller's model does not know it; "
-        "URDF, MJCF and catalogue arms)",
+        "URDF, MJCF and catalogue arms; with --plant mujoco also a rigid two-link arm, and it is the plant's "
+        "payload effect: refused beside an [effects.payload] of --plant-effects)",
     )
     parser.add_argument(
         "--payload-com",
@@ -479,9 +615,11 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plant-integrator",
         choices=[k.value for k in PlantIntegrator],
-        default="rk45",
-        help="the plant's integrator: SciPy RK45 at 1e-10 (default) or compiled RK4 with 1 ms steps",
+        default=None,
+        help="the ODE plant's integrator: SciPy RK45 at 1e-10 (default) or compiled RK4 with 1 ms steps "
+        "(not with --plant mujoco, which steps RK4 at 1 ms)",
     )
+    add_plant_options(parser)
 
 
 def register(commands: Any) -> None:

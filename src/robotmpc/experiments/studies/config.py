@@ -63,13 +63,19 @@ import tomllib
 import types
 import typing
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Annotated, Any, Literal, cast
 
 import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, create_model
 
+from robotmpc._validation import std_vector
+from robotmpc.control.effects import Payload as EffectPayload
+from robotmpc.control.effects import PlantEffects
+from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, Sensor
+from robotmpc.control.mujoco_plant import MujocoPlant
+from robotmpc.control.plant import TorqueDisturbance
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator
@@ -90,15 +96,18 @@ from robotmpc.ocp.problems import (
 
 __all__ = [
     "AXIS_NAMES",
+    "PLANT_KINDS",
     "RESERVED_COLUMNS",
     "RESULT_NEUTRAL_KEYS",
     "BaseScenario",
     "Configuration",
+    "MujocoScenario",
     "RunSpec",
     "Study",
     "StudyFile",
     "StudySection",
     "load_study",
+    "mujoco_plant_of",
     "parse_study",
     "results_definition",
 ]
@@ -134,6 +143,9 @@ Substeps = Annotated[int, Field(ge=1, le=100)]
 ModelSpec = Annotated[str, Field(min_length=1)]
 Payload = Annotated[float, Field(ge=0, le=1e6)]
 Point = Annotated[tuple[Finite, ...], Field(min_length=3, max_length=3), BeforeValidator(_as_tuple)]
+# The plant's effects: an effects file (FILE.toml with an [effects] table), or inline the
+# content of such an [effects] table (effect name -> its table).
+EffectsSpec = Annotated[str, Field(min_length=1)] | dict[str, dict[str, Any]]
 
 
 class StudySection(BaseModel):
@@ -173,6 +185,18 @@ class BaseScenario(BaseModel):
     ``payload_com`` (3 numbers, m, in the tip frame; default 0, 0, 0) is where it sits
     (``ClosedLoopScenario.payload``, ``payload_com``). Unset, they leave the study's
     fingerprint as it was before they existed.
+
+    ``plant`` is the closed loop's plant: ``"ode"`` (the default: the model's ODE,
+    integrated by ``plant_integrator``) or ``"mujoco"`` (MuJoCo at 1 ms steps, RK4; for a
+    URDF, MJCF or catalogue arm, or a rigid two-link arm from a ``[physical]`` parameter file;
+    the benchmark's eight-parameter arm is no rigid body and is refused). ``plant_effects``
+    (``plant = "mujoco"`` only) are the report's Table 1 effects: an effects file
+    (``FILE.toml`` holding one ``[effects]`` table, relative to the study file; its content
+    enters the fingerprint) or the same tables inline (``[base.plant_effects.payload]``
+    ...); see ``robotmpc.control.effects`` and docs/plant.md. With ``mujoco``, ``payload``
+    becomes the plant's ``effects.payload`` (refused beside one), and the sensor noise is
+    ``noise_std`` or ``effects.sensor.noise_std`` (one of the two); the sensor's
+    quantisation applies on top (``MujocoScenario``). Unset, they leave the fingerprint as it was.
     """
 
     model_config = _MODEL_CONFIG
@@ -211,6 +235,8 @@ class BaseScenario(BaseModel):
     plant_integrator: Literal["rk45", "compiled-rk4"] = "rk45"
     payload: Payload | None = None
     payload_com: Point | None = None
+    plant: Literal["ode", "mujoco"] | None = None
+    plant_effects: EffectsSpec | None = None
 
 
 AXIS_NAMES: tuple[str, ...] = tuple(BaseScenario.model_fields)
@@ -358,6 +384,144 @@ def replicate_seeds(study_seed: int, count: int) -> tuple[int, ...]:
     return tuple(int(child.generate_state(1, dtype=np.uint64)[0] >> np.uint64(1)) for child in children)
 
 
+# -- the MuJoCo plant ------------------------------------------------------------------------
+
+PLANT_KINDS = ("ode", "mujoco")
+"""The closed loop's plants: ``ode`` (``robotmpc.control.plant.Plant``, the model's ODE) and
+``mujoco`` (``robotmpc.control.mujoco_plant.MujocoPlant``, with the Table 1 effects)."""
+
+
+def mujoco_plant_of(
+    model: Model,
+    effects: PlantEffects | None = None,
+    *,
+    disturbance: TorqueDisturbance | None = None,
+    timestep: float = 1e-3,
+) -> MujocoPlant:
+    """The MuJoCo plant of ``model`` with ``effects``; a ``ConfigError`` that says why not and
+    what to do for a model MuJoCo cannot simulate (the benchmark's eight-parameter two-link
+    arm is no rigid body: it stays on the ODE plant)."""
+    if isinstance(model, TwoLinkArm) and not model.params.is_rigid_body:
+        raise ConfigError(
+            f"the plant's model `{model.name}` is a two-link arm of eight parameters that no rigid body "
+            "has (the benchmark's c1 = -b4 and b5 != b3): MuJoCo cannot simulate it, so it stays on "
+            "the ODE plant (plant `ode`); for the MuJoCo plant give a rigid two-link arm (a parameter "
+            "file with a [physical] table) or a URDF, MJCF or catalogue arm"
+        )
+    if isinstance(model, TwoLinkArm) and model.params.lengths is None:
+        raise ConfigError(
+            f"the plant's model `{model.name}` has no link lengths, which a MuJoCo model needs: give it "
+            "as a parameter file with a [physical] table (masses, inertias and lengths)"
+        )
+    if not isinstance(model, (TwoLinkArm, RobotArm)):
+        raise ConfigError(
+            f"the plant's model `{model.name}` is no arm MuJoCo can simulate (a URDF, MJCF or catalogue "
+            "arm, or a rigid two-link arm from a [physical] parameter file); it stays on the ODE plant"
+        )
+    return MujocoPlant(model, effects=effects or PlantEffects(), disturbance=disturbance, timestep=timestep)
+
+
+def sensor_steps(effects: PlantEffects | None) -> tuple[float, float]:
+    """The encoder steps (position rad or m, velocity rad/s or m/s) of ``effects.sensor``; zeros without."""
+    sensor = None if effects is None else effects.sensor
+    return (0.0, 0.0) if sensor is None else (sensor.position_step, sensor.velocity_step)
+
+
+@dataclass(frozen=True)
+class MujocoScenario(ClosedLoopScenario):
+    """A ``ClosedLoopScenario`` whose plant is MuJoCo (``MujocoPlant``, plant steps of
+    ``timestep`` s, RK4) with the report's Table 1 ``effects``.
+
+    The sensor: Gaussian noise of ``noise_std`` (states' units), given here or as
+    ``effects.sensor.noise_std`` (once: both non-zero and different is refused; the
+    effect's value becomes ``noise_std``), then the encoder quantisation of
+    ``effects.sensor`` (``EncoderSensor``). The EKF's measurement noise per state is
+    sqrt(noise_std^2 + step^2 / 12), the quantisation's variance included; ``exact`` is
+    refused with a quantising sensor. ``payload`` must stay 0 (a payload is
+    ``effects.payload``) and ``plant_integrator`` RK45 (it is the ODE plant's).
+    ``disturbance_std`` is the MuJoCo plant's ``disturbance``.
+    """
+
+    effects: PlantEffects = field(default_factory=PlantEffects)
+    timestep: float = 1e-3
+    mujoco_plant: MujocoPlant = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.effects, PlantEffects):
+            raise ConfigError(f"`effects` must be PlantEffects, got {type(self.effects).__name__}")
+        if isinstance(self.settings, ShrinkingHorizonSettings):
+            self._take_sensor_noise(self.settings.model.nx)
+        super().__post_init__()
+        if any(sensor_steps(self.effects)) and self.estimator is EstimatorKind.EXACT:
+            raise ConfigError(
+                "`estimator` exact: the sensor quantises the measurement (`effects.sensor`), it is not the "
+                "true state; use `noisy` or `ekf`"
+            )
+        if self.payload or any(self.payload_com):
+            raise ConfigError(
+                "`payload`: the MuJoCo plant carries a payload as `effects.payload`; leave it 0"
+            )
+        if self.plant_integrator is not PlantIntegrator.RK45:
+            raise ConfigError(
+                "`plant_integrator` is the ODE plant's; the MuJoCo plant steps RK4 at `timestep`"
+            )
+        std = np.asarray(self.disturbance_std, dtype=float)
+        disturbance = TorqueDisturbance(tuple(std)) if std.max() > 0 else None
+        plant = mujoco_plant_of(
+            self.plant_model, self.effects, disturbance=disturbance, timestep=self.timestep
+        )
+        object.__setattr__(self, "timestep", plant.timestep)
+        object.__setattr__(self, "mujoco_plant", plant)
+
+    def _take_sensor_noise(self, nx: int) -> None:
+        """``effects.sensor.noise_std`` as ``noise_std`` (refused beside another non-zero one)."""
+        sensor = self.effects.sensor
+        if sensor is None:
+            return
+        own = std_vector(sensor.noise_std, nx, "effects.sensor.noise_std")
+        if max(own) == 0:
+            return
+        given = std_vector(self.noise_std, nx, "noise_std")
+        if max(given) > 0 and given != own:
+            raise ConfigError(
+                "`noise_std` and `effects.sensor.noise_std` both set the sensor noise; give it in one place"
+            )
+        object.__setattr__(self, "noise_std", own)
+
+    def plant(self) -> MujocoPlant:  # type: ignore[override]
+        """The MuJoCo plant (built and checked with the scenario; it holds no run's state)."""
+        return self.mujoco_plant
+
+    def sensor(self) -> Sensor:
+        """``noise_std``, then the encoder quantisation of ``effects.sensor``."""
+        if self.effects.sensor is None:
+            return Sensor(self.noise_std)
+        model = self.settings.model
+        return replace(self.effects.sensor, noise_std=self.noise_std).sensor(
+            model.nq if model.nq is not None else model.nx // 2
+        )
+
+    def estimator_object(self) -> Estimator:
+        """As ``ClosedLoopScenario``'s, the EKF told the sensor's whole variance."""
+        if self.estimator is not EstimatorKind.EKF:
+            return super().estimator_object()
+        model = self.settings.model
+        std = np.sqrt(np.diag(self.sensor().covariance_for(model.nx)))
+        return ExtendedKalmanFilter(
+            model, process_noise_std=self.ekf_process_std, measurement_noise_std=tuple(std)
+        )
+
+    def plant_record(self) -> dict[str, Any]:
+        """The plant as a JSON-ready record: kind, model, time step, integrator, effects."""
+        return {
+            "kind": "mujoco",
+            "model": self.plant_model.name,
+            "timestep_s": self.timestep,
+            "integrator": self.mujoco_plant.integrator.value,
+            "effects": self.effects.to_mapping(),
+        }
+
+
 # -- reading ---------------------------------------------------------------------------------
 
 
@@ -462,6 +626,7 @@ class _Models:
         self._models: dict[str, Model] = {}
         self._arms: dict[str, TwoLinkArm] = {}
         self._files: dict[str, dict[str, Any]] = {}
+        self._effects: dict[str, PlantEffects] = {}
 
     def files(self) -> dict[str, dict[str, Any]]:
         """Each file read, by spec: what it holds, its absolute path and the keys that name it."""
@@ -525,6 +690,24 @@ class _Models:
             self._models[spec] = load(self.path(spec))
         return self._models[spec]
 
+    def effects(self, spec: str, key: str) -> PlantEffects:
+        """The effects of a ``plant_effects`` file (relative to the study), recorded as a file of
+        the study (kind ``plant effects``, its tables as ``values``) named by ``key``."""
+        if not spec.endswith(".toml"):
+            raise ConfigError(f"must be an effects file FILE.toml or an inline table, got {spec!r}")
+        if spec not in self._effects:
+            path = Path(self.path(spec))
+            self._effects[spec] = PlantEffects.from_toml(path)
+            record = {
+                "kind": "plant effects",
+                "values": self._effects[spec].to_mapping(),
+                "path": str(path.resolve()),
+                "keys": set(),
+            }
+            self._files[spec] = self._files.get(spec) or record
+        self._files[spec]["keys"].add(key)
+        return self._effects[spec]
+
     def arm(self, spec: str) -> TwoLinkArm:
         """The two-link arm of a ``controller_params`` or ``plant_params`` spec."""
         if spec not in self._arms:
@@ -539,6 +722,7 @@ class _Resolved:
     base: BaseScenario
     controller: Model
     plant: Model
+    effects: PlantEffects | None = None
 
 
 def _key(name: str, axis_order: Sequence[str]) -> str:
@@ -631,6 +815,7 @@ def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> 
     else:
         plant = named  # the controller's model as loaded, unscaled
     _check_payload(base, plant, key)
+    effects = _plant_effects(base, plant, models, key)
     if (plant.nx, plant.nu) != (controller.nx, controller.nu):
         name = "plant_model" if base.plant_model is not None else "plant_params"
         raise ConfigError(
@@ -659,18 +844,67 @@ def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> 
             f"{key(name)}: bounds the joint torques and speeds of an arm; model `{controller.name}` "
             "has no joints (give its bounds in the model)"
         )
-    return _Resolved(base.model_copy(update=update), controller, plant)
+    return _Resolved(base.model_copy(update=update), controller, plant, effects)
 
 
 def _check_payload(base: BaseScenario, plant: Model, key: Callable[[str], str]) -> None:
     """``payload`` needs a plant arm with a tip frame; ``payload_com`` goes with ``payload``."""
     if base.payload_com is not None and base.payload is None:
         raise ConfigError(f"{key('payload_com')}: goes with `payload` (the mass in kg); give both")
-    if base.payload and not isinstance(plant, RobotArm):
+    if base.payload and base.plant != "mujoco" and not isinstance(plant, RobotArm):
         raise ConfigError(
             f"{key('payload')}: the plant's model `{plant.name}` is no robot arm with a tip frame "
             "(a URDF, MJCF or catalogue arm as `plant_model` or `model`); a payload needs one"
         )
+
+
+def _plant_effects(
+    base: BaseScenario, plant: Model, models: _Models, key: Callable[[str], str]
+) -> PlantEffects | None:
+    """The MuJoCo plant's effects (None for the ODE plant), the payload among them, checked
+    against the plant's model by building the plant once."""
+    if base.plant != "mujoco":
+        if base.plant_effects is not None:
+            raise ConfigError(
+                f'{key("plant_effects")}: needs plant = "mujoco" (the ODE plant has no such effects; '
+                "its payload is `payload`, its sensor noise `noise_std`)"
+            )
+        return None
+    if base.plant_integrator != "rk45":
+        raise ConfigError(
+            f"{key('plant_integrator')}: integrates the ODE plant; the MuJoCo plant steps RK4 at 1 ms "
+            '(leave it out with plant = "mujoco")'
+        )
+    spec = base.plant_effects
+    try:
+        if spec is None:
+            effects = PlantEffects()
+        elif isinstance(spec, str):
+            effects = models.effects(spec, key("plant_effects"))
+        else:
+            effects = PlantEffects.from_mapping(spec)
+    except ConfigError as exc:
+        raise ConfigError(f"{key('plant_effects')}: {exc}") from None
+    if base.payload:
+        if effects.payload is not None:
+            raise ConfigError(
+                f"{key('payload')}: the payload is given by `plant_effects` (effects.payload) already; "
+                "give one of the two"
+            )
+        com = base.payload_com or (0.0, 0.0, 0.0)
+        effects = replace(effects, payload=EffectPayload(base.payload, (com[0], com[1], com[2])))
+    sensor = effects.sensor
+    if sensor is not None and np.max(sensor.noise_std) > 0 and max(base.noise_std) > 0:
+        raise ConfigError(
+            f"{key('noise_std')}: the sensor noise is given by `plant_effects` (effects.sensor.noise_std) "
+            "already; give one of the two"
+        )
+    try:
+        mujoco_plant_of(plant, effects)
+    except ConfigError as exc:
+        name = "plant_effects" if base.plant_effects is not None else "plant"
+        raise ConfigError(f"{key(name)}: {exc}") from None
+    return effects
 
 
 def _configurations(
@@ -793,25 +1027,37 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
         guide=None if base.guide == "none" else GuidingConstraints(JointOrder(base.guide)),
         integrator=integrator_from_name(base.integrator, substeps=base.substeps),
     )
-    noisy = max(base.noise_std) > 0
+    effects = resolved.effects
+    noisy = max(base.noise_std) > 0 or _sensor_is_noisy(effects)
     estimator = base.estimator or ("noisy" if noisy else "exact")
-    return ClosedLoopScenario(
+    common: dict[str, Any] = dict(
         settings=settings,
         plant_model=resolved.plant,
-        x0=base.x0,  # type: ignore[arg-type]
+        x0=base.x0,
         estimator=EstimatorKind(estimator),
         noise_std=base.noise_std,
         ekf_process_std=base.ekf_process_std,
         disturbance_std=base.disturbance_std,
         seed=None,
         plant_integrator=PlantIntegrator(base.plant_integrator),
-        payload=base.payload or 0.0,
-        payload_com=base.payload_com or (0.0, 0.0, 0.0),
+    )
+    if effects is not None:
+        return MujocoScenario(**common, effects=effects)
+    return ClosedLoopScenario(
+        **common, payload=base.payload or 0.0, payload_com=base.payload_com or (0.0, 0.0, 0.0)
     )
 
 
+def _sensor_is_noisy(effects: PlantEffects | None) -> bool:
+    """True when ``effects.sensor`` adds noise or quantises."""
+    sensor = None if effects is None else effects.sensor
+    return sensor is not None and (float(np.max(sensor.noise_std)) > 0 or any(sensor_steps(effects)))
+
+
 def _plain(name: str, value: Any) -> Any:
-    """A varied setting as a table cell: a number, bool or string (vectors as JSON)."""
+    """A varied setting as a table cell: a number, bool or string (vectors and inline tables as JSON)."""
+    if isinstance(value, dict):
+        return json.dumps(value, sort_keys=True)
     if isinstance(value, tuple):
         if name in ("noise_std", "disturbance_std") and len(set(value)) == 1:
             return float(value[0])
