@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import enum
 import logging
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
 import numpy as np
 
 from robotmpc._validation import nonnegative_number, std_vector
+from robotmpc.control.adaptation import AugmentedKalmanFilter
 from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, Controller, MpcStep, simulate_closed_loop
 from robotmpc.control.plant import CompiledRK4, Plant, TorqueDisturbance
@@ -19,17 +20,22 @@ from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.errors import ConfigError
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
+from robotmpc.models.parametric import ParametricModel, TipPayload, TwoLinkCoefficients
 from robotmpc.models.two_link import as_model
 from robotmpc.ocp.problems import (
     _vector,
 )
 
 __all__ = [
+    "ESTIMATED_KINDS",
     "ESTIMATORS",
+    "FILTER_FLOOR_STD",
     "PLANT_METHODS",
     "ClosedLoopScenario",
     "EstimatorKind",
     "PlantIntegrator",
+    "adapted_parameters",
+    "estimated_model",
     "run_scenario",
     "with_payload",
 ]
@@ -55,6 +61,48 @@ class EstimatorKind(enum.Enum):
     """The noisy measurement itself (the report's scheme)."""
     EKF = "ekf"
     """An extended Kalman filter on the controller's model."""
+    OFFSET_FREE = "offset-free"
+    """The extended Kalman filter with an input offset d per joint (offset-free NMPC: the
+    controller's model is a ``ParametricModel`` with ``input_offset``)."""
+    ADAPTIVE = "adaptive"
+    """The extended Kalman filter with model parameters (adaptive NMPC: the controller's
+    model is a ``ParametricModel`` with ``adapted`` parameters, and an offset if it has one)."""
+
+
+ESTIMATED_KINDS = (EstimatorKind.OFFSET_FREE, EstimatorKind.ADAPTIVE)
+FILTER_FLOOR_STD = 1e-3
+"""The measurement noise the augmented filters assume for a noise-free sensor, states' units."""
+
+
+def adapted_parameters(model: Model, spec: str | Sequence[str]) -> TwoLinkCoefficients | TipPayload:
+    """The adapted parameters named by ``spec``: ``payload`` (a URDF arm's tip payload, mass
+    and centre), ``payload-mass`` (its mass alone), or names of the two-link arm's coefficients
+    (``b1,b2`` or a sequence of names)."""
+    if isinstance(spec, str) and spec.strip() in ("payload", "payload-mass"):
+        return TipPayload(estimate_com=spec.strip() == "payload")
+    names = tuple(n.strip() for n in (spec.split(",") if isinstance(spec, str) else spec))
+    if isinstance(model, RobotArm):
+        raise ConfigError(
+            f"`adapt` for the arm `{model.name}` must be `payload` or `payload-mass`, got {spec!r}"
+        )
+    return TwoLinkCoefficients(names)
+
+
+def estimated_model(model: Model, kind: EstimatorKind, adapt: str | Sequence[str] | None = None) -> Model:
+    """The controller's model for an estimator kind: for ``offset-free`` the model with an
+    input offset, for ``adaptive`` with the ``adapt`` parameters (and no offset); else
+    ``model`` itself (``adapt`` must then be None)."""
+    if kind is EstimatorKind.OFFSET_FREE:
+        if adapt is not None:
+            raise ConfigError("`adapt` goes with the `adaptive` estimator, not `offset-free`")
+        return ParametricModel(model, input_offset=True)
+    if kind is EstimatorKind.ADAPTIVE:
+        if adapt is None:
+            raise ConfigError("the `adaptive` estimator needs `adapt` (e.g. `b1,b2` or `payload`)")
+        return ParametricModel(model, adapted_parameters(model, adapt))
+    if adapt is not None:
+        raise ConfigError(f"`adapt` needs the `adaptive` estimator, got `{kind.value}`")
+    return model
 
 
 def with_payload(model: Model, mass: float, com: tuple[float, ...] = (0.0, 0.0, 0.0)) -> Model:
@@ -85,6 +133,11 @@ class ClosedLoopScenario:
     ``payload`` (kg) at ``payload_com`` (3,, m, in the tip frame) loads the plant only
     (``true_plant_model``; a ``RobotArm`` plant is needed when it is > 0); the controller
     keeps its model.
+
+    The ``offset-free`` and ``adaptive`` estimators need a ``ParametricModel`` as the
+    controller's model (``estimated_model``); ``parameter_std`` and
+    ``initial_parameter_std`` tune their random walk (``AugmentedKalmanFilter``; None: its
+    defaults), and without sensor noise they assume a noise of ``FILTER_FLOOR_STD``.
     """
 
     settings: ShrinkingHorizonSettings = field(default_factory=ShrinkingHorizonSettings)
@@ -98,6 +151,8 @@ class ClosedLoopScenario:
     plant_integrator: PlantIntegrator = PlantIntegrator.RK45
     payload: float = 0.0
     payload_com: tuple[float, ...] = (0.0, 0.0, 0.0)
+    parameter_std: float | tuple[float, ...] | None = None
+    initial_parameter_std: float | tuple[float, ...] | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.settings, ShrinkingHorizonSettings):
@@ -134,6 +189,14 @@ class ClosedLoopScenario:
             raise ConfigError("`noise_std` > 0 needs the `noisy` or `ekf` estimator, not `exact`")
         if self.estimator is EstimatorKind.EKF and min(noise) <= 0:
             raise ConfigError("the `ekf` estimator needs `noise_std` > 0 on every state")
+        if (self.estimator in ESTIMATED_KINDS) != isinstance(model, ParametricModel):
+            raise ConfigError(
+                f"the `{self.estimator.value}` estimator "
+                + ("needs" if self.estimator in ESTIMATED_KINDS else "cannot take")
+                + " a controller model with estimated parameters (estimated_model)"
+            )
+        if self.estimator in ESTIMATED_KINDS:
+            self._augmented_filter()  # its arguments refused before any run
         object.__setattr__(
             self, "ekf_process_std", nonnegative_number(self.ekf_process_std, "ekf_process_std")
         )
@@ -159,6 +222,18 @@ class ClosedLoopScenario:
     def estimator_object(self) -> Estimator:
         return ESTIMATORS[self.estimator](self)
 
+    def _augmented_filter(self) -> Estimator:
+        model = self.settings.model
+        assert isinstance(model, ParametricModel)
+        noise = np.asarray(self.noise_std, dtype=float)
+        return AugmentedKalmanFilter(
+            model,
+            process_noise_std=self.ekf_process_std,
+            measurement_noise_std=tuple(np.where(noise > 0, noise, FILTER_FLOOR_STD)),
+            parameter_std=self.parameter_std,
+            initial_parameter_std=self.initial_parameter_std,
+        )
+
 
 def _measured_state(scenario: ClosedLoopScenario) -> Estimator:
     return MeasuredState()
@@ -182,6 +257,8 @@ ESTIMATORS: Mapping[EstimatorKind, Callable[[ClosedLoopScenario], Estimator]] = 
         EstimatorKind.EXACT: _measured_state,  # with a noise-free sensor: the true state
         EstimatorKind.NOISY: _measured_state,
         EstimatorKind.EKF: _extended_kalman_filter,
+        EstimatorKind.OFFSET_FREE: ClosedLoopScenario._augmented_filter,
+        EstimatorKind.ADAPTIVE: ClosedLoopScenario._augmented_filter,
     }
 )
 """The estimator each ``EstimatorKind`` builds for a scenario."""
