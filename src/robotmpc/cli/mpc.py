@@ -68,16 +68,19 @@ from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.control.terminal import design_terminal
 from robotmpc.errors import ConfigError
 from robotmpc.experiments.scenarios import (
+    ESTIMATED_KINDS,
     PLANT_METHODS,
     ClosedLoopScenario,
     EstimatorKind,
     PlantIntegrator,
+    estimated_model,
     run_scenario,
     with_payload,
 )
 from robotmpc.experiments.studies.config import MujocoScenario, mujoco_plant_of, sensor_steps
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
+from robotmpc.models.parametric import model_parameters
 from robotmpc.models.two_link import REPORT_START
 from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
@@ -192,10 +195,12 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
     """The closed-loop scenario the options describe (``task``: the start and target, default
     as the options give them)."""
     delta = args.tf if args.open_loop else args.delta
-    model = model_from(args.model)
-    task = task or task_from(args, model, "mpc")
+    plain = model_from(args.model)
+    task = task or task_from(args, plain, "mpc")
     plant = plant_model_from(args)
     effects = plant_effects_from(args)
+    kind = estimator_kind(args, effects)
+    model = estimated_model(plain, kind, args.adapt)
     if effects is not None:
         mujoco_plant_from(args, plant, effects)  # the model and effects refused before any work
     terminal = terminal_from(args)
@@ -217,9 +222,11 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
         settings=with_arm_sqp(settings),
         plant_model=plant,
         x0=task.x0,
-        estimator=estimator_kind(args, effects),
+        estimator=kind,
         noise_std=args.noise_std,
         ekf_process_std=args.ekf_process_std,
+        parameter_std=args.parameter_std,
+        initial_parameter_std=args.initial_parameter_std,
         disturbance_std=args.disturbance_std,
         seed=args.seed,
     )
@@ -267,6 +274,21 @@ def estimation_text(result: Any, kind: EstimatorKind) -> str | None:
     )
 
 
+def parameters_text(result: ClosedLoopResult) -> str | None:
+    """The final estimates of an offset-free or adaptive loop with their standard deviations
+    and units (None for a loop that estimated no parameters)."""
+    if result.theta_hat.size == 0:
+        return None
+    parameters = model_parameters(result.settings.model)
+    parts = [
+        f"{name} = {value:.6g} +- {std:.2g} {unit}".rstrip()
+        for name, value, std, unit in zip(
+            parameters.names, result.theta_hat[-1], result.theta_std[-1], parameters.units, strict=True
+        )
+    ]
+    return "final estimates " + ", ".join(parts)
+
+
 def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> None:
     times = result.solve_times
     error = ", ".join(f"{v:+.4f}" for v in result.terminal_error)
@@ -284,6 +306,9 @@ def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> No
     estimation = estimation_text(result, scenario.estimator)
     if estimation is not None:
         print(f"estimator       {estimation}")
+    estimates = parameters_text(result)
+    if estimates is not None:
+        print(f"parameters      {estimates}")
     if scenario.payload > 0:
         print(
             f"plant model     {scenario.true_plant_model.name} (the controller's: {result.settings.model.name})"
@@ -331,6 +356,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         return _cmd_receding(args)
     task = task_from(args, model_from(args.model), "mpc")
     scenario = scenario_from(args, task)
+    if args.plot_parameters is not None and scenario.estimator not in ESTIMATED_KINDS:
+        raise ConfigError("--plot-parameters needs --estimator offset-free or adaptive")
     task.report(args.json)
     controller = ShrinkingHorizonMpc(scenario.settings)
     controller.prebuild()
@@ -352,7 +379,25 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         mode = "open loop" if args.open_loop else f"closed loop, delta = {scenario.settings.delta:g} s"
         figure = plot_closed_loop(result, x_target=scenario.settings.x_target, title=mode)
         logger.info("wrote %s", save_figure(figure, args.plot))
+    if args.plot_parameters is not None:
+        _plot_parameters(result, scenario, args.plot_parameters)
     return _exit_code(result.plant_ok, result.plant_message, result.failures, len(result.steps))
+
+
+def _plot_parameters(result: ClosedLoopResult, scenario: ClosedLoopScenario, path: str) -> None:
+    """The parameter estimates of an offset-free or adaptive loop, the truth dashed."""
+    from robotmpc.reports.estimate_figures import plot_parameter_estimates
+
+    plot_parameter_estimates(
+        result.t_samples,
+        result.theta_hat,
+        result.theta_std,
+        model_parameters(result.settings.model),
+        truth=scenario.true_parameters(),
+        title=f"{scenario.estimator.value} estimates, {result.settings.model.name}",
+        path=path,
+    )
+    logger.info("wrote %s", path)
 
 
 def _exit_code(plant_ok: bool, plant_message: str, failures: int, steps: int) -> int:
@@ -400,6 +445,11 @@ def receding_estimation(
     With the MuJoCo plant's ``effects``: their sensor noise (in place of ``--noise-std``) and
     quantisation, which the EKF's measurement noise includes (sqrt(noise^2 + step^2 / 12))."""
     kind = estimator_kind(args, effects)
+    if kind in ESTIMATED_KINDS or args.adapt is not None:
+        raise ConfigError(
+            "the offset-free and adaptive estimators (--estimator offset-free|adaptive, --adapt) run with "
+            "--mode shrinking; the receding horizon does not take estimated parameters yet"
+        )
     sensor_effect = None if effects is None else effects.sensor
     noise = std_vector(args.noise_std, model.nx, "noise_std")
     if sensor_effect is not None and max(noise) == 0:
@@ -589,6 +639,30 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
         "--ekf-process-std", type=nonnegative_float, default=0.05, help="EKF model-error intensity"
     )
     parser.add_argument(
+        "--adapt",
+        default=None,
+        metavar="b1,b2 | payload | payload-mass",
+        help="with --estimator adaptive: the parameters the filter estimates and the solver takes: "
+        "two-link coefficients by name (b1..b5, c1, g1, g2), or a URDF arm's tip payload (mass and "
+        "centre of mass, or its mass alone)",
+    )
+    parser.add_argument(
+        "--parameter-std",
+        type=numbers(),
+        default=None,
+        metavar="S or S1,...",
+        help="with --estimator offset-free or adaptive: the parameters' random-walk intensity, their "
+        "units per sqrt(s), one value or one per parameter (default 1 %% of each parameter's scale)",
+    )
+    parser.add_argument(
+        "--initial-parameter-std",
+        type=numbers(),
+        default=None,
+        metavar="S or S1,...",
+        help="with --estimator offset-free or adaptive: how far the truth may lie from the nominal "
+        "parameters, their units (default 50 %% of each parameter's scale)",
+    )
+    parser.add_argument(
         "--disturbance-std",
         type=numbers(),
         default=0.0,
@@ -651,6 +725,13 @@ def register(commands: Any) -> None:
     add_table_options(mpc, "the closed loop's trajectory (either mode)")
     mpc.add_argument(
         "--plot", type=plot_file, metavar="FILE.png", help="states, inputs and the plans (figure 10)"
+    )
+    mpc.add_argument(
+        "--plot-parameters",
+        type=plot_file,
+        metavar="FILE.png",
+        help="with --estimator offset-free or adaptive: the parameter estimates over time with +-2 std "
+        "and the true values where the plant says them",
     )
     mpc.add_argument("--verbose", action="store_true", help="log every step")
     mpc.set_defaults(handler=_cmd_mpc)

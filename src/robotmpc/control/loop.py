@@ -34,6 +34,7 @@ from robotmpc.control.plant import PlantLike, PlantWithRuns, RngLike, as_generat
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Variables
+from robotmpc.models.parametric import model_parameters
 from robotmpc.ocp.problems import (
     SoftTerminal,
     _vector,
@@ -411,6 +412,15 @@ class ClosedLoopResult(LoopOutcome):
                 for step in self.steps
             ],
         }
+        if self.theta_hat.size:
+            parameters = model_parameters(self.settings.model)
+            record["parameters"] = {
+                "names": list(parameters.names),
+                "units": list(parameters.units),
+                "nominal": list(parameters.nominal),
+                "estimate": self.theta_hat.tolist(),
+                "std": self.theta_std.tolist(),
+            }
         if include_plans:
             record["plans"] = [{"t": plan.t.tolist(), "u": plan.u.tolist()} for plan in self.plans]
         return record

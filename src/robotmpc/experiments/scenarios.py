@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import enum
 import logging
+import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -21,7 +22,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.parametric import ParametricModel, TipPayload, TwoLinkCoefficients
-from robotmpc.models.two_link import as_model
+from robotmpc.models.two_link import TwoLinkArm, as_model
 from robotmpc.ocp.problems import (
     _vector,
 )
@@ -222,10 +223,36 @@ class ClosedLoopScenario:
     def estimator_object(self) -> Estimator:
         return ESTIMATORS[self.estimator](self)
 
+    def true_payload(self) -> tuple[float, tuple[float, ...]]:
+        """The payload the plant carries and the controller does not know: kg, and its centre
+        in the tip frame, m."""
+        return float(self.payload), tuple(self.payload_com)
+
+    def true_parameters(self) -> tuple[float, ...]:
+        """The true values of the controller model's parameters where the scenario knows them
+        (the plant's two-link coefficients, the plant's payload), NaN elsewhere (an input
+        offset); () for a model without parameters."""
+        model = self.settings.model
+        if not isinstance(model, ParametricModel):
+            return ()
+        values = [math.nan] * model.n_theta
+        adapted, plant = model.adapted, self.plant_model
+        if isinstance(adapted, TwoLinkCoefficients) and isinstance(plant, TwoLinkArm):
+            truth = plant.params.as_dict()
+            values[: len(adapted.names)] = [truth[name] for name in adapted.names]
+        elif isinstance(adapted, TipPayload):
+            mass, com = self.true_payload()
+            values[: model.n_adapted] = [mass, *com] if adapted.estimate_com else [mass]
+        return tuple(values)
+
+    def filter_noise_std(self) -> tuple[float, ...]:
+        """The measurement noise the filters are told, per state (states' units): the sensor's."""
+        return std_vector(self.noise_std, self.settings.model.nx, "noise_std")
+
     def _augmented_filter(self) -> Estimator:
         model = self.settings.model
         assert isinstance(model, ParametricModel)
-        noise = np.asarray(self.noise_std, dtype=float)
+        noise = np.asarray(self.filter_noise_std(), dtype=float)
         return AugmentedKalmanFilter(
             model,
             process_noise_std=self.ekf_process_std,
@@ -243,7 +270,7 @@ def _extended_kalman_filter(scenario: ClosedLoopScenario) -> Estimator:
     return ExtendedKalmanFilter(
         scenario.settings.model,
         process_noise_std=scenario.ekf_process_std,
-        measurement_noise_std=scenario.noise_std,
+        measurement_noise_std=scenario.filter_noise_std(),
     )
 
 

@@ -73,7 +73,7 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 from robotmpc._validation import std_vector
 from robotmpc.control.effects import Payload as EffectPayload
 from robotmpc.control.effects import PlantEffects
-from robotmpc.control.estimators import Estimator, ExtendedKalmanFilter, Sensor
+from robotmpc.control.estimators import Sensor
 from robotmpc.control.mujoco_plant import MujocoPlant
 from robotmpc.control.plant import TorqueDisturbance
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
@@ -501,15 +501,15 @@ class MujocoScenario(ClosedLoopScenario):
             model.nq if model.nq is not None else model.nx // 2
         )
 
-    def estimator_object(self) -> Estimator:
-        """As ``ClosedLoopScenario``'s, the EKF told the sensor's whole variance."""
-        if self.estimator is not EstimatorKind.EKF:
-            return super().estimator_object()
+    def true_payload(self) -> tuple[float, tuple[float, ...]]:
+        """The MuJoCo plant's payload effect: kg, and its centre in the tip frame, m."""
+        payload = self.effects.payload
+        return (0.0, (0.0, 0.0, 0.0)) if payload is None else (float(payload.mass), tuple(payload.com))
+
+    def filter_noise_std(self) -> tuple[float, ...]:
+        """The sensor's whole standard deviation per state, the quantisation's included."""
         model = self.settings.model
-        std = np.sqrt(np.diag(self.sensor().covariance_for(model.nx)))
-        return ExtendedKalmanFilter(
-            model, process_noise_std=self.ekf_process_std, measurement_noise_std=tuple(std)
-        )
+        return tuple(float(v) for v in np.sqrt(np.diag(self.sensor().covariance_for(model.nx))))
 
     def plant_record(self) -> dict[str, Any]:
         """The plant as a JSON-ready record: kind, model, time step, integrator, effects."""
