@@ -55,7 +55,7 @@ import itertools
 import logging
 import math
 import threading
-from dataclasses import KW_ONLY, dataclass, field
+from dataclasses import KW_ONLY, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -209,11 +209,17 @@ class MujocoPlant(ModelSizes):
     _lock: Any = field(init=False, repr=False, compare=False, default_factory=threading.Lock)
 
     def __post_init__(self) -> None:
-        chain, damping = self._arm_chain()
+        arm_chain, damping = self._arm_chain()
         self._check_options()
-        chain = self._with_payload(chain)
+        chain = self._with_payload(arm_chain)
         options = self._mjcf_options(chain, damping)
-        xml = chain_mjcf(chain, options)
+        if self._compensated():
+            # The robot compensates its own weight, not the payload's: the payload is a body
+            # of its own without compensation.
+            options = replace(options, gravity_compensation=True, loads=self._loads(arm_chain))
+            xml = chain_mjcf(arm_chain, options)
+        else:
+            xml = chain_mjcf(chain, options)
         mujoco = _mujoco()
         try:
             mj = mujoco.MjModel.from_xml_string(xml)
@@ -267,6 +273,29 @@ class MujocoPlant(ModelSizes):
             raise ConfigError(
                 "`hold`: the MuJoCo plant applies the zero-order hold only (InputHold.ZERO_ORDER)"
             )
+
+    def _compensated(self) -> bool:
+        """True for a gravity-compensated arm (``RobotArm.gravity_compensated``); ConfigError
+        when it compensates another chain than the one simulated."""
+        model = self.model
+        if not isinstance(model, RobotArm) or model.compensation is None:
+            return False
+        if model.compensation != model.chain:
+            raise ConfigError(
+                "a gravity-compensated arm on the MuJoCo plant carries a payload as `effects.payload`, "
+                "not through `with_payload`"
+            )
+        return True
+
+    def _loads(self, chain: Chain) -> tuple[tuple[int, BodyInertia], ...]:
+        payload = self.effects.payload
+        if payload is None:
+            return ()
+        where = chain.frame(payload.frame or chain.tip or chain.frames[-1].name)
+        if where.body < 0:
+            raise ConfigError(f"frame `{where.name}` is fixed to the base: a load there does nothing")
+        load = BodyInertia.of(payload.mass, np.asarray(payload.com), payload.inertia_matrix)
+        return ((where.body, load.moved(where.placement)),)
 
     def _with_payload(self, chain: Chain) -> Chain:
         payload = self.effects.payload

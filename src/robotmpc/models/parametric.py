@@ -217,9 +217,12 @@ class TipPayload:
         return ArmDynamics(model.chain, damping=model.damping, extra_inertia={where.body: spatial})
 
     def xdot(self, model: Model, x: Any, u: Any, theta: Any) -> Any:
+        """[dq, ddq] with the payload; the robot's own gravity compensation (of its chain
+        without the payload) added to u."""
         assert isinstance(model, RobotArm)
         n = model.nq
-        return ca.vertcat(x[n:], self.dynamics(model, theta).aba(x[:n], x[n:], u))
+        torque = u + model.compensation_torque(x[:n])
+        return ca.vertcat(x[n:], self.dynamics(model, theta).aba(x[:n], x[n:], torque))
 
 
 @dataclass(frozen=True)
@@ -321,7 +324,8 @@ class ParametricModel:
         x, u, theta = self._symbols()
         torque = self._torque(u, theta)
         if isinstance(self.base, RobotArm) and isinstance(self.adapted, TipPayload):
-            xdot, jac = ode_and_jacobian(self.adapted.dynamics(self.base, theta[: self.n_adapted]), x, torque)
+            dynamics = self.adapted.dynamics(self.base, theta[: self.n_adapted])
+            xdot, jac = ode_and_jacobian(dynamics, x, torque, self.base.compensation_torque)
         elif isinstance(self.base, RobotArm) and self.adapted is None:
             xdot, jac = self.base.ode_jacobian(x, torque)
         else:

@@ -174,8 +174,8 @@ class StudyStatistics:
         for row in self.rows:
             lines.append("")
             lines.append(
-                f"[{row.config_id}] {row.label}: {row.runs} runs, {row.failures} failed "
-                f"({row.errors} raised, {row.step_failures} failed solves)"
+                f"[{row.config_id}] {row.label}: {_counted(row.runs, 'run')}, {row.failures} failed "
+                f"({row.errors} raised, {_counted(row.step_failures, 'failed solve')})"
             )
             lines.append(head)
             for name in metrics:
@@ -183,6 +183,11 @@ class StudyStatistics:
                 cells = "".join(f"{_cell(getattr(summary, s)):>12}" for s in STATISTICS)
                 lines.append(f"  {name:<{width}}{units[name]:<{unit_width}}{cells}")
         return "\n".join(lines)
+
+
+def _counted(count: int, noun: str) -> str:
+    """``1 run``, ``3 runs``."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"
 
 
 def _cell(value: float) -> str:

@@ -116,7 +116,10 @@ class MjcfOptions:
     ``friction_solref``/``friction_solimp``: MuJoCo's ``solreffriction`` and ``solimpfriction``
     of those joints (how stiffly the dry friction holds); ``joint_limits``: write the chain's
     position limits (MuJoCo then enforces them as constraints); ``elastic``: joint name ->
-    ``SeriesElasticJoint``.
+    ``SeriesElasticJoint``; ``gravity_compensation``: every link body compensates its own
+    weight (MuJoCo ``gravcomp="1"``: a torque-controlled robot's compensation of its nominal
+    gravity); ``loads``: (joint index, inertia in that joint's frame) pairs, each a body
+    welded to that link and not compensated (a payload the robot is not told of).
     """
 
     timestep: float = 1e-3
@@ -128,6 +131,8 @@ class MjcfOptions:
     friction_solimp: tuple[float, float, float] = (0.9999, 0.9999, 0.001)
     joint_limits: bool = False
     elastic: Mapping[str, SeriesElasticJoint] = field(default_factory=dict)
+    gravity_compensation: bool = False
+    loads: tuple[tuple[int, BodyInertia], ...] = ()
 
     def __post_init__(self) -> None:
         step = self.timestep
@@ -276,11 +281,19 @@ class _Writer:
 
     def _body(self, i: int, indent: str) -> None:
         joint = self.chain.joints[i]
+        compensated = ' gravcomp="1"' if self.options.gravity_compensation else ""
         self.lines += [
-            f"{indent}<body name={quoteattr(body_name(joint))} {_pose(joint.placement)}>",
+            f"{indent}<body name={quoteattr(body_name(joint))} {_pose(joint.placement)}{compensated}>",
             f"{indent}  {self._joint_xml(joint)}",
             f"{indent}  {_inertial(joint.body)}",
         ]
+        for k, (body, load) in enumerate(self.options.loads):
+            if body == i:
+                self.lines += [
+                    f'{indent}  <body name="load:{k}" pos="0.0 0.0 0.0">',
+                    f"{indent}    {_inertial(load)}",
+                    f"{indent}  </body>",
+                ]
         self._sites(i, indent + "  ")
         self._children(i, indent + "  ")
         self.lines.append(f"{indent}</body>")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -48,17 +49,22 @@ def _spd_inverse(matrix: Any) -> Any:
     return ca.mtimes(li.T, li)
 
 
-def ode_and_jacobian(dynamics: ArmDynamics, x: Any, u: Any) -> tuple[Any, Any]:
+def ode_and_jacobian(
+    dynamics: ArmDynamics, x: Any, u: Any, compensation: Callable[[Any], Any] | None = None
+) -> tuple[Any, Any]:
     """xdot = [dq, ddq] (2 dof,) and d xdot / d(x, u) (2 dof, 3 dof) of ``dynamics`` at the
-    SX symbols x (2 dof,) and u (dof,), by the inverse dynamics (``RobotArm.ode_jacobian``)."""
+    SX symbols x (2 dof,) and u (dof,), by the inverse dynamics (``RobotArm.ode_jacobian``);
+    ``compensation`` q -> the torque the robot adds to u itself (its gravity compensation)."""
     n = dynamics.dof
     q, dq = x[:n], x[n:]
     zero = ca.SX.zeros(n)
+    added = ca.SX.zeros(n) if compensation is None else compensation(q)
     inverse_mass = _spd_inverse(dynamics.crba(q))
-    ddq = ca.mtimes(inverse_mass, u - dynamics.rnea(q, dq, zero))
-    # RNEA differentiated at a fixed acceleration symbol, then evaluated at ddq.
+    ddq = ca.mtimes(inverse_mass, u + added - dynamics.rnea(q, dq, zero))
+    # RNEA (less the compensation) differentiated at a fixed acceleration symbol, then
+    # evaluated at ddq.
     a = ca.SX.sym("a", n)
-    tau_x = ca.substitute(ca.jacobian(dynamics.rnea(q, dq, a), x), a, ddq)
+    tau_x = ca.substitute(ca.jacobian(dynamics.rnea(q, dq, a) - added, x), a, ddq)
     rows = ca.horzcat(-ca.mtimes(inverse_mass, tau_x), inverse_mass)
     top = ca.horzcat(ca.SX.zeros(n, n), ca.SX.eye(n), ca.SX.zeros(n, n))
     return ca.vertcat(dq, ddq), ca.densify(ca.vertcat(top, rows))
@@ -71,6 +77,12 @@ class RobotArm:
     ``home``: the rest pose used as the default start (dof,), rad or m; ``target``: the
     default target pose (dof,) or None; ``damping``: include the file's viscous joint damping
     in the dynamics; ``label``: what reports call the arm (default the chain's name).
+
+    ``compensation``: the chain whose gravity the robot compensates itself, as the torque
+    interface of an arm such as Franka's adds g(q) of its nominal model to every command
+    (``gravity_compensated()``); the input u is then the torque on top of it, and a payload
+    the robot is not told of (``with_payload``) stays uncompensated. None: u is the joint
+    torque itself.
     """
 
     chain: Chain
@@ -78,10 +90,15 @@ class RobotArm:
     target: tuple[float, ...] | None = None
     damping: bool = False
     label: str = ""
+    compensation: Chain | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.chain, Chain):
             raise ConfigError(f"`chain` must be a Chain, got {type(self.chain).__name__}")
+        if self.compensation is not None and not (
+            isinstance(self.compensation, Chain) and self.compensation.dof == self.chain.dof
+        ):
+            raise ConfigError(f"`compensation` must be a Chain of the arm's {self.chain.dof} joints or None")
         if not isinstance(self.damping, bool):
             raise ConfigError(f"`damping` must be true or false, got {self.damping!r}")
         object.__setattr__(self, "home", finite_vector(self.home, self.chain.dof, "home"))
@@ -90,7 +107,9 @@ class RobotArm:
 
     def __getstate__(self) -> dict[str, Any]:
         return {
-            k: v for k, v in self.__dict__.items() if k in ("chain", "home", "target", "damping", "label")
+            k: v
+            for k, v in self.__dict__.items()
+            if k in ("chain", "home", "target", "damping", "label", "compensation")
         }
 
     def __setstate__(self, state: dict[str, Any]) -> None:
@@ -159,12 +178,39 @@ class RobotArm:
     def dynamics(self) -> ArmDynamics:
         return ArmDynamics(self.chain, damping=self.damping)
 
+    def compensation_torque(self, q: Any) -> Any:
+        """The torque the robot adds to the command itself, g(q) of ``compensation`` (SX, (dof,);
+        zero without compensation)."""
+        if self.compensation is None:
+            return ca.SX.zeros(self.nq)
+        zero = ca.SX.zeros(self.nq)
+        return ArmDynamics(self.compensation).rnea(q, zero, zero)
+
+    @property
+    def _fully_compensated(self) -> bool:
+        return self.compensation is not None and self.compensation == self.chain
+
+    @functools.cached_property
+    def _motion_dynamics(self) -> ArmDynamics:
+        """The dynamics the input drives: without gravity when the robot compensates all of it
+        (the same accelerations, fewer operations)."""
+        if self._fully_compensated:
+            return ArmDynamics(replace(self.chain, gravity=(0.0, 0.0, 0.0)), damping=self.damping)
+        return self.dynamics
+
+    def _added(self) -> Callable[[Any], Any] | None:
+        """The compensation as ``ode_and_jacobian`` takes it (None when it needs none)."""
+        return None if self.compensation is None or self._fully_compensated else self.compensation_torque
+
     @functools.cached_property
     def ode(self) -> ca.Function:
         """(x[2 dof], u[dof]) -> dx/dt = [dq, ddq], ddq by the articulated-body algorithm."""
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
         q, dq = x[: self.nq], x[self.nq :]
-        return ca.Function("f", [x, u], [ca.vertcat(dq, self.dynamics.aba(q, dq, u))], ["x", "u"], ["xdot"])
+        added = self._added()
+        torque = u if added is None else u + added(q)
+        ddq = self._motion_dynamics.aba(q, dq, torque)
+        return ca.Function("f", [x, u], [ca.vertcat(dq, ddq)], ["x", "u"], ["xdot"])
 
     @functools.cached_property
     def ode_jacobian(self) -> ca.Function:
@@ -179,14 +225,15 @@ class RobotArm:
         xdot agrees with ``ode`` to rounding.
         """
         x, u = ca.SX.sym("x", self.nx), ca.SX.sym("u", self.nu)
-        xdot, jac = ode_and_jacobian(self.dynamics, x, u)
+        xdot, jac = ode_and_jacobian(self._motion_dynamics, x, u, self._added())
         return ca.Function("f_jac", [x, u], [xdot, jac], ["x", "u"], ["xdot", "jac"], {"cse": True})
 
     @functools.cached_property
     def inverse(self) -> ca.Function:
         """(x[2 dof], ddq[dof]) -> u[dof], the recursive Newton-Euler algorithm."""
         x, ddq = ca.SX.sym("x", self.nx), ca.SX.sym("ddq", self.nq)
-        tau = self.dynamics.rnea(x[: self.nq], x[self.nq :], ddq)
+        q = x[: self.nq]
+        tau = self.dynamics.rnea(q, x[self.nq :], ddq) - self.compensation_torque(q)
         return ca.Function("inverse_dynamics", [x, ddq], [tau], ["x", "ddq"], ["u"])
 
     @functools.cached_property
@@ -197,17 +244,21 @@ class RobotArm:
 
     @functools.cached_property
     def gravity(self) -> ca.Function:
-        """q[dof] -> the joint forces that hold the arm at rest at q (dof,)."""
+        """q[dof] -> the input that holds the arm at rest at q (dof,): g(q), less what the
+        robot compensates itself."""
         q = ca.SX.sym("q", self.nq)
         zero = ca.SX.zeros(self.nq)
-        return ca.Function("g", [q], [self.dynamics.rnea(q, zero, zero)], ["q"], ["g"])
+        held = self.dynamics.rnea(q, zero, zero) - self.compensation_torque(q)
+        return ca.Function("g", [q], [held], ["q"], ["g"])
 
     @functools.cached_property
     def bias(self) -> ca.Function:
-        """(q, dq) -> C(q, dq) dq + g(q) (+ damping dq when switched on), (dof,)."""
+        """(q, dq) -> C(q, dq) dq + g(q) (+ damping dq when switched on), less the robot's own
+        compensation, (dof,)."""
         q, dq = ca.SX.sym("q", self.nq), ca.SX.sym("dq", self.nq)
         zero = ca.SX.zeros(self.nq)
-        return ca.Function("b", [q, dq], [self.dynamics.rnea(q, dq, zero)], ["q", "dq"], ["b"])
+        bias = self.dynamics.rnea(q, dq, zero) - self.compensation_torque(q)
+        return ca.Function("b", [q, dq], [bias], ["q", "dq"], ["b"])
 
     @functools.lru_cache(maxsize=32)  # noqa: B019 - arms are immutable and few
     def frame_function(self, frame: str) -> ca.Function:
@@ -272,4 +323,12 @@ class RobotArm:
         centre = finite_vector(com, 3, "payload com")
         rot = np.zeros((3, 3)) if inertia is None else np.asarray(inertia, dtype=float).reshape(3, 3)
         load = BodyInertia.of(float(mass), np.asarray(centre), rot)
+        # The robot is not told of the load: its compensation stays the chain it had.
         return replace(self, chain=self.chain.with_tip_load(load, frame), label=f"{self.name}+{mass:g}kg")
+
+    def gravity_compensated(self) -> RobotArm:
+        """The arm as a torque-controlled robot drives it: it adds g(q) of its own chain to
+        every command (``compensation``), so u = 0 holds it at rest anywhere."""
+        if self.compensation is not None:
+            return self
+        return replace(self, compensation=self.chain, label=f"{self.name} (gravity-compensated)")
