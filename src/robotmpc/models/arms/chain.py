@@ -16,7 +16,17 @@ from numpy.typing import NDArray
 
 from robotmpc.errors import ConfigError
 
-__all__ = ["BodyInertia", "Chain", "ChainJoint", "Frame", "Placement", "rpy_matrix", "skew"]
+__all__ = [
+    "COLLISION_KINDS",
+    "BodyInertia",
+    "Chain",
+    "ChainJoint",
+    "CollisionShape",
+    "Frame",
+    "Placement",
+    "rpy_matrix",
+    "skew",
+]
 
 Vec3 = tuple[float, float, float]
 Mat3 = tuple[Vec3, Vec3, Vec3]
@@ -165,10 +175,36 @@ class Frame:
     placement: Placement = field(default_factory=Placement)
 
 
+COLLISION_KINDS = ("sphere", "cylinder", "capsule", "box", "mesh")
+"""The kinds of a ``CollisionShape``: a URDF ``<collision>`` geometry element's tag."""
+
+
+@dataclass(frozen=True)
+class CollisionShape:
+    """One ``<collision>`` element of a link, fixed to joint ``body``'s frame (-1: the base).
+
+    ``kind``: one of ``COLLISION_KINDS``; ``size`` (m): (radius,) for a sphere, (radius,
+    length) for a cylinder or a capsule (length of the axis, along the shape's z), the full
+    edge lengths (x, y, z) for a box, () for a mesh; ``placement``: the shape's frame in the
+    body's frame (fixed links merged into a body carry their shapes along); ``link``: the
+    file's link it came from; ``mesh``: a mesh's file name as the file gives it (not opened
+    here), ``scale`` its scale factors.
+    """
+
+    link: str
+    body: int
+    kind: str
+    size: tuple[float, ...]
+    placement: Placement = field(default_factory=Placement)
+    mesh: str = ""
+    scale: Vec3 = (1.0, 1.0, 1.0)
+
+
 @dataclass(frozen=True)
 class Chain:
     """A fixed-base rigid-body tree: joints in an order where parents come first, named
-    frames, gravity (3,, m/s^2, in the base frame) and where it came from."""
+    frames, gravity (3,, m/s^2, in the base frame), where it came from and the collision
+    shapes the file gives (``collisions``, empty when it gives none)."""
 
     name: str
     joints: tuple[ChainJoint, ...]
@@ -176,6 +212,9 @@ class Chain:
     gravity: Vec3 = (0.0, 0.0, -9.81)
     tip: str = ""
     source: str = ""
+    collisions: tuple[CollisionShape, ...] = field(default=(), compare=False)
+    """The file's collision geometry per body (not part of equality: the dynamics do not
+    depend on it)."""
 
     def __post_init__(self) -> None:
         if not self.joints:

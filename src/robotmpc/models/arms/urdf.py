@@ -1,8 +1,8 @@
 """Reading a URDF file into a ``Chain``: revolute, continuous and prismatic joints move,
 fixed joints (and joints locked by name) are merged into their parent body.
 
-Only the kinematic and inertial elements are read (the standard library's XML parser);
-meshes are never opened. A link without ``<inertial>`` has no mass (stated in the README).
+Only the kinematic, inertial and collision elements are read (the standard library's XML
+parser); meshes are never opened (a mesh collision is kept by its file name). A link without ``<inertial>`` has no mass (stated in the README).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from robotmpc.models.arms.chain import (
     BodyInertia,
     Chain,
     ChainJoint,
+    CollisionShape,
     Frame,
     Placement,
     rpy_matrix,
@@ -70,6 +71,35 @@ def _inertial(link: ET.Element) -> BodyInertia:
     frame = _origin(inertial, where)
     rotation = np.array(frame.rotation)
     return BodyInertia.of(mass, np.array(frame.translation), rotation @ about_com @ rotation.T)
+
+
+_GEOMETRY_SIZES = {"sphere": ("radius",), "cylinder": ("radius", "length"), "capsule": ("radius", "length")}
+
+
+def _collisions(link: ET.Element, body: int, offset: Placement) -> list[CollisionShape]:
+    """The link's ``<collision>`` elements placed in body ``body``'s frame (``offset``: the
+    link's frame there); an element without a known geometry is left out."""
+    name = link.get("name", "")
+    where = f"link `{name}` collision"
+    shapes = []
+    for element in link.findall("collision"):
+        geometry = element.find("geometry")
+        shape = None if geometry is None or len(geometry) == 0 else geometry[0]
+        if shape is None or shape.tag not in (*_GEOMETRY_SIZES, "box", "mesh"):
+            continue
+        if shape.tag == "box":
+            size = tuple(_numbers(shape, "size", 3, "0 0 0", where))
+        elif shape.tag == "mesh":
+            size = ()
+        else:
+            size = tuple(_numbers(shape, key, 1, "0", where)[0] for key in _GEOMETRY_SIZES[shape.tag])
+        if any(v < 0 for v in size):
+            raise ConfigError(f"{where}: the {shape.tag}'s sizes must be >= 0 m, got {list(size)}")
+        placement = offset.then(_origin(element, where))
+        sx, sy, sz = _numbers(shape, "scale", 3, "1 1 1", where) if shape.tag == "mesh" else (1.0, 1.0, 1.0)
+        mesh = shape.get("filename", "")
+        shapes.append(CollisionShape(name, body, shape.tag, size, placement, mesh, (sx, sy, sz)))
+    return shapes
 
 
 @dataclass(frozen=True)
@@ -185,6 +215,7 @@ def chain_from_urdf(
         gravity=gravity,
         tip=chain_tip,
         source=source,
+        collisions=tuple(builder.collisions),
     )
 
 
@@ -237,6 +268,7 @@ class _ChainBuilder:
             self.children.setdefault(joint.parent, []).append(joint)
         self.chain_joints: list[ChainJoint] = []
         self.frames: list[Frame] = []
+        self.collisions: list[CollisionShape] = []
         self.deepest, self._depth = "", -1
 
     def walk(self, link: str, body: int, offset: Placement, depth: int = 0) -> None:
@@ -244,6 +276,7 @@ class _ChainBuilder:
         if link not in self.links:
             raise ConfigError(f"link `{link}` is named by a joint but not defined")
         self.frames.append(Frame(link, body, offset))
+        self.collisions.extend(_collisions(self.links[link], body, offset))
         if body >= 0:
             carrier = self.chain_joints[body]
             moved = _inertial(self.links[link]).moved(offset)
