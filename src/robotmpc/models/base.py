@@ -108,7 +108,8 @@ class ModelSizes:
 class Variables:
     """Names and units of a model's states and inputs, carried by results for tables and plots.
 
-    ``nq`` is the joint count of an arm (x = [q, dq]), else None.
+    ``nq`` is the joint count of an arm (x = [q, dq]), else None; ``tip``: the model is an arm
+    with a tip frame (its ``tip_arm``), so results can say where the tip ended.
     """
 
     x_names: tuple[str, ...]
@@ -116,12 +117,18 @@ class Variables:
     u_names: tuple[str, ...]
     u_units: tuple[str, ...]
     nq: int | None = None
+    tip: bool = False
 
     @classmethod
     def of(cls, model: Model) -> Variables:
         """The names and units of ``model``."""
         return cls(
-            tuple(model.x_names), tuple(model.x_units), tuple(model.u_names), tuple(model.u_units), model.nq
+            tuple(model.x_names),
+            tuple(model.x_units),
+            tuple(model.u_names),
+            tuple(model.u_units),
+            model.nq,
+            getattr(model, "tip_arm", None) is not None,
         )
 
     @classmethod

@@ -412,6 +412,11 @@ class ParametricModel:
     def guide_expression(self, x: Any) -> Any | None:
         return self.base.guide_expression(x)
 
+    @property
+    def tip_arm(self) -> RobotArm | None:
+        """The base arm when it is a ``RobotArm`` (results report its tip), else None."""
+        return self.base if isinstance(self.base, RobotArm) else None
+
 
 def model_parameters(model: Model) -> ModelParameters:
     """The model's parameters (none for a model that is not a ``ParametricModel``)."""

@@ -404,7 +404,18 @@ def _record(run: RunSpec, result: ClosedLoopResult, wall: float) -> RunRecord:
         solve_time_total_s=float(np.sum(times)) if len(times) else 0.0,
         solve_time_max_s=float(np.max(times)) if len(times) else 0.0,
         wall_time_s=wall,
+        tip_error=_tip_error(result),
     )
+
+
+def _tip_error(result: ClosedLoopResult) -> float:
+    """How far the arm's tip ended from where it is at the target, m (NaN without a tip)."""
+    model = result.settings.model
+    arm = getattr(model, "tip_arm", None)
+    if arm is None or model.nq is None:
+        return float("nan")
+    nq = model.nq
+    return float(arm.tip_error(result.x[-1][:nq], np.asarray(result.settings.x_target)[:nq]))
 
 
 def _error_record(run: RunSpec, message: str, scenario: ClosedLoopScenario, wall: float = 0.0) -> RunRecord:

@@ -45,10 +45,12 @@ def _squared(unit: str) -> str:
 
 
 def metrics_of(variables: Variables) -> tuple[str, ...]:
-    """The metrics of a study: |terminal error| per state, energy, trembling per input."""
+    """The metrics of a study: |terminal error| per state, energy, the tip's distance from
+    its target (arms with a tip frame), trembling per input."""
     return (
         *(f"abs_err_{name}" for name in variables.x_names),
         "energy",
+        *(("tip_error",) if variables.tip else ()),
         *(f"tv_{name}" for name in variables.u_names),
     )
 
@@ -59,6 +61,8 @@ def metric_units(variables: Variables) -> dict[str, str]:
     input_units = set(variables.u_units)
     units["energy"] = f"{_squared(variables.u_units[0])} s".strip() if len(input_units) == 1 else "mixed"
     units.update(zip((f"tv_{n}" for n in variables.u_names), variables.u_units, strict=True))
+    if variables.tip:
+        units["tip_error"] = "m"
     return units
 
 
@@ -219,7 +223,8 @@ def metric_columns(table: pa.Table, variables: Variables | None = None) -> dict[
     columns: dict[str, np.ndarray] = {}
     for state in states:
         columns[f"abs_err_{state}"] = np.abs(np.asarray(table.column(f"err_{state}"), dtype=float))
-    for name in ("energy", *(f"tv_{u}" for u in inputs)):
+    tip = ("tip_error",) if "tip_error" in table.column_names else ()
+    for name in ("energy", *tip, *(f"tv_{u}" for u in inputs)):
         columns[name] = np.asarray(table.column(name), dtype=float)
     return columns
 

@@ -40,6 +40,7 @@ import datetime as _dt
 import importlib.metadata
 import json
 import logging
+import math
 import os
 import platform
 import subprocess
@@ -102,7 +103,9 @@ class RunRecord:
     previous plan), ``plant_failed`` (the plant integration stopped) or ``error`` (the run
     raised; the numbers are NaN). ``error`` says what went wrong ("" when ok).
     ``terminal_error`` is x(tf) - x_target, signed, (nx,); ``input_variation`` the total
-    variation of each input over the last second, (nu,); ``energy`` integral u'Ru dt.
+    variation of each input over the last second, (nu,); ``energy`` integral u'Ru dt;
+    ``tip_error`` the distance of the arm's tip from where it is at the target, m (NaN for
+    a model without a tip frame).
     """
 
     run_id: int
@@ -119,6 +122,7 @@ class RunRecord:
     solve_time_total_s: float
     solve_time_max_s: float
     wall_time_s: float
+    tip_error: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -168,6 +172,8 @@ def _summary_schema(
     fields += [pa.field("status", pa.string()), pa.field("error", pa.string())]
     fields += [pa.field(f"err_{s}", pa.float64()) for s in variables.x_names]
     fields += [pa.field("energy", pa.float64())]
+    if variables.tip:
+        fields += [pa.field("tip_error", pa.float64())]
     fields += [pa.field(f"tv_{u}", pa.float64()) for u in variables.u_names]
     fields += [pa.field("steps", pa.int64()), pa.field("step_failures", pa.int64())]
     fields += [pa.field(name, pa.float64()) for name in TIMING_COLUMNS]
@@ -197,6 +203,7 @@ def manifest_variables(manifest: Mapping[str, Any]) -> Variables:
             tuple(str(v) for v in data["u_names"]),
             tuple(str(v) for v in data["u_units"]),
             None if nq is None else int(nq),
+            bool(data.get("tip", False)),
         )
     except (AttributeError, KeyError, TypeError, ValueError):
         raise ConfigError(
@@ -211,6 +218,7 @@ def _variables_record(variables: Variables) -> dict[str, Any]:
         "u_names": list(variables.u_names),
         "u_units": list(variables.u_units),
         "nq": variables.nq,
+        **({"tip": True} if variables.tip else {}),
     }
 
 
@@ -851,6 +859,8 @@ def _summary_table(study: Study, records: Sequence[RunRecord]) -> pa.Table:
         for i, state in enumerate(variables.x_names):
             columns[f"err_{state}"].append(float(r.terminal_error[i]))
         columns["energy"].append(float(r.energy))
+        if "tip_error" in columns:
+            columns["tip_error"].append(float(r.tip_error))
         for i, name in enumerate(variables.u_names):
             columns[f"tv_{name}"].append(float(r.input_variation[i]))
         columns["steps"].append(r.steps)

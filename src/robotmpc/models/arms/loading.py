@@ -2,7 +2,10 @@
 
 An arm TOML has one ``[arm]`` table: ``file`` (a URDF or MJCF path, relative to the TOML) or
 ``name`` (a catalogue arm), and optionally ``base``, ``tip``, ``lock`` (joint names, or a table
-of joint = position), ``damping`` (bool), ``home`` and ``target`` (one value per moving joint).
+of joint = position), ``damping`` (bool), ``home`` and ``target`` (one value per moving joint),
+``armature`` (rotor inertia added to every moving joint, kg m^2 or kg, one value or one per
+joint, >= 0) and ``gravity_compensated`` (bool: the input is the torque on top of the robot's
+own compensation of its gravity, ``RobotArm.gravity_compensated``).
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +25,21 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.arms.urdf import chain_from_urdf, read_urdf
 from robotmpc.models.two_link import PARAMETER_NAMES
 
-__all__ = ["ARM_FILE_SUFFIXES", "is_arm_spec", "is_arm_toml", "load_arm"]
+__all__ = ["ARM_FILE_SUFFIXES", "is_arm_spec", "is_arm_toml", "load_arm", "with_armature"]
 
 ARM_FILE_SUFFIXES = (".urdf", ".xml")
-_ARM_KEYS = {"file", "name", "base", "tip", "lock", "damping", "home", "target"}
+_ARM_KEYS = {
+    "file",
+    "name",
+    "base",
+    "tip",
+    "lock",
+    "damping",
+    "home",
+    "target",
+    "armature",
+    "gravity_compensated",
+}
 
 
 def is_arm_spec(spec: str) -> bool:
@@ -126,4 +141,25 @@ def _from_toml(path: Path) -> RobotArm:
     if not isinstance(arm.get("damping", False), bool):
         raise ConfigError(f"`{path}`: `damping` must be true or false, got {arm['damping']!r}")
     options = {k: arm[k] for k in ("base", "tip", "lock", "home", "target") if k in arm}
-    return load_arm(spec, damping=arm.get("damping", False), **options)
+    loaded = load_arm(spec, damping=arm.get("damping", False), **options)
+    if "armature" in arm:
+        loaded = with_armature(loaded, arm["armature"], f"`{path}`: `armature`")
+    compensated = arm.get("gravity_compensated", False)
+    if not isinstance(compensated, bool):
+        raise ConfigError(f"`{path}`: `gravity_compensated` must be true or false, got {compensated!r}")
+    return loaded.gravity_compensated() if compensated else loaded
+
+
+def with_armature(arm: RobotArm, armature: Any, name: str = "armature") -> RobotArm:
+    """``arm`` with ``armature`` (one value or one per joint, >= 0, kg m^2 or kg) added to its
+    joints' rotor inertia."""
+    values = list(armature) if isinstance(armature, (list, tuple)) else [armature] * arm.nq
+    if len(values) != arm.nq or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0
+        for v in values
+    ):
+        raise ConfigError(f"{name} must be one number >= 0 or {arm.nq} of them (kg m^2), got {armature!r}")
+    joints = tuple(
+        replace(j, armature=j.armature + float(v)) for j, v in zip(arm.chain.joints, values, strict=True)
+    )
+    return replace(arm, chain=replace(arm.chain, joints=joints))

@@ -275,6 +275,15 @@ class RobotArm:
     def tip(self) -> str:
         return self.chain.tip
 
+    @property
+    def tip_arm(self) -> RobotArm:
+        """The arm whose tip results report: this one."""
+        return self
+
+    def tip_error(self, q: ArrayLike, q_target: ArrayLike) -> float:
+        """|p_tip(q) - p_tip(q_target)|, m."""
+        return float(np.linalg.norm(self.frame_position(q) - self.frame_position(q_target)))
+
     def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
         """Numeric dx/dt for x (nx,) or (n, nx) and u (nu,) or (n, nu)."""
         return batched_call(self.ode, x, u)
