@@ -227,7 +227,8 @@ def test_defaults_are_shares_of_each_parameters_scale() -> None:
     )
     akf = AugmentedKalmanFilter(two_link, 0.01, 0.01)
     np.testing.assert_allclose(akf.initial_parameter_std, 0.5 * parameter_scale(two_link))  # type: ignore[arg-type]
-    np.testing.assert_allclose(akf.parameter_std, 0.01 * parameter_scale(two_link))  # type: ignore[arg-type]
+    shares = np.array([0.01, 0.01, 0.1, 0.1])  # offsets follow faster (OFFSET_DRIFT_SHARE)
+    np.testing.assert_allclose(akf.parameter_std, shares * parameter_scale(two_link))  # type: ignore[arg-type]
     payload = ParametricModel(load("double_pendulum"), TipPayload())
     np.testing.assert_allclose(parameter_scale(payload), [1.0, 0.1, 0.1, 0.1])  # kg, m (nominal 0)
     state = AugmentedKalmanFilter(payload, 0.01, 0.01).initial_state(np.zeros(4))

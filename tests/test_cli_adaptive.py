@@ -58,8 +58,9 @@ def test_offset_free_nmpc_estimates_one_offset_per_input(capsys: pytest.CaptureF
     [
         (["--estimator", "adaptive"], "needs `adapt`"),
         (["--adapt", "b1"], "`adapt` needs the `adaptive` estimator"),
-        (["--estimator", "offset-free", "--adapt", "b1"], "`adapt` goes with the `adaptive` estimator"),
+        (["--estimator", "offset-free", "--adapt", "b1"], "`adapt` needs the `adaptive` estimator"),
         (["--estimator", "adaptive", "--adapt", "b7"], "distinct names of b1"),
+        (["--estimator", "adaptive", "--adapt", ","], "`adapt` must name parameters"),
         (["--estimator", "adaptive", "--adapt", "payload"], "needs a URDF or MJCF arm"),
         (["--estimator", "adaptive", "--adapt", "b1", "--parameter-std", "1,2"], "parameter_std"),
         (

@@ -200,6 +200,8 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
     plant = plant_model_from(args)
     effects = plant_effects_from(args)
     kind = estimator_kind(args, effects)
+    if args.adapt is not None and kind is not EstimatorKind.ADAPTIVE:
+        raise ConfigError(f"`adapt` needs the `adaptive` estimator, got `{kind.value}`")
     model = estimated_model(plain, kind, args.adapt)
     if effects is not None:
         mujoco_plant_from(args, plant, effects)  # the model and effects refused before any work
@@ -641,10 +643,10 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--adapt",
         default=None,
-        metavar="b1,b2 | payload | payload-mass",
+        metavar="b1,b2 | payload | payload-mass [,offset]",
         help="with --estimator adaptive: the parameters the filter estimates and the solver takes: "
         "two-link coefficients by name (b1..b5, c1, g1, g2), or a URDF arm's tip payload (mass and "
-        "centre of mass, or its mass alone)",
+        "centre of mass, or its mass alone); `offset` adds an input offset per joint",
     )
     parser.add_argument(
         "--parameter-std",
@@ -652,7 +654,7 @@ def add_closed_loop_options(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="S or S1,...",
         help="with --estimator offset-free or adaptive: the parameters' random-walk intensity, their "
-        "units per sqrt(s), one value or one per parameter (default 1 %% of each parameter's scale)",
+        "units per sqrt(s), one value or one per parameter (default per sqrt(s): 1 %% of each adapted parameter's scale, 1 %% of the input's bound for an offset)",
     )
     parser.add_argument(
         "--initial-parameter-std",

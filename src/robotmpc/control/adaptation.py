@@ -68,7 +68,13 @@ _OFFSET_SHARE = 0.1
 INITIAL_SHARE = 0.5
 """The default initial standard deviation of theta, as a share of ``parameter_scale``."""
 DRIFT_SHARE = 0.01
-"""The default ``parameter_std``, as a share of ``parameter_scale`` per sqrt(s)."""
+"""The default ``parameter_std`` of adapted parameters, as a share of ``parameter_scale`` per sqrt(s)."""
+OFFSET_DRIFT_SHARE = 0.1
+"""The default ``parameter_std`` of input offsets, as a share of ``parameter_scale`` per sqrt(s):
+an offset stands for what changes along the motion (friction, an untold load's weight), so it
+must follow faster than a physical parameter. Measured on the report's mismatched loop
+(offset-free, 10 N m/sqrt(s)): terminal errors 1.5e-4, 1.6e-4 rad against 5.3e-3, 2.1e-3 at
+1 N m/sqrt(s)."""
 
 
 def parameter_scale(model: ParametricModel) -> NDArray[np.float64]:
@@ -148,8 +154,9 @@ class AugmentedKalmanFilter(KalmanSteps):
         following later changes; an early estimate made from a poor linearization can then
         stay); to follow a change of about D within T seconds take ``D / sqrt(T)``; larger
         values track faster and let more measurement noise into the estimate. None
-        (default): 1 % of ``parameter_scale(model)`` per sqrt(s), which also lets the filter
-        forget its first, poorly linearized corrections.
+        (default): 1 % of ``parameter_scale(model)`` per sqrt(s) for adapted parameters, which
+        also lets the filter forget its first, poorly linearized corrections, and 10 % for
+        input offsets (``OFFSET_DRIFT_SHARE``: 1 % of the input's bound).
     initial_std:
         Standard deviation of the first state estimate x_hat = y0 (states' units); the
         measurement noise's when None. Scalar or nx values, > 0.
@@ -182,7 +189,8 @@ class AugmentedKalmanFilter(KalmanSteps):
         initial = self.measurement_noise_std if self.initial_std is None else self.initial_std
         self._set_std("initial_std", initial, nx, positive=True)
         scale = parameter_scale(model)
-        drift = DRIFT_SHARE * scale if self.parameter_std is None else self.parameter_std
+        shares = np.where(np.arange(n_theta) < model.n_adapted, DRIFT_SHARE, OFFSET_DRIFT_SHARE)
+        drift = shares * scale if self.parameter_std is None else self.parameter_std
         hint = f" (one per parameter: {', '.join(model.parameters.names)})"
         self._set_std("parameter_std", drift, n_theta, hint=hint)
         spread = INITIAL_SHARE * scale if self.initial_parameter_std is None else self.initial_parameter_std

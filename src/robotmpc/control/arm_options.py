@@ -14,6 +14,7 @@ from robotmpc.control.backends import PinnedIpopt, PinnedSqp
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.integrators import Integrator
+from robotmpc.models.parametric import ParametricModel
 from robotmpc.ocp.codegen import CompileLevel
 from robotmpc.ocp.sqp import ChainedJacobian, GaussNewton, InverseDynamicsDerivatives, SqpOptions
 
@@ -36,9 +37,11 @@ def arm_sqp_options(integrator: Integrator) -> SqpOptions:
 def with_arm_sqp(settings: ShrinkingHorizonSettings) -> ShrinkingHorizonSettings:
     """``settings`` with the compiled SQP on ``arm_sqp_options(settings.integrator)`` (IPOPT
     on the pinned NLP with ``settings.ipopt`` for cold starts and when it does not converge)
-    when the model is a ``RobotArm``, no backend is set and the default backend is the
+    when the model is a ``RobotArm`` (or a ``ParametricModel`` of one), no backend is set and the default backend is the
     compiled SQP (soft terminal, no guide, explicit integrator); else ``settings`` as given."""
-    if not isinstance(settings.model, RobotArm) or settings.backend is not None:
+    model = settings.model
+    arm = model.base if isinstance(model, ParametricModel) else model
+    if not isinstance(arm, RobotArm) or settings.backend is not None:
         return settings
     if not isinstance(settings.resolved_backend(), PinnedSqp):
         return settings

@@ -75,35 +75,47 @@ FILTER_FLOOR_STD = 1e-3
 """The measurement noise the augmented filters assume for a noise-free sensor, states' units."""
 
 
-def adapted_parameters(model: Model, spec: str | Sequence[str]) -> TwoLinkCoefficients | TipPayload:
-    """The adapted parameters named by ``spec``: ``payload`` (a URDF arm's tip payload, mass
-    and centre), ``payload-mass`` (its mass alone), or names of the two-link arm's coefficients
-    (``b1,b2`` or a sequence of names)."""
-    if isinstance(spec, str) and spec.strip() in ("payload", "payload-mass"):
-        return TipPayload(estimate_com=spec.strip() == "payload")
-    names = tuple(n.strip() for n in (spec.split(",") if isinstance(spec, str) else spec))
+def _adapt_tokens(spec: str | Sequence[str]) -> tuple[str, ...]:
+    tokens = tuple(t.strip() for t in (spec.split(",") if isinstance(spec, str) else spec))
+    if not tokens or not all(isinstance(t, str) and t for t in tokens):
+        raise ConfigError(
+            f"`adapt` must name parameters like `b1,b2`, `payload` or `payload,offset`, got {spec!r}"
+        )
+    return tokens
+
+
+def adapted_parameters(model: Model, spec: str | Sequence[str]) -> TwoLinkCoefficients | TipPayload | None:
+    """The adapted parameters named by ``spec`` (comma-separated, ``offset`` aside):
+    ``payload`` (a URDF arm's tip payload, mass and centre), ``payload-mass`` (its mass
+    alone), or names of the two-link arm's coefficients (``b1,b2``); None for ``offset`` alone."""
+    tokens = [t for t in _adapt_tokens(spec) if t != "offset"]
+    if not tokens:
+        return None
+    if tokens in (["payload"], ["payload-mass"]):
+        return TipPayload(estimate_com=tokens == ["payload"])
     if isinstance(model, RobotArm):
         raise ConfigError(
-            f"`adapt` for the arm `{model.name}` must be `payload` or `payload-mass`, got {spec!r}"
+            f"`adapt` for the arm `{model.name}` must be `payload` or `payload-mass` (and `offset`), got {spec!r}"
         )
-    return TwoLinkCoefficients(names)
+    return TwoLinkCoefficients(tuple(tokens))
 
 
 def estimated_model(model: Model, kind: EstimatorKind, adapt: str | Sequence[str] | None = None) -> Model:
     """The controller's model for an estimator kind: for ``offset-free`` the model with an
-    input offset, for ``adaptive`` with the ``adapt`` parameters (and no offset); else
-    ``model`` itself (``adapt`` must then be None)."""
+    input offset; for ``adaptive`` with the parameters ``adapt`` names (and an input offset
+    when it also says ``offset``, e.g. ``payload,offset``); for the other kinds ``model``
+    itself (``adapt`` then does not apply: a study may set it in ``[base]`` and vary the
+    estimator)."""
     if kind is EstimatorKind.OFFSET_FREE:
-        if adapt is not None:
-            raise ConfigError("`adapt` goes with the `adaptive` estimator, not `offset-free`")
         return ParametricModel(model, input_offset=True)
-    if kind is EstimatorKind.ADAPTIVE:
-        if adapt is None:
-            raise ConfigError("the `adaptive` estimator needs `adapt` (e.g. `b1,b2` or `payload`)")
-        return ParametricModel(model, adapted_parameters(model, adapt))
-    if adapt is not None:
-        raise ConfigError(f"`adapt` needs the `adaptive` estimator, got `{kind.value}`")
-    return model
+    if kind is not EstimatorKind.ADAPTIVE:
+        return model
+    if adapt is None:
+        raise ConfigError(
+            "the `adaptive` estimator needs `adapt` (e.g. `b1,b2`, `payload` or `payload,offset`)"
+        )
+    offset = "offset" in _adapt_tokens(adapt)
+    return ParametricModel(model, adapted_parameters(model, adapt), input_offset=offset)
 
 
 def with_payload(model: Model, mass: float, com: tuple[float, ...] = (0.0, 0.0, 0.0)) -> Model:

@@ -71,6 +71,7 @@ import numpy as np
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError, create_model
 
 from robotmpc._validation import std_vector
+from robotmpc.control.arm_options import with_arm_sqp
 from robotmpc.control.effects import Payload as EffectPayload
 from robotmpc.control.effects import PlantEffects
 from robotmpc.control.estimators import Sensor
@@ -78,7 +79,7 @@ from robotmpc.control.mujoco_plant import MujocoPlant
 from robotmpc.control.plant import TorqueDisturbance
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.errors import ConfigError
-from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator
+from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, PlantIntegrator, estimated_model
 from robotmpc.experiments.studies.shipped import shipped_name, shipped_study
 from robotmpc.limits import check_limit
 from robotmpc.models.arms.model import RobotArm
@@ -136,6 +137,9 @@ Finite = Annotated[float, Field(ge=-1e6, le=1e6)]
 # Vectors of the model's dimension: checked against the model when the study is resolved.
 # A number (or a one-value list) stands for every component.
 NoiseStd = Annotated[tuple[Std, ...], Field(min_length=1), BeforeValidator(_one_or_list)]
+ParameterStd = Annotated[
+    tuple[Annotated[float, Field(ge=0, le=1e6)], ...], Field(min_length=1), BeforeValidator(_one_or_list)
+]
 DisturbanceStd = Annotated[tuple[NonNegative, ...], Field(min_length=1), BeforeValidator(_one_or_list)]
 State = Annotated[tuple[Finite, ...], Field(min_length=1), BeforeValidator(_as_tuple)]
 Diagonal = Annotated[tuple[NonNegative, ...], Field(min_length=1), BeforeValidator(_one_or_list)]
@@ -173,6 +177,13 @@ class BaseScenario(BaseModel):
     b1 = 180, b2 = 45 is ``b1_scale = b2_scale = 0.9``). The plant is ``plant_model`` or the
     two-link arm of ``plant_params``; by default the controller's unscaled ``model``, or the
     benchmark arm when the controller comes from ``controller_params``.
+
+    ``estimator`` ``offset-free`` estimates an input offset per joint, ``adaptive`` the
+    parameters ``adapt`` names (``"b1,b2"``: two-link coefficients; ``"payload"`` or
+    ``"payload-mass"``: a URDF arm's tip payload); ``parameter_std`` and
+    ``initial_parameter_std`` (one value or one per parameter, the parameters' units) tune
+    their random walk (``robotmpc.control.adaptation.AugmentedKalmanFilter``). Unset, these
+    leave the fingerprint as it was.
 
     ``x0`` defaults to the model's start; ``R``, ``noise_std``, ``disturbance_std`` take one
     value per input (state, input) or one for all. ``u_max``, ``dq_max`` (arms only) replace
@@ -228,7 +239,10 @@ class BaseScenario(BaseModel):
     g1_scale: Scale = 1.0
     g2_scale: Scale = 1.0
     x0: State | None = None
-    estimator: Literal["exact", "noisy", "ekf"] | None = None
+    estimator: Literal["exact", "noisy", "ekf", "offset-free", "adaptive"] | None = None
+    adapt: Annotated[str, Field(min_length=1, max_length=200)] | None = None
+    parameter_std: ParameterStd | None = None
+    initial_parameter_std: ParameterStd | None = None
     noise_std: NoiseStd = (0.0,)
     ekf_process_std: Std = 0.05
     disturbance_std: DisturbanceStd = (0.0,)
@@ -656,6 +670,10 @@ class _Models:
         return record
 
     def _content(self, spec: str, model: Model) -> dict[str, Any] | None:
+        if spec.endswith(".toml") and isinstance(model, RobotArm):
+            path = Path(self.path(spec))
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            return {"kind": "arm", "sha256": digest, "path": str(path.resolve()), "keys": set()}
         if spec.endswith(".toml"):
             assert isinstance(model, TwoLinkArm)
             path = Path(self.path(spec))
@@ -1014,8 +1032,11 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
     bounds = None
     if base.u_max is not None or base.dq_max is not None:
         bounds = _arm_bounds(controller, base.u_max, base.dq_max)
+    effects = resolved.effects
+    noisy = max(base.noise_std) > 0 or _sensor_is_noisy(effects)
+    kind = EstimatorKind(base.estimator or ("noisy" if noisy else "exact"))
     settings = ShrinkingHorizonSettings(
-        model=controller,
+        model=estimated_model(controller, kind, base.adapt),
         tf=base.tf,
         h=base.h,
         delta=base.tf if base.open_loop else base.delta,
@@ -1027,16 +1048,15 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
         guide=None if base.guide == "none" else GuidingConstraints(JointOrder(base.guide)),
         integrator=integrator_from_name(base.integrator, substeps=base.substeps),
     )
-    effects = resolved.effects
-    noisy = max(base.noise_std) > 0 or _sensor_is_noisy(effects)
-    estimator = base.estimator or ("noisy" if noisy else "exact")
     common: dict[str, Any] = dict(
-        settings=settings,
+        settings=with_arm_sqp(settings),
         plant_model=resolved.plant,
         x0=base.x0,
-        estimator=EstimatorKind(estimator),
+        estimator=kind,
         noise_std=base.noise_std,
         ekf_process_std=base.ekf_process_std,
+        parameter_std=_one_or_all(base.parameter_std),
+        initial_parameter_std=_one_or_all(base.initial_parameter_std),
         disturbance_std=base.disturbance_std,
         seed=None,
         plant_integrator=PlantIntegrator(base.plant_integrator),
@@ -1046,6 +1066,11 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
     return ClosedLoopScenario(
         **common, payload=base.payload or 0.0, payload_com=base.payload_com or (0.0, 0.0, 0.0)
     )
+
+
+def _one_or_all(values: tuple[float, ...] | None) -> float | tuple[float, ...] | None:
+    """A one-entry vector as its number (the filter broadcasts it), others as they are."""
+    return values[0] if values is not None and len(values) == 1 else values
 
 
 def _sensor_is_noisy(effects: PlantEffects | None) -> bool:
