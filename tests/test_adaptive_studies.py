@@ -28,17 +28,12 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_shipped_panda_study_builds_each_estimators_controller() -> None:
     study = load_study("adaptive_panda")
     assert study.fingerprint() == load_study(ROOT / "studies" / "adaptive_panda.toml").fingerprint()
-    plain, offset, adaptive = (c.scenario.settings for c in study.configurations)
+    plain, adaptive = (c.scenario.settings for c in study.configurations)
     assert isinstance(plain.model, RobotArm) and plain.model.compensation == plain.model.chain
     assert all(j.armature == pytest.approx(0.1) for j in plain.model.chain.joints)
-    assert (
-        isinstance(offset.model, ParametricModel)
-        and offset.model.input_offset
-        and offset.model.adapted is None
-    )
     assert isinstance(adaptive.model, ParametricModel) and isinstance(adaptive.model.adapted, TipPayload)
     assert adaptive.model.input_offset and adaptive.model.n_theta == 4 + 7
-    for settings in (plain, offset, adaptive):  # the arm's SQP options, parametric or not
+    for settings in (plain, adaptive):  # the arm's SQP options, parametric or not
         assert isinstance(settings.backend, PinnedSqp) and isinstance(
             settings.backend.sqp.linearization, GaussNewton
         )

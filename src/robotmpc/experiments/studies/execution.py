@@ -405,6 +405,7 @@ def _record(run: RunSpec, result: ClosedLoopResult, wall: float) -> RunRecord:
         solve_time_max_s=float(np.max(times)) if len(times) else 0.0,
         wall_time_s=wall,
         tip_error=_tip_error(result),
+        solve_time_median_s=float(np.median(times)) if len(times) else 0.0,
     )
 
 

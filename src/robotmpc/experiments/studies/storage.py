@@ -87,7 +87,7 @@ MANIFEST_NAME = "manifest.json"
 FORMAT = "robotmpc-study/1"
 LEGACY_VARIABLES = Variables.of(arm_model(ArmParameters.benchmark()))
 """The states and inputs of a study whose manifest does not name them: the two-link arm's."""
-TIMING_COLUMNS = ("solve_time_total_s", "solve_time_max_s", "wall_time_s")
+TIMING_COLUMNS = ("solve_time_total_s", "solve_time_median_s", "solve_time_max_s", "wall_time_s")
 """Columns that measure this machine, not the run: the only ones that differ between executors."""
 
 QUARANTINE_NAME = "quarantine"
@@ -123,6 +123,7 @@ class RunRecord:
     solve_time_max_s: float
     wall_time_s: float
     tip_error: float = math.nan
+    solve_time_median_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -866,6 +867,7 @@ def _summary_table(study: Study, records: Sequence[RunRecord]) -> pa.Table:
         columns["steps"].append(r.steps)
         columns["step_failures"].append(r.step_failures)
         columns["solve_time_total_s"].append(r.solve_time_total_s)
+        columns["solve_time_median_s"].append(r.solve_time_median_s)
         columns["solve_time_max_s"].append(r.solve_time_max_s)
         columns["wall_time_s"].append(r.wall_time_s)
     return pa.table(columns, schema=schema)
