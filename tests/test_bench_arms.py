@@ -74,9 +74,15 @@ def test_the_arm_bench_runs_every_mode_with_finite_times(arm_report):
     assert "twodofs" in record["task"] and "twodofs" in arm_report.table()
     assert record["modes"][0]["ratio_vs_baseline"] == pytest.approx(1.0)
     sqp = next(mode for mode in record["modes"] if mode["name"] == "sqp")
-    assert sqp["cold_sqp_s"] > 0 and sqp["cold_sqp_iterations"] >= 1  # the cold start by SQP, measured
-    if sqp["cold_sqp_converged"]:
-        assert sqp["cold_sqp_vs_ipopt"] < 1e-4
+    # The cold first step (the prepared solve), by SQP when it converges, else by IPOPT.
+    assert sqp["cold_step_s"] > 0 and sqp["cold_step_iterations"] >= 1
+    assert sqp["cold_step_solver"] in ("SQP", "IPOPT")
+    if sqp["cold_step_solver"] == "SQP":
+        assert sqp["cold_step_vs_ipopt"] < 1e-4
+    for mode in record["modes"]:  # a prepared mode's cold step is its prepared solve
+        assert math.isfinite(mode["cold_step_s"]) and mode["cold_step_s"] > 0, mode["name"]
+        if mode["prepare_time_s"] == 0:
+            assert mode["cold_step_s"] == mode["first_step_s"], mode["name"]
 
 
 def test_the_converged_modes_end_in_the_same_state(arm_report):

@@ -30,7 +30,13 @@ def arm_sqp_options(integrator: Integrator) -> SqpOptions:
     costs a third of a linearisation), compiled at -O2 for this processor whatever the source
     size (``CompileLevel.O2_NATIVE``)."""
     linearization = GaussNewton(ChainedJacobian(integrator, InverseDynamicsDerivatives()))
-    return SqpOptions(linearization=linearization, optimize=CompileLevel.O2_NATIVE, frozen_steps=8)
+    return SqpOptions(
+        linearization=linearization,
+        optimize=CompileLevel.O2_NATIVE,
+        frozen_steps=8,
+        max_iter=20,
+        cold_start=True,
+    )
 
 
 def with_arm_sqp(settings: ShrinkingHorizonSettings) -> ShrinkingHorizonSettings:

@@ -38,7 +38,7 @@ from robotmpc.ocp.nlpsol import FatropOptions, IpoptOptions
 from robotmpc.ocp.problems import FixedTimeProblem, OcpProblem, SoftTerminal, TerminalCondition, _vector
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.solver import InitialGuess
-from robotmpc.ocp.sqp import SqpEngine, SqpOptions
+from robotmpc.ocp.sqp import SqpEngine, SqpOptions, SqpOutcome
 from robotmpc.ocp.tail_solvers import (
     PinnedNlp,
     PinnedNlpSolver,
@@ -265,7 +265,7 @@ class PinnedEngine:
                 return attempt
             logger.info("the first step from the prepared solution failed (%s): cold", attempt.solver_status)
             w0 = nlp.default_guess(x0, x_target, first)
-            cold = self._result(self._cold.solve(p, first, w0), first, x_target, weight)
+            cold = self._solve_cold(x0, x_target, weight, first, w0, p)
             return replace(cold, solve_time_s=cold.solve_time_s + attempt.solve_time_s)
         warm = start.warm_start if isinstance(start, OcpResult) else None
         if warm is not None and warm.w.shape != (nlp.layout.size,):
@@ -277,8 +277,7 @@ class PinnedEngine:
                 w0 = nlp.full_guess(x0, first, start)
             else:
                 w0 = nlp.default_guess(x0, x_target, first)
-            raw = self._cold.solve(p, first, w0)
-            return self._result(raw, first, x_target, weight)
+            return self._solve_cold(x0, x_target, weight, first, w0, p)
         assert isinstance(start, OcpResult)
         return self._solve_warm(x0, x_target, weight, first, start, p, cold_fallback=False)
 
@@ -291,6 +290,51 @@ class PinnedEngine:
         message: str | None = None,
     ) -> OcpResult:
         return tail_result(self.nlp, raw, first, x_target, weight, message=message)
+
+    def _solve_cold(
+        self,
+        x0: NDArray[np.float64],
+        x_target: NDArray[np.float64],
+        weight: float,
+        first: int,
+        w0: NDArray[np.float64],
+        p: NDArray[np.float64],
+    ) -> OcpResult:
+        """Without a previous solution, from the guess w0: by SQP (zero multipliers) when its
+        options say ``cold_start`` and it converges, else by the cold IPOPT (built on first
+        use); the time of an unconverged SQP attempt is added to IPOPT's."""
+        sqp = self._sqp
+        if sqp is None or not sqp.options.cold_start:
+            return self._result(self._cold.solve(p, first, w0), first, x_target, weight)
+        outcome = sqp.solve(x0, x_target, weight, first, w0, np.zeros(self.nlp.nx * self.nlp.N))
+        if outcome.converged:
+            return self._result(
+                self._sqp_solution(outcome, fallback=False), first, x_target, weight, message=_SQP_SOLVED
+            )
+        logger.info(
+            "cold SQP did not converge in %d iterations (step %.2e, gap %.2e): IPOPT",
+            outcome.iterations,
+            outcome.step_norm,
+            outcome.gap_norm,
+        )
+        raw = self._cold.solve(p, first, w0)
+        return self._result(_after_sqp(raw, outcome), first, x_target, weight)
+
+    def _sqp_solution(self, outcome: SqpOutcome, *, fallback: bool) -> RawSolution:
+        """A converged SQP outcome as the pinned NLP's solution."""
+        sqp = self._sqp
+        assert sqp is not None
+        lam_w, lam_g = sqp.nlp_multipliers(outcome.lam_gap, outcome.lam_w)
+        return RawSolution(
+            w=outcome.w,
+            lam_w=lam_w,
+            lam_g=lam_g,
+            status=SolveStatus.SOLVED,
+            solver_status=_sqp_status(outcome, sqp.options.qp_solver.value),
+            iterations=outcome.iterations,
+            solve_time_s=outcome.solve_time_s,
+            stats=_sqp_stats(outcome, fallback=fallback),
+        )
 
     def _solve_warm(
         self,
@@ -322,18 +366,8 @@ class PinnedEngine:
                 x0, x_target, weight, first, w0, sqp.multipliers_from_nlp(warm.lam_g), warm.lam_w
             )
             if outcome.converged:
-                lam_w, lam_g = sqp.nlp_multipliers(outcome.lam_gap, outcome.lam_w)
-                raw = RawSolution(
-                    w=outcome.w,
-                    lam_w=lam_w,
-                    lam_g=lam_g,
-                    status=SolveStatus.SOLVED,
-                    solver_status=_sqp_status(outcome, sqp.options.qp_solver.value),
-                    iterations=outcome.iterations,
-                    solve_time_s=outcome.solve_time_s,
-                    stats=_sqp_stats(outcome, fallback=False),
-                )
-                return self._result(raw, first, x_target, weight, message="solved to tolerance (SQP)")
+                raw = self._sqp_solution(outcome, fallback=False)
+                return self._result(raw, first, x_target, weight, message=_SQP_SOLVED)
             if cold_fallback:
                 return _unconverged(outcome, start)
             logger.info(
@@ -343,17 +377,22 @@ class PinnedEngine:
                 outcome.gap_norm,
             )
             raw = self._warm.solve(p, first, w0, warm.lam_w, warm.lam_g)
-            raw = RawSolution(
-                **{
-                    **raw.__dict__,
-                    "solve_time_s": raw.solve_time_s + outcome.solve_time_s,
-                    "iterations": raw.iterations + outcome.iterations,
-                    "stats": {**raw.stats, **_sqp_stats(outcome, fallback=True)},
-                }
-            )
-            return self._result(raw, first, x_target, weight)
+            return self._result(_after_sqp(raw, outcome), first, x_target, weight)
         raw = self._warm.solve(p, first, w0, warm.lam_w, warm.lam_g)
         return self._result(raw, first, x_target, weight)
+
+
+_SQP_SOLVED = "solved to tolerance (SQP)"
+
+
+def _after_sqp(raw: RawSolution, outcome: SqpOutcome) -> RawSolution:
+    """An IPOPT solution after an unconverged SQP attempt: both times and iterations."""
+    return replace(
+        raw,
+        solve_time_s=raw.solve_time_s + outcome.solve_time_s,
+        iterations=raw.iterations + outcome.iterations,
+        stats={**raw.stats, **_sqp_stats(outcome, fallback=True)},
+    )
 
 
 def _unconverged(outcome: Any, start: OcpResult) -> OcpResult:

@@ -98,6 +98,7 @@ from robotmpc.models.ode import OdeModel
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.problems import SoftTerminal
 from robotmpc.ocp.sqp import SqpOptions
+from robotmpc.ocp.tail_solvers import PinnedNlpSolver
 
 __all__ = [
     "BENCH_MODES",
@@ -374,6 +375,8 @@ class _Runner:
     prepare_time_s: float = 0.0
     controller: Any = None
     probe: dict[str, Any] = field(default_factory=dict)
+    cold_step_s: float | None = None
+    """The solve time of the prepared (cold) solve; None: the first step is the cold one."""
 
 
 @dataclass(frozen=True)
@@ -412,6 +415,7 @@ def _controller_runner(
     # The first step's problem solved once from the nominal start, before any loop (its
     # time reported apart); unprepared modes keep the cold first step.
     prepare_time = controller.prepare() if prepare else 0.0
+    prepared = _prepared(controller) if prepare else None
     plant = setup.plant(plant_kind)
 
     def run() -> _RunOutcome:
@@ -425,7 +429,17 @@ def _controller_runner(
             {"failures": result.failures, "_result": result},
         )
 
-    return _Runner(run, build_time, prepare_time, controller)
+    cold = prepared.solve_time_s if prepared is not None else (prepare_time if prepare else None)
+    return _Runner(run, build_time, prepare_time, controller, cold_step_s=cold)
+
+
+def _prepared(controller: Any) -> Any:
+    """A prepared controller's prepared solution (an ``OcpResult``), or None."""
+    engine = getattr(controller, "engine", None)  # the real-time iteration's
+    if engine is None:
+        intervals = controller.settings.intervals_total
+        engine = getattr(controller.solver(intervals), "engine", None)
+    return None if engine is None else engine.prepared  # (None: per-horizon solvers)
 
 
 def _shrinking(
@@ -453,28 +467,29 @@ def _build_rti(setup: BenchSetup) -> _Runner:
     return _controller_runner(setup, controller, COMPILED_PLANT, prepare=True, started=started)
 
 
-def _cold_sqp(setup: BenchSetup, controller: Any) -> dict[str, Any]:
-    """The first step's problem solved cold by the SQP engine from the interpolated guess
-    (zero multipliers), as configured: what a cold start by SQP instead of IPOPT costs
-    (IPOPT's cold solve is ``prepare_time_s``), and how far its point is from IPOPT's."""
-    settings = setup.settings
-    engine = getattr(controller.solver(settings.intervals_total), "engine", None)
-    sqp = getattr(engine, "sqp", None)
-    if engine is None or sqp is None:
+def _cold_step(setup: BenchSetup, controller: Any) -> dict[str, Any]:
+    """The sqp mode's cold first step: the prepared solve (the first step's problem from the
+    nominal start and the interpolated guess, no previous solution), by SQP when its options
+    say ``cold_start`` and it converges, by IPOPT otherwise; when by SQP, IPOPT's cold solve
+    of the same problem (here, apart) and the largest difference of their points."""
+    prepared = _prepared(controller)
+    engine = getattr(controller.solver(setup.settings.intervals_total), "engine", None)
+    if prepared is None or prepared.warm_start is None or engine is None:
         return {}
-    nlp = engine.nlp
-    x0, target = settings.nominal_start(), np.asarray(settings.x_target)
-    weight = float(settings.terminal_weight_at(0.0) or 0.0)
-    w0 = nlp.default_guess(x0, target, 0)
-    outcome = sqp.solve(x0, target, weight, 0, w0, np.zeros(nlp.nx * nlp.N))
+    by_sqp = bool(prepared.stats.get("sqp_converged")) and not prepared.stats.get("sqp_fallback_to_ipopt")
     probe: dict[str, Any] = {
-        "cold_sqp_s": outcome.solve_time_s,
-        "cold_sqp_iterations": outcome.iterations,
-        "cold_sqp_converged": outcome.converged,
+        "cold_step_s": prepared.solve_time_s,
+        "cold_step_solver": "SQP" if by_sqp else "IPOPT",
+        "cold_step_iterations": prepared.iterations,
     }
-    prepared = engine.prepared
-    if outcome.converged and prepared is not None and prepared.warm_start is not None:
-        probe["cold_sqp_vs_ipopt"] = float(np.abs(outcome.w - prepared.warm_start.w).max())
+    if by_sqp:
+        settings, nlp = setup.settings, engine.nlp
+        x0, target = settings.nominal_start(), np.asarray(settings.x_target)
+        weight = float(settings.terminal_weight_at(0.0) or 0.0)
+        ipopt = PinnedNlpSolver(nlp, settings.ipopt)
+        raw = ipopt.solve(nlp.parameters(x0, target, weight, 0), 0, nlp.default_guess(x0, target, 0))
+        probe["cold_ipopt_s"] = raw.solve_time_s
+        probe["cold_step_vs_ipopt"] = float(np.abs(prepared.warm_start.w - raw.w).max())
     return probe
 
 
@@ -525,7 +540,7 @@ BENCH_MODES: Mapping[str, BenchMode] = _registry(
         "sqp",
         "default: compiled SQP to convergence, prepared",
         COMPILED_PLANT,
-        _shrinking(BenchSetup.sqp_backend, COMPILED_PLANT, prepare=True, probe=_cold_sqp),
+        _shrinking(BenchSetup.sqp_backend, COMPILED_PLANT, prepare=True, probe=_cold_step),
         extras=_sqp_extras,
     ),
     BenchMode(
@@ -624,6 +639,9 @@ class ModeResult:
     plant: str = ""
     prepare_time_s: float = 0.0
     extra: dict[str, Any] = field(default_factory=dict)
+    cold_step_s: float = math.nan
+    """The solve of the first step's problem without a previous solution: the prepared solve
+    of a prepared mode, else the first step (median over repetitions)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -633,6 +651,7 @@ class ModeResult:
             "step_p95_s": self.step_p95_s,
             "step_max_s": self.step_max_s,
             "first_step_s": self.first_step_s,
+            "cold_step_s": self.cold_step_s,
             "loop_wall_s": self.loop_wall_s,
             "terminal_error": self.terminal_error,
             "ratio_vs_baseline": self.ratio_vs_baseline,
@@ -831,7 +850,8 @@ class BenchReport:
                 continue
             lines.append(
                 f"peer {peer.name:<18} {peer.step_median_s * 1e3:9.3f} {peer.step_p95_s * 1e3:9.3f} "
-                f"{peer.step_max_s * 1e3:9.3f} {peer.first_step_s * 1e3:9.2f} {peer.loop_wall_s:9.3f} "
+                f"{peer.step_max_s * 1e3:9.3f} {peer.first_step_s * 1e3:9.2f} {peer.first_step_s * 1e3:9.2f} "
+                f"{peer.loop_wall_s:9.3f} "
                 f"{peer.terminal_error:9.2e} {peer.ratio_vs_baseline:8.1f} {peer.build_time_s:8.2f}  "
                 f"{peer.plant}{'; ' + peer.version if peer.version else ''}"
                 f"{'; ' + peer.detail if peer.detail else ''}"
@@ -841,19 +861,20 @@ class BenchReport:
     def table(self) -> str:
         """A readable table (times in ms)."""
         header = (
-            f"{'mode':<18} {'median':>9} {'p95':>9} {'max':>9} {'first':>9} {'loop':>9} "
+            f"{'mode':<18} {'median':>9} {'p95':>9} {'max':>9} {'first':>9} {'cold':>9} {'loop':>9} "
             f"{'term.err':>9} {'speedup':>8} {'build':>8} {'prepare':>8}  plant"
         )
         lines = [
             f"{self.config.resolved_task.describe()}; "
-            "times per MPC step in ms (warm steps; first: step 0), loop, build and prepare in s",
+            "times per MPC step in ms (warm steps; first: step 0; cold: the first problem without a "
+            "previous solution, the prepared solve of a prepared mode), loop, build and prepare in s",
             header,
             "-" * len(header),
         ]
         for m in self.modes:
             lines.append(
                 f"{m.name:<18} {m.step_median_s * 1e3:9.3f} {m.step_p95_s * 1e3:9.3f} {m.step_max_s * 1e3:9.3f} "
-                f"{m.first_step_s * 1e3:9.2f} {m.loop_wall_s:9.3f} {m.terminal_error:9.2e} "
+                f"{m.first_step_s * 1e3:9.2f} {m.cold_step_s * 1e3:9.2f} {m.loop_wall_s:9.3f} {m.terminal_error:9.2e} "
                 f"{m.ratio_vs_baseline:8.1f} {m.build_time_s:8.2f} {m.prepare_time_s:8.3f}  {m.plant}"
             )
         for m in self.modes:  # modes compared with a converged reference (the real-time iteration)
@@ -871,17 +892,20 @@ class BenchReport:
                     f"solver in {extra['feedback_qp_steps']} of {extra['feedback_steps']} steps"
                 )
             lines.append(line)
-        for m in self.modes:  # a cold start by SQP (the probe of the sqp mode)
-            if "cold_sqp_s" in m.extra:
+        for m in self.modes:  # the cold first step (the probe of the sqp mode)
+            if "cold_step_s" in m.extra:
                 extra = m.extra
-                verdict = "converged" if extra["cold_sqp_converged"] else "not converged"
                 line = (
-                    f"{m.name}: cold from the interpolated guess by SQP: {extra['cold_sqp_s'] * 1e3:.2f} ms, "
-                    f"{extra['cold_sqp_iterations']} iterations, {verdict}"
+                    f"{m.name}: cold first step (the first problem from the interpolated guess, no "
+                    f"previous solution) by {extra['cold_step_solver']}: {extra['cold_step_s'] * 1e3:.2f} ms, "
+                    f"{extra['cold_step_iterations']} iterations"
                 )
-                if "cold_sqp_vs_ipopt" in extra:
-                    line += f", max |w - IPOPT's| {extra['cold_sqp_vs_ipopt']:.1e}"
-                lines.append(line + f" (IPOPT cold, the prepare column: {m.prepare_time_s:.3f} s)")
+                if "cold_step_vs_ipopt" in extra:
+                    line += (
+                        f"; max |w - IPOPT's| {extra['cold_step_vs_ipopt']:.1e} (IPOPT's cold solve "
+                        f"{extra['cold_ipopt_s'] * 1e3:.0f} ms)"
+                    )
+                lines.append(line)
         lines += self._peer_lines()
         mc = self.monte_carlo
         if mc.get("runs"):
@@ -1076,13 +1100,14 @@ def _mode_result(
     if mode.reference is not None and mode.reference in runners and last is not None:
         extra.update(_rti_accuracy(last, runners[mode.reference].controller))
     median = float(np.median(steps))
+    first = float(np.median(record["first"]))
     return ModeResult(
         name=mode.name,
         description=mode.description,
         step_median_s=median,
         step_p95_s=float(np.percentile(steps, 95)),
         step_max_s=float(np.max(steps)),
-        first_step_s=float(np.median(record["first"])),
+        first_step_s=first,
         loop_wall_s=float(np.median(record["wall"])),
         terminal_error=error,
         ratio_vs_baseline=baseline_median / median if median > 0 else math.inf,
@@ -1090,6 +1115,7 @@ def _mode_result(
         plant=mode.plant,
         prepare_time_s=runner.prepare_time_s,
         extra=extra,
+        cold_step_s=first if runner.cold_step_s is None else runner.cold_step_s,
     )
 
 

@@ -25,7 +25,7 @@ from robotmpc.ocp.codegen import CompileLevel, compile_function
 from robotmpc.ocp.problems import SoftTerminal
 from robotmpc.ocp.sqp.active_set import MAX_ACTIVE, ActiveSetQp, ConicQp, FactorSolves, QpStep, TailBounds
 from robotmpc.ocp.sqp.buffers import FunctionBuffer
-from robotmpc.ocp.sqp.functions import build_functions
+from robotmpc.ocp.sqp.functions import build_functions, pin_stages
 from robotmpc.ocp.sqp.stages import ExactHessian, GaussNewton, Linearization
 from robotmpc.ocp.tail_solvers import PinnedNlp
 
@@ -93,6 +93,16 @@ class SqpOptions:
         the linearisation), each also the convergence test of the step before; a step that
         does not shrink to half the one before, or meets a bound, brings a new
         linearisation. The fixed point is the same. 0 (the default): none.
+    frozen_start: with ``frozen_steps``, a solve starts with steps on the factorisation the
+        engine's last linearisation left, when it is of the same terminal weight and of the
+        same or an earlier tail (its stages elapsed since held still), and no bound is in
+        the warm start's working set; a new linearisation when those steps do not contract
+        (as above). In a shrinking-horizon loop a step then usually needs no linearisation
+        at all. The fixed point is the same.
+    cold_start: for the controller that owns the engine (``robotmpc.control.backends``):
+        solve a problem without a previous solution (a run's first step, ``prepare``) by SQP
+        from the interpolated guess with zero multipliers first, and by IPOPT only when that
+        does not converge. False (the default): IPOPT solves cold problems.
     linearization: how a stage's derivatives are computed (``robotmpc.ocp.sqp.stages``):
         ``ExactHessian()`` (flattened SX, exact Newton steps; the default) or
         ``GaussNewton(...)`` (the cost's Hessian only; its Jacobian flattened or chained
@@ -113,6 +123,8 @@ class SqpOptions:
     optimize: bool | CompileLevel | None = None
     linearization: Linearization = field(default_factory=ExactHessian)
     frozen_steps: int = 0
+    frozen_start: bool = True
+    cold_start: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.linearization, (ExactHessian, GaussNewton)):
@@ -125,7 +137,7 @@ class SqpOptions:
             raise ConfigError(f"SQP `max_iter` must be an integer >= 1, got {self.max_iter!r}")
         if self.optimize is not None and not isinstance(self.optimize, (bool, CompileLevel)):
             raise ConfigError(f"SQP `optimize` must be a bool, a CompileLevel or None, got {self.optimize!r}")
-        for flag in ("active_set", "gauss_newton_fallback", "compile"):
+        for flag in ("active_set", "gauss_newton_fallback", "compile", "frozen_start", "cold_start"):
             if not isinstance(getattr(self, flag), bool):
                 raise ConfigError(f"SQP `{flag}` must be a bool, got {getattr(self, flag)!r}")
         frozen = self.frozen_steps
@@ -241,6 +253,8 @@ class SqpEngine:
             for name in ("w", "lam", "p", "lam_w", "x0", "lower", "upper"):
                 self._frozen.bind_input(name, self._kkt.inp[name])
             self._frozen.bind_input("factor", self._kkt.out["factor"])
+        self._problem: tuple[int, float] = (0, math.nan)  # (first, weight) of set_problem
+        self._factor_of: tuple[int, float] | None = None  # (first, weight) of the kkt factor
         self._bounds = TailBounds(nlp)
         self._solves = FactorSolves(self._kkt, solve, nlp.nx, self.N)
         self._active_set = ActiveSetQp(
@@ -293,6 +307,7 @@ class SqpEngine:
         inp = self._kkt.inp
         inp["p"][:] = self.parameters(x_target, weight, first)
         inp["x0"][:] = x0
+        self._problem = (first, float(weight))
         lower, upper = self._bounds.free(first)
         inp["lower"][:] = lower
         inp["upper"][:] = upper
@@ -305,6 +320,7 @@ class SqpEngine:
         inp["lam"][:] = lam_gap
         inp["p"][:] = p
         inp["x0"][:] = x0
+        self._factor_of = None  # (a problem set apart from set_problem)
         self._kkt()
 
     @property
@@ -315,6 +331,13 @@ class SqpEngine:
         out = self._kkt.out
         sensitivity = self._solves.start_sensitivity()
         return out["dw"], out["lam_gap"], out["lam_x0"], float(out["pivot"][0]), sensitivity
+
+    @property
+    def factor(self) -> Vector:
+        """The packed Riccati factorisation of the last linearisation (a view of the engine's
+        buffer; layout in ``robotmpc.ocp.sqp.functions``: per stage A, B, P_{k+1},
+        (R + B' P B)^-1, S + B' P A column-major, then H_0's xx and ux blocks)."""
+        return self._kkt.out["factor"]
 
     def gradient_responses(self, indices: NDArray[np.intp]) -> tuple[Vector, Vector, Vector]:
         """How the last linearisation's bound-free step answers a unit increase of the cost
@@ -472,7 +495,7 @@ class SqpEngine:
         checks, dw0, lam0, lam_x0 = out["checks"], out["dw"], out["lam_gap"], out["lam_x0"]
         lbw, ubw = self.qp_bounds(first)
         nx = self.nx
-        frozen_left = 0
+        frozen_left = options.frozen_steps if self._frozen_start(it, first) else 0
         while True:
             w_in[:] = it.w
             lam_in[:] = it.lam
@@ -507,6 +530,23 @@ class SqpEngine:
             if not self._qp_step(it, lbw, ubw, x0, first):
                 return False
 
+    def _frozen_start(self, it: _Iterate, first: int) -> bool:
+        """True when the solve may start on the stored factorisation (``frozen_start``);
+        then the stages elapsed since it was computed are made elapsed in it."""
+        stored = self._factor_of
+        if not (
+            self._frozen is not None
+            and self.options.frozen_start
+            and stored is not None
+            and stored[0] <= first
+            and stored[1] == self._problem[1]
+            and not it.working
+        ):
+            return False
+        pin_stages(self._kkt.out["factor"], self.nx, self.nu, self.N, range(stored[0], first))
+        self._factor_of = self._problem
+        return True
+
     def _frozen_step(self, it: _Iterate, first: int) -> bool | None:
         """At the iterate: True when the last step converged, False when out of iterations,
         else None, having taken the step on the stored factorisation (``it.frozen_taken``)
@@ -528,7 +568,7 @@ class SqpEngine:
         if it.iterations == options.max_iter:
             return False
         contracts = step <= max(_FROZEN_CONTRACTION * it.step_norm, options.step_tol)
-        if not (math.isfinite(step) and excess <= 0 and contracts):
+        if not (math.isfinite(step) and excess <= 0 and contracts and step <= options.trust_radius):
             return None
         it.iterations += 1
         it.step_norm = step
@@ -543,6 +583,7 @@ class SqpEngine:
     def _linearize_convex(self) -> None:
         """The QP data at the current point; with a non-positive pivot of the exact Hessian and
         ``gauss_newton_fallback``, again with the cost's Hessian alone."""
+        self._factor_of = self._problem
         self._kkt()
         if self._kkt.out["pivot"][0] > 0 or not self.options.gauss_newton_fallback:
             return

@@ -37,6 +37,7 @@ __all__ = [
     "build_functions",
     "factor_size",
     "ldl_inverse",
+    "pin_stages",
     "split_factor",
 ]
 
@@ -64,6 +65,23 @@ def split_factor(packed: Any, nx: int, nu: int) -> tuple[Any, Any, Any, Any, Any
         offset += rows * cols
     A, B, P_next, R_inv, S = pieces
     return A, B, P_next, R_inv, S
+
+
+def pin_stages(packed: np.ndarray, nx: int, nu: int, N: int, stages: range) -> None:
+    """Make ``stages`` of a packed factorisation (the KKT function's ``factor``, a float
+    array) those of elapsed stages, in place: A = I, B = 0, S = 0, and H_0's blocks 0 when
+    stage 0 is among them. A factorisation of a tail from ``first`` then serves a later
+    tail from ``stages.stop`` in steps on a stored factorisation: an elapsed stage's
+    P_{k+1} and (R + B' P B)^-1 do not enter its step (its gap, state step and input
+    gradient are zero)."""
+    per_stage = factor_size(nx, nu)
+    for k in stages:
+        column = packed[k * per_stage : (k + 1) * per_stage]
+        column[: nx * nx] = np.eye(nx).ravel()
+        column[nx * nx : nx * nx + nx * nu] = 0.0
+        column[per_stage - nu * nx :] = 0.0
+    if 0 in stages:
+        packed[N * per_stage :] = 0.0
 
 
 def _pivot_inverse(block: Any) -> tuple[Any, Any]:
