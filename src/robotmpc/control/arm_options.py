@@ -27,8 +27,11 @@ def arm_sqp_options(integrator: Integrator) -> SqpOptions:
     from the inverse dynamics (16,821 instructions against 45,877 for differentiating the
     ABA), up to 8 steps on each factorisation (the linear convergence of Gauss-Newton costs
     3 to 5 iterations per step under the payload mismatch: a step on a stored factorisation
-    costs a third of a linearisation), compiled at -O2 for this processor whatever the source
-    size (``CompileLevel.O2_NATIVE``)."""
+    costs a third of a linearisation), each solve starting on the last factorisation
+    (``frozen_start``: in the bench's loop one linearisation per run, 0.68 against 0.94 ms a
+    step in one profile), up to 20 iterations, cold problems by SQP first (``cold_start``:
+    the bench's cold first step 6.5 ms, 10 iterations, against IPOPT's 0.6 s), compiled at
+    -O2 for this processor whatever the source size (``CompileLevel.O2_NATIVE``)."""
     linearization = GaussNewton(ChainedJacobian(integrator, InverseDynamicsDerivatives()))
     return SqpOptions(
         linearization=linearization,

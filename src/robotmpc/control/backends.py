@@ -10,8 +10,10 @@ A backend is a typed record that says how ``ShrinkingHorizonMpc`` solves its tai
 - ``PinnedSqp`` -- full-step exact-Hessian SQP (``robotmpc.ocp.sqp``: compiled QP data, Riccati
   steps, an active-set method on the Riccati factorisation for active bounds, qrqp when that
   cannot) from the previous step's solution, to convergence; IPOPT on the pinned NLP for the
-  cold first step and whenever SQP does not converge within its iteration limit (these IPOPT
-  solvers are built on first use, not with the controller).
+  cold first step (with ``SqpOptions.cold_start``, the arms' choice, the SQP from the
+  interpolated guess first, IPOPT only when it does not converge) and whenever SQP does not
+  converge within its iteration limit (these IPOPT solvers are built on first use, not with
+  the controller).
 
 ``PinnedEngine.prepare`` solves the first step's problem once from a nominal start before
 any loop; a run's first step then solves from its own estimate by SQP (or the warm solver)
@@ -91,7 +93,8 @@ class PinnedFatrop:
 
 @dataclass(frozen=True)
 class PinnedSqp:
-    """Exact-Hessian SQP to convergence from the previous solution; IPOPT when cold or not converged."""
+    """SQP to convergence from the previous solution (``sqp``: exact Hessian by default);
+    IPOPT when cold (unless ``sqp.cold_start``) or not converged."""
 
     sqp: SqpOptions = field(default_factory=SqpOptions)
     ipopt: PinnedIpopt = field(default_factory=PinnedIpopt)
@@ -144,9 +147,10 @@ class PinnedEngine:
     With ``PinnedSqp`` the engine builds only the SQP; its IPOPT solvers (the cold one, and
     the warm one for an SQP solve that does not converge) are built on first use and kept,
     their seconds in ``fallback_build_time_s``, apart from the engine's own ``build_time_s``
-    (``built_solvers`` says which exist). The cold solves are still IPOPT's, so ``prepare``
-    (or an unprepared first step) builds the cold one; a loop whose SQP solves all converge
-    never builds the warm one.
+    (``built_solvers`` says which exist). The cold solves are IPOPT's unless the SQP options
+    say ``cold_start`` (then the SQP's when it converges from the interpolated guess), so
+    ``prepare`` (or an unprepared first step) builds the cold one only when it is needed; a
+    loop whose SQP solves all converge never builds the warm one.
     """
 
     def __init__(

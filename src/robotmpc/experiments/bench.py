@@ -10,8 +10,8 @@ interleaved repetition by repetition. The loop is a task (a strategy record):
 - ``ArmTask`` (``--model ARM``) -- a rest-to-rest move of a real arm (N = 30, h = delta =
   0.05 s, home -> target, the file's bounds, a payload on the plant); the SQP and RTI modes
   take the arm options (``robotmpc.control.arm_options.arm_sqp_options``: Gauss-Newton
-  steps, the Jacobian chained over the integrator's stages from the inverse dynamics), see
-  ``ArmTask``.
+  steps, the Jacobian chained over the integrator's stages from the inverse dynamics, steps
+  on the last factorisation, cold problems by SQP first), see ``ArmTask``.
 
 The modes (``BENCH_MODES``):
 
@@ -38,7 +38,10 @@ solved once from the nominal start (``ShrinkingHorizonMpc.prepare``, time report
 ``prepare_time_s``, apart from ``build_time_s``), and each run's first step then solves the
 problem from its own estimate, warm-started from that solution. Per mode: per-step solve time
 median, 95th percentile and max over the warm steps (step 0 excluded) of all repetitions, the
-first step (median over repetitions), the closed loop's wall time (plant included), the
+first step (median over repetitions), the cold step (the first step's problem solved without
+any previous solution: the prepared solve of a prepared mode, by SQP in the arm task's sqp
+mode when it converges, else the first step; the sqp mode's line compares its point with
+IPOPT's cold solution of the same problem), the closed loop's wall time (plant included), the
 terminal error and ``ratio_vs_baseline`` = baseline median step / the mode's (a speedup, > 1
 is faster). Monte Carlo throughput: noisy closed loops of the default controller per minute on
 all cores (one process per core, each building and preparing its controller once), with the

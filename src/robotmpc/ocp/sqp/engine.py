@@ -397,6 +397,8 @@ class SqpEngine:
         if lam_w is None or lam_w.shape != (self.size,):
             return {}
         values = np.asarray(lam_w, dtype=float)
+        if not values[self.nx :].any():
+            return {}  # (the common case: no bound active)
         threshold = 1e-6 * max(1.0, float(np.abs(values).max()))
         lbw, ubw = self.qp_bounds(first)
         guess: dict[int, bool] = {}
@@ -555,7 +557,7 @@ class SqpEngine:
         frozen = self._frozen
         assert frozen is not None
         frozen()
-        gap, stationarity, step, excess = (float(v) for v in frozen.out["checks"])
+        gap, stationarity, step, excess = frozen.out["checks"].tolist()
         it.gap_norm, it.stationarity = gap, stationarity
         it.frozen_taken = False
         if (
