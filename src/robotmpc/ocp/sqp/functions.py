@@ -565,6 +565,17 @@ def _cramer2(matrix: Any, rhs: Any) -> Any:
     )
 
 
+def _stored_jtl(nx: int, nu: int) -> ca.Function:
+    """(packed factorisation of a stage, lambda_k) -> [A' lambda_k; B' lambda_k], one SX
+    function (mapped over the stages: a ninth of a step's cost as MX slices, 9 us for the
+    Panda's 30 stages)."""
+    packed = ca.SX.sym("factor", factor_size(nx, nu))
+    lam = ca.SX.sym("lam", nx)
+    A, B, _, _, _ = split_factor(packed, nx, nu)
+    jtl = ca.vertcat(ca.mtimes(A.T, lam), ca.mtimes(B.T, lam))
+    return ca.Function("stored_jtl", [packed, lam], [jtl], ["factor", "lam"], ["JtL"])
+
+
 def _frozen_function(pt: _Point, checks: ca.Function, factor: _StoredFactor) -> ca.Function:
     """A step on a stored factorisation (a simplified Gauss-Newton step): at the point
     (w, lambda), the gap g and the Lagrangian gradient r = grad f + A' lambda exactly, then the
@@ -578,12 +589,8 @@ def _frozen_function(pt: _Point, checks: ca.Function, factor: _StoredFactor) -> 
     F_c, JtL_c = checks(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T)
     gap = _gap(pt, F_c)
     residual = _residual(pt, JtL_c)
-    frozen_jtl = []
-    for k in range(N):
-        A, B, _, _, _ = split_factor(factor.stages[:, k], nx, nu)
-        lam_k = pt.Lam[:, k]
-        frozen_jtl.append(ca.vertcat(ca.mtimes(A.T, lam_k), ca.mtimes(B.T, lam_k)))
-    G = pt.grad + ca.vertcat(ca.vec(JtL_c - ca.horzcat(*frozen_jtl)), ca.MX(nx, 1))
+    frozen_jtl = _stored_jtl(nx, nu).map(N)(factor.stages, pt.Lam)
+    G = pt.grad + ca.vertcat(ca.vec(JtL_c - frozen_jtl), ca.MX(nx, 1))
     x0 = ca.MX.sym("x0", nx)
     lower = ca.MX.sym("lower", pt.w.numel())
     upper = ca.MX.sym("upper", pt.w.numel())
