@@ -10,8 +10,10 @@ A backend is a typed record that says how ``ShrinkingHorizonMpc`` solves its tai
 - ``PinnedSqp`` -- full-step exact-Hessian SQP (``robotmpc.ocp.sqp``: compiled QP data, Riccati
   steps, an active-set method on the Riccati factorisation for active bounds, qrqp when that
   cannot) from the previous step's solution, to convergence; IPOPT on the pinned NLP for the
-  cold first step and whenever SQP does not converge within its iteration limit (these IPOPT
-  solvers are built on first use, not with the controller).
+  cold first step (with ``SqpOptions.cold_start``, the arms' choice, the SQP from the
+  interpolated guess first, IPOPT only when it does not converge) and whenever SQP does not
+  converge within its iteration limit (these IPOPT solvers are built on first use, not with
+  the controller).
 
 ``PinnedEngine.prepare`` solves the first step's problem once from a nominal start before
 any loop; a run's first step then solves from its own estimate by SQP (or the warm solver)
@@ -38,7 +40,7 @@ from robotmpc.ocp.nlpsol import FatropOptions, IpoptOptions
 from robotmpc.ocp.problems import FixedTimeProblem, OcpProblem, SoftTerminal, TerminalCondition, _vector
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.solver import InitialGuess
-from robotmpc.ocp.sqp import SqpEngine, SqpOptions
+from robotmpc.ocp.sqp import SqpEngine, SqpOptions, SqpOutcome
 from robotmpc.ocp.tail_solvers import (
     PinnedNlp,
     PinnedNlpSolver,
@@ -91,7 +93,8 @@ class PinnedFatrop:
 
 @dataclass(frozen=True)
 class PinnedSqp:
-    """Exact-Hessian SQP to convergence from the previous solution; IPOPT when cold or not converged."""
+    """SQP to convergence from the previous solution (``sqp``: exact Hessian by default);
+    IPOPT when cold (unless ``sqp.cold_start``) or not converged."""
 
     sqp: SqpOptions = field(default_factory=SqpOptions)
     ipopt: PinnedIpopt = field(default_factory=PinnedIpopt)
@@ -145,9 +148,10 @@ class PinnedEngine:
     With ``PinnedSqp`` the engine builds only the SQP; its IPOPT solvers (the cold one, and
     the warm one for an SQP solve that does not converge) are built on first use and kept,
     their seconds in ``fallback_build_time_s``, apart from the engine's own ``build_time_s``
-    (``built_solvers`` says which exist). The cold solves are still IPOPT's, so ``prepare``
-    (or an unprepared first step) builds the cold one; a loop whose SQP solves all converge
-    never builds the warm one.
+    (``built_solvers`` says which exist). The cold solves are IPOPT's unless the SQP options
+    say ``cold_start`` (then the SQP's when it converges from the interpolated guess), so
+    ``prepare`` (or an unprepared first step) builds the cold one only when it is needed; a
+    loop whose SQP solves all converge never builds the warm one.
     """
 
     def __init__(
@@ -276,7 +280,7 @@ class PinnedEngine:
                 return attempt
             logger.info("the first step from the prepared solution failed (%s): cold", attempt.solver_status)
             w0 = nlp.default_guess(x0, x_target, first)
-            cold = self._result(self._cold.solve(p, first, w0), first, x_target, weight)
+            cold = self._solve_cold(x0, x_target, weight, first, w0, p)
             return replace(cold, solve_time_s=cold.solve_time_s + attempt.solve_time_s)
         warm = start.warm_start if isinstance(start, OcpResult) else None
         if warm is not None and warm.w.shape != (nlp.layout.size,):
@@ -288,8 +292,7 @@ class PinnedEngine:
                 w0 = nlp.full_guess(x0, first, start)
             else:
                 w0 = nlp.default_guess(x0, x_target, first)
-            raw = self._cold.solve(p, first, w0)
-            return self._result(raw, first, x_target, weight)
+            return self._solve_cold(x0, x_target, weight, first, w0, p)
         assert isinstance(start, OcpResult)
         return self._solve_warm(x0, x_target, weight, first, start, p, cold_fallback=False, theta=theta)
 
@@ -302,6 +305,51 @@ class PinnedEngine:
         message: str | None = None,
     ) -> OcpResult:
         return tail_result(self.nlp, raw, first, x_target, weight, message=message)
+
+    def _solve_cold(
+        self,
+        x0: NDArray[np.float64],
+        x_target: NDArray[np.float64],
+        weight: float,
+        first: int,
+        w0: NDArray[np.float64],
+        p: NDArray[np.float64],
+    ) -> OcpResult:
+        """Without a previous solution, from the guess w0: by SQP (zero multipliers) when its
+        options say ``cold_start`` and it converges, else by the cold IPOPT (built on first
+        use); the time of an unconverged SQP attempt is added to IPOPT's."""
+        sqp = self._sqp
+        if sqp is None or not sqp.options.cold_start:
+            return self._result(self._cold.solve(p, first, w0), first, x_target, weight)
+        outcome = sqp.solve(x0, x_target, weight, first, w0, np.zeros(self.nlp.nx * self.nlp.N))
+        if outcome.converged:
+            return self._result(
+                self._sqp_solution(outcome, fallback=False), first, x_target, weight, message=_SQP_SOLVED
+            )
+        logger.info(
+            "cold SQP did not converge in %d iterations (step %.2e, gap %.2e): IPOPT",
+            outcome.iterations,
+            outcome.step_norm,
+            outcome.gap_norm,
+        )
+        raw = self._cold.solve(p, first, w0)
+        return self._result(_after_sqp(raw, outcome), first, x_target, weight)
+
+    def _sqp_solution(self, outcome: SqpOutcome, *, fallback: bool) -> RawSolution:
+        """A converged SQP outcome as the pinned NLP's solution."""
+        sqp = self._sqp
+        assert sqp is not None
+        lam_w, lam_g = sqp.nlp_multipliers(outcome.lam_gap, outcome.lam_w)
+        return RawSolution(
+            w=outcome.w,
+            lam_w=lam_w,
+            lam_g=lam_g,
+            status=SolveStatus.SOLVED,
+            solver_status=_sqp_status(outcome, sqp.options.qp_solver.value),
+            iterations=outcome.iterations,
+            solve_time_s=outcome.solve_time_s,
+            stats=_sqp_stats(outcome, fallback=fallback),
+        )
 
     def _solve_warm(
         self,
@@ -334,18 +382,8 @@ class PinnedEngine:
                 x0, x_target, weight, first, w0, sqp.multipliers_from_nlp(warm.lam_g), warm.lam_w, theta
             )
             if outcome.converged:
-                lam_w, lam_g = sqp.nlp_multipliers(outcome.lam_gap, outcome.lam_w)
-                raw = RawSolution(
-                    w=outcome.w,
-                    lam_w=lam_w,
-                    lam_g=lam_g,
-                    status=SolveStatus.SOLVED,
-                    solver_status=_sqp_status(outcome, sqp.options.qp_solver.value),
-                    iterations=outcome.iterations,
-                    solve_time_s=outcome.solve_time_s,
-                    stats=_sqp_stats(outcome, fallback=False),
-                )
-                return self._result(raw, first, x_target, weight, message="solved to tolerance (SQP)")
+                raw = self._sqp_solution(outcome, fallback=False)
+                return self._result(raw, first, x_target, weight, message=_SQP_SOLVED)
             if cold_fallback:
                 return _unconverged(outcome, start)
             logger.info(
@@ -355,17 +393,22 @@ class PinnedEngine:
                 outcome.gap_norm,
             )
             raw = self._warm.solve(p, first, w0, warm.lam_w, warm.lam_g)
-            raw = RawSolution(
-                **{
-                    **raw.__dict__,
-                    "solve_time_s": raw.solve_time_s + outcome.solve_time_s,
-                    "iterations": raw.iterations + outcome.iterations,
-                    "stats": {**raw.stats, **_sqp_stats(outcome, fallback=True)},
-                }
-            )
-            return self._result(raw, first, x_target, weight)
+            return self._result(_after_sqp(raw, outcome), first, x_target, weight)
         raw = self._warm.solve(p, first, w0, warm.lam_w, warm.lam_g)
         return self._result(raw, first, x_target, weight)
+
+
+_SQP_SOLVED = "solved to tolerance (SQP)"
+
+
+def _after_sqp(raw: RawSolution, outcome: SqpOutcome) -> RawSolution:
+    """An IPOPT solution after an unconverged SQP attempt: both times and iterations."""
+    return replace(
+        raw,
+        solve_time_s=raw.solve_time_s + outcome.solve_time_s,
+        iterations=raw.iterations + outcome.iterations,
+        stats={**raw.stats, **_sqp_stats(outcome, fallback=True)},
+    )
 
 
 def _unconverged(outcome: Any, start: OcpResult) -> OcpResult:

@@ -37,6 +37,7 @@ __all__ = [
     "build_functions",
     "factor_size",
     "ldl_inverse",
+    "pin_stages",
     "split_factor",
 ]
 
@@ -64,6 +65,23 @@ def split_factor(packed: Any, nx: int, nu: int) -> tuple[Any, Any, Any, Any, Any
         offset += rows * cols
     A, B, P_next, R_inv, S = pieces
     return A, B, P_next, R_inv, S
+
+
+def pin_stages(packed: np.ndarray, nx: int, nu: int, N: int, stages: range) -> None:
+    """Make ``stages`` of a packed factorisation (the KKT function's ``factor``, a float
+    array) those of elapsed stages, in place: A = I, B = 0, S = 0, and H_0's blocks 0 when
+    stage 0 is among them. A factorisation of a tail from ``first`` then serves a later
+    tail from ``stages.stop`` in steps on a stored factorisation: an elapsed stage's
+    P_{k+1} and (R + B' P B)^-1 do not enter its step (its gap, state step and input
+    gradient are zero)."""
+    per_stage = factor_size(nx, nu)
+    for k in stages:
+        column = packed[k * per_stage : (k + 1) * per_stage]
+        column[: nx * nx] = np.eye(nx).ravel()
+        column[nx * nx : nx * nx + nx * nu] = 0.0
+        column[per_stage - nu * nx :] = 0.0
+    if 0 in stages:
+        packed[N * per_stage :] = 0.0
 
 
 def _pivot_inverse(block: Any) -> tuple[Any, Any]:
@@ -550,6 +568,17 @@ def _cramer2(matrix: Any, rhs: Any) -> Any:
     )
 
 
+def _stored_jtl(nx: int, nu: int) -> ca.Function:
+    """(packed factorisation of a stage, lambda_k) -> [A' lambda_k; B' lambda_k], one SX
+    function (mapped over the stages: a ninth of a step's cost as MX slices, 9 us for the
+    Panda's 30 stages)."""
+    packed = ca.SX.sym("factor", factor_size(nx, nu))
+    lam = ca.SX.sym("lam", nx)
+    A, B, _, _, _ = split_factor(packed, nx, nu)
+    jtl = ca.vertcat(ca.mtimes(A.T, lam), ca.mtimes(B.T, lam))
+    return ca.Function("stored_jtl", [packed, lam], [jtl], ["factor", "lam"], ["JtL"])
+
+
 def _frozen_function(pt: _Point, checks: ca.Function, factor: _StoredFactor) -> ca.Function:
     """A step on a stored factorisation (a simplified Gauss-Newton step): at the point
     (w, lambda), the gap g and the Lagrangian gradient r = grad f + A' lambda exactly, then the
@@ -563,12 +592,8 @@ def _frozen_function(pt: _Point, checks: ca.Function, factor: _StoredFactor) -> 
     F_c, JtL_c = checks(pt.mask.T, pt.X, pt.U, pt.Lam, pt.mask.T, pt.theta)
     gap = _gap(pt, F_c)
     residual = _residual(pt, JtL_c)
-    frozen_jtl = []
-    for k in range(N):
-        A, B, _, _, _ = split_factor(factor.stages[:, k], nx, nu)
-        lam_k = pt.Lam[:, k]
-        frozen_jtl.append(ca.vertcat(ca.mtimes(A.T, lam_k), ca.mtimes(B.T, lam_k)))
-    G = pt.grad + ca.vertcat(ca.vec(JtL_c - ca.horzcat(*frozen_jtl)), ca.MX(nx, 1))
+    frozen_jtl = _stored_jtl(nx, nu).map(N)(factor.stages, pt.Lam)
+    G = pt.grad + ca.vertcat(ca.vec(JtL_c - frozen_jtl), ca.MX(nx, 1))
     x0 = ca.MX.sym("x0", nx)
     lower = ca.MX.sym("lower", pt.w.numel())
     upper = ca.MX.sym("upper", pt.w.numel())
