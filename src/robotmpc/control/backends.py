@@ -280,7 +280,7 @@ class PinnedEngine:
                 return attempt
             logger.info("the first step from the prepared solution failed (%s): cold", attempt.solver_status)
             w0 = nlp.default_guess(x0, x_target, first)
-            cold = self._solve_cold(x0, x_target, weight, first, w0, p)
+            cold = self._solve_cold(x0, x_target, weight, first, w0, p, theta)
             return replace(cold, solve_time_s=cold.solve_time_s + attempt.solve_time_s)
         warm = start.warm_start if isinstance(start, OcpResult) else None
         if warm is not None and warm.w.shape != (nlp.layout.size,):
@@ -292,7 +292,7 @@ class PinnedEngine:
                 w0 = nlp.full_guess(x0, first, start)
             else:
                 w0 = nlp.default_guess(x0, x_target, first)
-            return self._solve_cold(x0, x_target, weight, first, w0, p)
+            return self._solve_cold(x0, x_target, weight, first, w0, p, theta)
         assert isinstance(start, OcpResult)
         return self._solve_warm(x0, x_target, weight, first, start, p, cold_fallback=False, theta=theta)
 
@@ -314,6 +314,7 @@ class PinnedEngine:
         first: int,
         w0: NDArray[np.float64],
         p: NDArray[np.float64],
+        theta: ArrayLike | None = None,
     ) -> OcpResult:
         """Without a previous solution, from the guess w0: by SQP (zero multipliers) when its
         options say ``cold_start`` and it converges, else by the cold IPOPT (built on first
@@ -321,7 +322,7 @@ class PinnedEngine:
         sqp = self._sqp
         if sqp is None or not sqp.options.cold_start:
             return self._result(self._cold.solve(p, first, w0), first, x_target, weight)
-        outcome = sqp.solve(x0, x_target, weight, first, w0, np.zeros(self.nlp.nx * self.nlp.N))
+        outcome = sqp.solve(x0, x_target, weight, first, w0, np.zeros(self.nlp.nx * self.nlp.N), theta=theta)
         if outcome.converged:
             return self._result(
                 self._sqp_solution(outcome, fallback=False), first, x_target, weight, message=_SQP_SOLVED
