@@ -39,6 +39,7 @@ from robotmpc.ocp.problems import FixedTimeProblem, OcpProblem, SoftTerminal, Te
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.solver import InitialGuess
 from robotmpc.ocp.sqp import SqpEngine, SqpOptions
+from robotmpc.ocp.sqp.constrained import sqp_engine
 from robotmpc.ocp.tail_solvers import (
     PinnedNlp,
     PinnedNlpSolver,
@@ -174,7 +175,7 @@ class PinnedEngine:
         self._cold_solver: PinnedNlpSolver | None = None
         self._warm_solver: PinnedNlpSolver | None = None
         if isinstance(backend, PinnedSqp):
-            self._sqp = SqpEngine(self.nlp, backend.sqp)
+            self._sqp = sqp_engine(self.nlp, backend.sqp)  # (with path constraints: ConstrainedSqpEngine)
             self.compile_time_s = self._sqp.compile_time_s
         else:  # the backend's own solvers: built with the engine
             self._cold_solver = PinnedNlpSolver(self.nlp, self._cold_options)

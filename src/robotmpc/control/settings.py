@@ -23,6 +23,7 @@ from robotmpc.ocp.problems import (
     ExactTerminal,
     FixedTimeProblem,
     SoftTerminal,
+    StateConstraint,
     TerminalCondition,
     grid_count,
     whole_multiple,
@@ -77,6 +78,8 @@ class ShrinkingHorizonSettings:
     ipopt: IPOPT's options for the per-horizon backend and for cold starts.
     backend: how the tail problems are solved (``robotmpc.control.backends``); None picks
         ``default_backend``: the compiled SQP on one pinned NLP where it applies.
+    constraints: path constraints on the states (``StateConstraint``, times absolute from
+        the start of the run), in every tail problem.
     """
 
     model: Model = field(default_factory=_benchmark_model)
@@ -93,6 +96,7 @@ class ShrinkingHorizonSettings:
     integrator: Integrator = field(default_factory=RK4)
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
     backend: ControllerBackend | None = None
+    constraints: tuple[StateConstraint, ...] = ()
 
     def __post_init__(self) -> None:
         for name in ("tf", "h", "delta"):
@@ -123,7 +127,7 @@ class ShrinkingHorizonSettings:
         object.__setattr__(self, "model", as_model(self.model))
         # Validate the rest through the problem record once, and keep its resolved values.
         full = self.problem(self.intervals_total, t0=0.0)
-        for name in ("x_target", "R", "bounds"):
+        for name in ("x_target", "R", "bounds", "constraints"):
             object.__setattr__(self, name, getattr(full, name))
 
     def resolved_backend(self) -> ControllerBackend:
@@ -182,4 +186,5 @@ class ShrinkingHorizonSettings:
             bounds=self.bounds,
             guide=self.guide,
             t0=t0,
+            constraints=self.constraints,
         )

@@ -40,9 +40,12 @@ Modules, by job:
 - ``active_set``: the QP with its bounds (active-set method, conic QP fallback);
 - ``stages``: how a stage is linearised (``ExactHessian``, ``GaussNewton`` with a flattened
   or chained Jacobian): the strategy records of ``SqpOptions.linearization``;
-- ``engine``: ``SqpEngine``, the SQP loop, with ``SqpOptions``, ``SqpOutcome``, ``QpSolver``.
+- ``engine``: ``SqpEngine``, the SQP loop, with ``SqpOptions``, ``SqpOutcome``, ``QpSolver``;
+- ``constrained``: ``ConstrainedSqpEngine``, the same on a problem with path constraints
+  (their rows in the active-set method), and ``sqp_engine``, which picks one of the two.
 """
 
+from robotmpc.ocp.sqp.constrained import ConstrainedSqpEngine, sqp_engine
 from robotmpc.ocp.sqp.engine import QpData, QpSolver, SqpEngine, SqpOptions, SqpOutcome
 from robotmpc.ocp.sqp.stages import (
     AutomaticOdeJacobian,
@@ -56,6 +59,7 @@ from robotmpc.ocp.sqp.stages import (
 __all__ = [
     "AutomaticOdeJacobian",
     "ChainedJacobian",
+    "ConstrainedSqpEngine",
     "ExactHessian",
     "FlatJacobian",
     "GaussNewton",
@@ -65,4 +69,5 @@ __all__ = [
     "SqpEngine",
     "SqpOptions",
     "SqpOutcome",
+    "sqp_engine",
 ]

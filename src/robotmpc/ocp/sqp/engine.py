@@ -210,6 +210,10 @@ def _csc(sparsity: ca.Sparsity, values: Vector) -> sp.csc_matrix:
 class SqpEngine:
     """Exact-Hessian SQP on a pinned NLP with a soft terminal and no guiding constraints."""
 
+    row_curvature = False
+    """True (``ConstrainedSqpEngine``): the KKT function takes the path constraints' Hessian
+    blocks as inputs ``H_stages`` and ``H_end`` (``build_functions``)."""
+
     def __init__(self, nlp: PinnedNlp, options: SqpOptions | None = None) -> None:
         options = options or SqpOptions()
         problem = nlp.problem
@@ -224,7 +228,9 @@ class SqpEngine:
         self.options = options
         self.N, self.h = problem.N, problem.h
         self.size = nlp.layout.size
-        functions = build_functions(nlp, options.linearization, frozen=options.frozen_steps > 0)
+        functions = build_functions(
+            nlp, options.linearization, frozen=options.frozen_steps > 0, row_curvature=self.row_curvature
+        )
         self._h_sparsity, self._a_sparsity = functions.h_sparsity, functions.a_sparsity
         to_compile = list(functions.all()) + ([functions.frozen] if functions.frozen is not None else [])
         compiled = [

@@ -392,10 +392,14 @@ def _riccati_step(
 
 
 def _kkt_function(
-    nlp: PinnedNlp, pt: _Point, stages: ca.Function
+    nlp: PinnedNlp, pt: _Point, stages: ca.Function, row_curvature: bool = False
 ) -> tuple[ca.Function, ca.Sparsity, ca.Sparsity]:
     """The KKT data function with the bound-free Riccati step and its factorisation, the
-    sparsity of H and of A (both returned as their nonzeros in column-major order)."""
+    sparsity of H and of A (both returned as their nonzeros in column-major order).
+
+    ``row_curvature``: two more inputs, ``H_stages`` (nz, nz N) and ``H_end`` (nx, nx), added
+    to the stage blocks and the terminal block of H (times ``curvature``): the Hessian of
+    the path constraints' multiplier terms (``robotmpc.ocp.sqp.constrained``)."""
     nx, nu, N, size = pt.nx, pt.nu, pt.N, nlp.layout.size
     nz = nx + nu
     x0 = ca.MX.sym("x0", nx)
@@ -409,6 +413,11 @@ def _kkt_function(
     terminal_H = 2 * pt.weight * pt.P
     cost_block = ca.DM(ca.diagcat(ca.DM.zeros(nx, nx), pt.r2))
     blocks = curvature * Hs + ca.repmat(cost_block, 1, N)  # (nz, nz N), dense
+    extra_in: list[Any] = []
+    if row_curvature:
+        extra_in = [ca.MX.sym("H_stages", nz, nz * N), ca.MX.sym("H_end", nx, nx)]
+        blocks = blocks + curvature * extra_in[0]
+        terminal_H = terminal_H + curvature * extra_in[1]
     h_sparsity = ca.diagcat(*([ca.Sparsity.dense(nz, nz)] * N), ca.Sparsity.dense(nx, nx))
     H = ca.vertcat(ca.vec(blocks), ca.vec(terminal_H))
     a_sparsity, order = _a_template(nx, nu, N, size)
@@ -427,9 +436,10 @@ def _kkt_function(
     )
     kkt = ca.Function(
         "robotmpc_sqp_kkt",
-        [pt.w, pt.lam_gap, pt.p, x0, pt.lam_w, lower, upper, curvature],
+        [pt.w, pt.lam_gap, pt.p, x0, pt.lam_w, lower, upper, curvature, *extra_in],
         [ca.densify(e) for e in (H, pt.grad, A, gap, dw, lam_new, lam_x0, pivot, packed, residual, checks)],
-        ["w", "lam", "p", "x0", "lam_w", "lower", "upper", "curvature"],
+        ["w", "lam", "p", "x0", "lam_w", "lower", "upper", "curvature"]
+        + (["H_stages", "H_end"] if row_curvature else []),
         ["H", "grad", "A", "gap", "dw", "lam_gap", "lam_x0", "pivot", "factor", "residual", "checks"],
     )
     return kkt, h_sparsity, a_sparsity
@@ -619,14 +629,19 @@ class EngineFunctions:
 
 
 def build_functions(
-    nlp: PinnedNlp, linearization: Linearization | None = None, *, frozen: bool = False
+    nlp: PinnedNlp,
+    linearization: Linearization | None = None,
+    *,
+    frozen: bool = False,
+    row_curvature: bool = False,
 ) -> EngineFunctions:
     """The engine's functions for the pinned NLP (a soft terminal: its P enters H); the
     stages linearised as ``linearization`` says (default ``ExactHessian()``); with
-    ``frozen`` also the step on a stored factorisation (``robotmpc_sqp_frozen``)."""
+    ``frozen`` also the step on a stored factorisation (``robotmpc_sqp_frozen``); with
+    ``row_curvature`` the KKT function takes the path constraints' Hessian blocks."""
     stages, checks = _stage_switches(nlp, linearization or ExactHessian())
     pt = _point(nlp)
-    kkt, h_sparsity, a_sparsity = _kkt_function(nlp, pt, stages)
+    kkt, h_sparsity, a_sparsity = _kkt_function(nlp, pt, stages, row_curvature)
     factor = _StoredFactor.symbolic(nlp.nx, nlp.nu, nlp.N)
     size = nlp.layout.size
     return EngineFunctions(

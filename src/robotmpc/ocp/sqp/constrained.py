@@ -1,0 +1,608 @@
+"""The compiled SQP on a pinned problem with path constraints (``StateConstraint``).
+
+The QP of an iteration is the bound-constrained QP of ``SqpEngine`` plus the path
+constraints linearised at the iterate, one row per constraint and point:
+
+    c_r(w) + J_r dw >= lower_r    (J_r = dc_r / dw: the states x_k of a node row, (x_k, u_k)
+                                   of a row inside interval k)
+
+It is solved by the active-set method of ``robotmpc.ocp.sqp.active_set`` extended to these
+rows: a working set of bounds *and* rows is held as equalities through a Schur system whose
+columns are further solves with the iteration's one Riccati factorisation (a held row is a
+gradient change along J_r', as a held bound is one along a unit vector); rows and bounds
+are added while violated and dropped while their multiplier has the wrong sign. The working
+set starts from the previous iteration's, or from the warm start's multipliers, so that a
+closed loop whose active obstacles change slowly needs one Schur system per iteration. The
+factorisation, the QP data and the convergence test are ``SqpEngine``'s own compiled
+functions; this module adds two compiled functions (``PathConstraintRows``): the rows and
+their Jacobian, and the Hessian of nu' c (nu the rows' multipliers), which enters the QP's
+Hessian through the KKT function's inputs ``H_stages`` and ``H_end``
+(``SqpEngine.row_curvature``) whatever the linearisation of the dynamics: without it a QP
+misses the curvature of an active obstacle's surface, and the iterations along it
+converge linearly (measured on the Panda: 10 iterations without converging, against ...).
+
+Convergence is tested as ``SqpEngine`` tests it, with the row multipliers: a negligible
+step, the gap, the Lagrangian gradient with the rows' terms J' nu, dual feasibility of the
+bound and row multipliers (nu_r <= 0, zero off its row), and the rows' violation at the
+point.
+
+The engine's dual vector is [lambda (the gap multipliers, nx N); nu (one per path
+constraint row, in the NLP's row order)]: ``multipliers_from_nlp`` and ``nlp_multipliers``
+convert it from and to the pinned NLP's lam_g, so that ``PinnedEngine`` warm-starts it as it
+does the plain engine.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import ArrayLike, NDArray
+
+from robotmpc.ocp.codegen import compile_function
+from robotmpc.ocp.sqp.active_set import FEASIBILITY_TOL
+from robotmpc.ocp.sqp.buffers import FunctionBuffer
+from robotmpc.ocp.sqp.engine import _FROZEN_CONTRACTION, SqpEngine, SqpOptions, SqpOutcome
+from robotmpc.ocp.tail_solvers import PinnedNlp
+
+__all__ = ["ConstrainedSqpEngine", "ConstrainedSqpOutcome", "PathConstraintRows", "sqp_engine"]
+
+Vector = NDArray[np.float64]
+_AT_ROW = 1e-6
+"""A row is on its constraint (its multiplier may be nonzero) within this of its margin."""
+
+
+@dataclass(frozen=True)
+class ConstrainedSqpOutcome(SqpOutcome):
+    """``SqpOutcome`` with the path constraints: ``lam_gap`` is the engine's dual vector
+    [lambda; nu]; ``violation`` the rows' largest violation at the end point (in c's units);
+    ``active_rows`` how many rows the last QP held."""
+
+    violation: float = 0.0
+    active_rows: int = 0
+
+
+class PathConstraintRows:
+    """The path-constraint rows of a pinned NLP and their Jacobian, one compiled call.
+
+    ``evaluate(w)`` sets ``values`` (m,) and ``jacobian`` (a CSR matrix (m, size) whose data
+    is the function's output buffer, updated in place) at w for the parameters of
+    ``set_parameters`` (the pinned NLP's p: the model parameters enter the rows inside an
+    interval through its RK4 step).
+    """
+
+    def __init__(self, nlp: PinnedNlp, options: SqpOptions) -> None:
+        rows = [int(r) for r in nlp.constraint_rows]
+        self.count = len(rows)
+        self.nlp_rows = np.asarray(nlp.constraint_rows, dtype=np.intp)
+        g = nlp.g[rows] if rows else ca.SX(0, 1)
+        jac_t = ca.jacobian(g, nlp.w).T  # CSC of J' = CSR of J
+        function = ca.Function(
+            "robotmpc_sqp_constraints", [nlp.w, nlp.p], [g, jac_t], ["w", "p"], ["c", "JT"]
+        )
+        compiled = compile_function(function, enabled=options.compile, optimize=options.optimize)
+        self.compiled, self.compile_time_s = compiled.compiled, compiled.compile_time_s
+        self._call = FunctionBuffer(compiled.function)
+        sparsity = jac_t.sparsity()
+        self.values = self._call.out["c"]
+        self.jacobian = sp.csr_matrix(
+            (
+                self._call.out["JT"],
+                np.asarray(sparsity.row(), dtype=np.intp),
+                np.asarray(sparsity.colind(), dtype=np.intp),
+            ),
+            shape=(self.count, nlp.layout.size),
+            copy=False,
+        )
+        self._nlp = nlp
+        self._lower: dict[int, Vector] = {}
+        curvature = compile_function(
+            _curvature_function(nlp, g), enabled=options.compile, optimize=options.optimize
+        )
+        self.compiled = self.compiled and curvature.compiled
+        self.compile_time_s += curvature.compile_time_s
+        self.curvature = FunctionBuffer(curvature.function)
+        self.curvature.bind_input("p", self._call.inp["p"])
+
+    def set_parameters(self, p: Vector) -> None:
+        """The pinned NLP's parameter vector for the next evaluations."""
+        self._call.inp["p"][:] = p
+
+    def evaluate(self, w: Vector) -> None:
+        """The rows and their Jacobian at w."""
+        self._call.inp["w"][:] = w
+        self._call()
+
+    def evaluate_curvature(self, w: Vector, nu: Vector) -> None:
+        """The Hessian blocks of nu' c at w (outputs ``H_stages``, ``H_end`` of ``curvature``)."""
+        inp = self.curvature.inp
+        inp["w"][:] = w
+        inp["nu"][:] = nu
+        self.curvature()
+
+    def lower(self, first: int) -> Vector:
+        """The rows' margins for a tail from ``first`` (-inf for rows of elapsed stages and the
+        start); cached, read-only."""
+        cached = self._lower.get(first)
+        if cached is None:
+            _, _, lbg, _ = self._nlp.bounds(first)
+            cached = self._lower[first] = lbg[self.nlp_rows]
+            cached.flags.writeable = False
+        return cached
+
+    def row(self, r: int) -> tuple[NDArray[np.intp], Vector]:
+        """(columns, values) of row r of the Jacobian."""
+        jac = self.jacobian
+        start, end = jac.indptr[r], jac.indptr[r + 1]
+        return jac.indices[start:end], jac.data[start:end]
+
+
+def _curvature_function(nlp: PinnedNlp, g: ca.SX) -> ca.Function:
+    """(w, p, nu) -> the Hessian of nu' c(w) as the KKT function's ``H_stages`` (nz, nz N:
+    the block of z_k = [x_k, u_k] per stage) and ``H_end`` (nx, nx: x_N). A row couples no
+    two stages (a node row reads x_k, a row inside interval k reads x_k and u_k)."""
+    nx, nu_, N = nlp.nx, nlp.nu, nlp.N
+    nz = nx + nu_
+    nu = ca.SX.sym("nu", g.numel())
+    hessian = ca.hessian(ca.dot(nu, g), nlp.w)[0] if g.numel() else ca.SX(nlp.w.numel(), nlp.w.numel())
+    stages = ca.horzcat(*[hessian[k * nz : (k + 1) * nz, k * nz : (k + 1) * nz] for k in range(N)])
+    end = hessian[N * nz :, N * nz :]
+    return ca.Function(
+        "robotmpc_sqp_row_curvature",
+        [nlp.w, nlp.p, nu],
+        [ca.densify(stages), ca.densify(end)],
+        ["w", "p", "nu"],
+        ["H_stages", "H_end"],
+    )
+
+
+@dataclass
+class _Step:
+    """A QP solution: the step, the gap multipliers, the bound multipliers (lam_x0 at the
+    start), the row multipliers and the working set (key: a variable index for a bound,
+    size + r for row r; value: True at an upper bound)."""
+
+    dw: Vector
+    lam: Vector
+    lam_w: Vector
+    nu: Vector
+    working: dict[int, bool]
+
+
+class _RowActiveSet:
+    """The active-set method for bounds and path-constraint rows on the last factorisation."""
+
+    def __init__(
+        self, engine: SqpEngine, rows: PathConstraintRows, *, max_active: int, max_iter: int
+    ) -> None:
+        self._engine = engine
+        self._kkt = engine._kkt
+        self._bounds = engine._bounds
+        self._rows = rows
+        self.size = engine.size
+        self.nx = engine.nx
+        self.max_active = max_active
+        self.max_iter = max_iter
+        self._solve = FunctionBuffer(engine._solves._linear.function)
+        self._solve.bind_input("factor", self._kkt.out["factor"])  # the factorisation, shared
+        self._cache: dict[int, tuple[Vector, Vector, Vector]] = {}
+
+    def new_factorisation(self) -> None:
+        """Forget the responses of the previous factorisation."""
+        self._cache.clear()
+
+    def _response(self, key: int) -> tuple[Vector, Vector, Vector]:
+        """(dw, lambda, lam_x0) answering a unit gradient change along a working-set entry's
+        direction (a unit vector for a bound, J_r' for row r)."""
+        cached = self._cache.get(key)
+        if cached is not None:
+            return cached
+        solve = self._solve
+        gradient = solve.inp["G"]
+        gradient[:] = 0.0
+        solve.inp["D0"][:] = 0.0
+        if key < self.size:
+            gradient[key] = 1.0
+        else:
+            columns, values = self._rows.row(key - self.size)
+            gradient[columns] = values
+        solve()
+        out = solve.out
+        cached = self._cache[key] = (out["dw"].copy(), out["lam_gap"].copy(), out["lam_x0"].copy())
+        return cached
+
+    def forget_rows(self) -> None:
+        """Forget the rows' responses (their Jacobian changed; the factorisation did not)."""
+        size = self.size
+        for key in [k for k in self._cache if k >= size]:
+            del self._cache[key]
+
+    def step(
+        self, w: Vector, first: int, guess: dict[int, bool], base: tuple[Vector, Vector, Vector] | None = None
+    ) -> _Step | None:
+        """The QP's solution from the working set ``guess``, or None when the method cannot
+        (a non-positive pivot, a singular Schur system, too many active entries, no
+        convergence of the working set). ``base``: the step, gap multipliers and lam_x0
+        without any entry held (default the last linearisation's Riccati step; a frozen
+        step's on the same factorisation)."""
+        out = self._kkt.out
+        dw0, lam0, lam_x00 = base or (out["dw"], out["lam_gap"], out["lam_x0"])
+        if not (out["pivot"][0] > 0 and math.isfinite(float(np.abs(dw0).max()))):
+            return None
+        size = self.size
+        rows = self._rows
+        lower, upper = self._bounds.free(first)
+        lbw, ubw = self._bounds.qp(first)
+        row_lower = rows.lower(first)
+        w_next0 = w + dw0
+        with np.errstate(invalid="ignore"):
+            slack0 = rows.values + rows.jacobian @ dw0 - row_lower  # inf for dropped rows
+        working = {
+            k: side
+            for k, side in guess.items()
+            if (k >= size and math.isfinite(row_lower[k - size]))
+            or (k < size and k >= self.nx and math.isfinite(ubw[k] if side else lbw[k]))
+        }
+        added: dict[int, tuple[bool, float]] = {}
+        for _ in range(self.max_iter):
+            if not working:
+                added = _violated(w_next0, lower, upper, slack0, size)
+                if not added:
+                    return _Step(dw0.copy(), lam0.copy(), self._lam_w({}, lam_x00), np.zeros(rows.count), {})
+                working = {key: side for key, (side, _) in added.items()}
+                continue
+            if len(working) > self.max_active:
+                return None
+            keys = list(working)
+            responses = [self._response(k) for k in keys]
+            D = np.array([r[0] for r in responses])  # (K, size)
+            schur = np.empty((len(keys), len(keys)))
+            goal = np.empty(len(keys))
+            for i, key in enumerate(keys):
+                if key < size:
+                    schur[i] = D[:, key]
+                    goal[i] = (ubw[key] if working[key] else lbw[key]) - w_next0[key]
+                else:
+                    columns, values = rows.row(key - size)
+                    schur[i] = D[:, columns] @ values
+                    goal[i] = -slack0[key - size]
+            nu = _schur_solve(schur, goal)
+            if nu is None:
+                # Dependent directions (e.g. a row and a bound on the same variable, both
+                # violated): keep only the most violated of the entries just added.
+                if len(added) <= 1:
+                    return None
+                worst = max(added, key=lambda key: added[key][1])
+                for key in added:
+                    if key != worst:
+                        del working[key]
+                added = {worst: added[worst]}
+                continue
+            change = nu @ D
+            dw = dw0 + change
+            if not math.isfinite(float(np.abs(dw).max())):
+                return None
+            with np.errstate(invalid="ignore"):
+                slack = slack0 + rows.jacobian @ change
+            changed = _update(working, keys, nu, w + dw, lower, upper, slack, size)
+            if changed is not None:
+                added = changed
+                continue
+            lam = lam0 + nu @ np.array([r[1] for r in responses])
+            lam_x0 = lam_x00 + nu @ np.array([r[2] for r in responses])
+            row_nu = np.zeros(rows.count)
+            bound_keys, bound_nu = [], []
+            for key, value in zip(keys, nu, strict=True):
+                if key < size:
+                    bound_keys.append(key)
+                    bound_nu.append(value)
+                else:
+                    row_nu[key - size] = value
+            lam_w = self._lam_w(dict(zip(bound_keys, bound_nu, strict=True)), lam_x0)
+            return _Step(dw, lam, lam_w, row_nu, working)
+        return None
+
+    def _lam_w(self, bound_nu: dict[int, float], lam_x0: Vector) -> Vector:
+        """lam_w: lam_x0 at the pinned start, nu at the held bounds, else 0."""
+        lam_w = np.zeros(self.size)
+        lam_w[: self.nx] = lam_x0
+        for key, value in bound_nu.items():
+            lam_w[key] = value
+        return lam_w
+
+
+def _violated(
+    w_next: Vector, lower: Vector, upper: Vector, slack: Vector, size: int
+) -> dict[int, tuple[bool, float]]:
+    """The bounds w_next violates and the rows whose slack is negative (keys as ``_Step``'s):
+    key -> (side, by how much)."""
+    violated = {int(i): (False, float(lower[i] - w_next[i])) for i in np.flatnonzero(w_next < lower)}
+    violated.update({int(i): (True, float(w_next[i] - upper[i])) for i in np.flatnonzero(w_next > upper)})
+    violated.update(
+        {size + int(r): (False, float(-slack[r])) for r in np.flatnonzero(slack < -FEASIBILITY_TOL)}
+    )
+    return violated
+
+
+def _schur_solve(schur: Vector, goal: Vector) -> Vector | None:
+    """schur^-1 goal, or None when the Schur system is singular (condition above 1e12)."""
+    if schur.shape[0] == 1:
+        value = schur[0, 0]
+        return np.asarray(goal / value, dtype=np.float64) if abs(value) > 0 else None
+    if np.linalg.cond(schur) > 1e12:
+        return None
+    return np.asarray(np.linalg.solve(schur, goal), dtype=np.float64)
+
+
+def _update(
+    working: dict[int, bool],
+    keys: list[int],
+    nu: Vector,
+    w_next: Vector,
+    lower: Vector,
+    upper: Vector,
+    slack: Vector,
+    size: int,
+) -> dict[int, tuple[bool, float]] | None:
+    """Drop the held entries whose multiplier has the wrong sign and add the violated ones,
+    in place; returns the added ones, or None when there is nothing to change (the step is
+    the QP's solution)."""
+    added = _violated(w_next, lower, upper, slack, size)
+    for key in keys:
+        added.pop(key, None)
+    tol = 1e-12 * max(1.0, float(np.abs(nu).max()))
+    wrong = [
+        key for key, value in zip(keys, nu, strict=True) if (value < -tol if working[key] else value > tol)
+    ]
+    if not (added or wrong):
+        return None
+    for key in wrong:
+        del working[key]
+    working.update({key: side for key, (side, _) in added.items()})
+    return added
+
+
+@dataclass
+class _Iterate:
+    w: Vector
+    lam: Vector
+    lam_w: Vector
+    nu: Vector
+    working: dict[int, bool]
+    iterations: int = 0
+    qp_calls: int = 0
+    step_norm: float = math.inf
+    gap_norm: float = math.inf
+    stationarity: float = math.inf
+    violation: float = math.inf
+    frozen_taken: bool = False
+    frozen_steps: int = 0
+
+
+class ConstrainedSqpEngine(SqpEngine):
+    """``SqpEngine`` on a pinned NLP with path constraints (see the module docstring).
+
+    Built on the NLP's problem without its constraints (the compiled stage, KKT and
+    Riccati functions are the plain engine's) plus ``PathConstraintRows``; ``nlp`` is the
+    constrained NLP. Frozen steps (``SqpOptions.frozen_steps``) hold the Hessian and the
+    dynamics' Jacobian of the last linearisation and linearise the rows at the iterate.
+    """
+
+    row_curvature = True
+
+    def __init__(self, nlp: PinnedNlp, options: SqpOptions | None = None) -> None:
+        started = time.perf_counter()
+        options = options or SqpOptions()
+        plain = dataclasses.replace(nlp, problem=dataclasses.replace(nlp.problem, constraints=()))
+        super().__init__(plain, options)
+        self.options = options
+        self.nlp = nlp
+        self.rows = PathConstraintRows(nlp, options)
+        self.compiled = self.compiled and self.rows.compiled
+        self.compile_time_s += self.rows.compile_time_s
+        self._row_qp = _RowActiveSet(
+            self, self.rows, max_active=options.max_active, max_iter=options.max_active_set_iter
+        )
+        for name in ("H_stages", "H_end"):  # the rows' curvature enters H in place
+            self._kkt.bind_input(name, self.rows.curvature.out[name])
+        self.build_time_s = time.perf_counter() - started
+
+    @property
+    def dual_size(self) -> int:
+        """Length of the engine's dual vector [lambda; nu]."""
+        return self.nx * self.N + self.rows.count
+
+    def multipliers_from_nlp(self, lam_g: Vector) -> Vector:
+        """[lambda; nu] from the pinned NLP's lam_g (gaps x_{i+1} - F: opposite sign)."""
+        lam_g = np.asarray(lam_g, dtype=float)
+        return np.concatenate([-lam_g[self.nlp.gap_rows], lam_g[self.rows.nlp_rows]])
+
+    def nlp_multipliers(self, lam_gap: Vector, lam_w: Vector) -> tuple[Vector, Vector]:
+        """(lam_w, lam_g) of the pinned NLP from the engine's [lambda; nu] and bound multipliers."""
+        n_gap = self.nx * self.N
+        bounds, lam_g = super().nlp_multipliers(lam_gap[:n_gap], lam_w)
+        lam_g[self.rows.nlp_rows] = lam_gap[n_gap:]
+        return bounds, lam_g
+
+    def _row_guess(self, nu: Vector, first: int) -> dict[int, bool]:
+        """The rows with a significant multiplier that apply to the tail."""
+        if not nu.size:
+            return {}
+        threshold = 1e-6 * max(1.0, float(np.abs(nu).max()))
+        lower = self.rows.lower(first)
+        return {
+            self.size + int(r): False
+            for r in np.flatnonzero(np.abs(nu) > threshold)
+            if math.isfinite(lower[r])
+        }
+
+    def solve(
+        self,
+        x0: Vector,
+        x_target: Vector,
+        weight: float,
+        first: int,
+        w: Vector,
+        lam_gap: Vector,
+        lam_w0: Vector | None = None,
+        theta: ArrayLike | None = None,
+    ) -> ConstrainedSqpOutcome:
+        """Full-step SQP from (w, [lambda; nu]) until converged or ``max_iter`` (as
+        ``SqpEngine.solve``; ``lam_gap`` may also be lambda alone: nu then starts at 0)."""
+        started = time.perf_counter()
+        self.set_problem(x0, x_target, weight, first, theta)
+        self.rows.set_parameters(self.nlp.parameters(x0, x_target, weight, first, theta))
+        dual = np.asarray(lam_gap, dtype=float)
+        n_gap = self.nx * self.N
+        nu = dual[n_gap:].copy() if dual.size == self.dual_size else np.zeros(self.rows.count)
+        guess = self.working_set_guess(lam_w0, first)
+        guess.update(self._row_guess(nu, first))
+        it = _Iterate(
+            w=np.array(w, dtype=float),
+            lam=dual[:n_gap].copy(),
+            lam_w=np.zeros(self.size),
+            nu=nu,
+            working=guess,
+        )
+        converged = self._iterate_rows(it, first)
+        return ConstrainedSqpOutcome(
+            w=it.w,
+            lam_gap=np.concatenate([it.lam, it.nu]),
+            lam_w=it.lam_w.copy(),
+            converged=converged,
+            iterations=it.iterations,
+            qp_calls=it.qp_calls,
+            frozen_steps=it.frozen_steps,
+            solve_time_s=time.perf_counter() - started,
+            step_norm=it.step_norm,
+            gap_norm=it.gap_norm,
+            stationarity=it.stationarity,
+            violation=it.violation,
+            active_rows=sum(1 for k in it.working if k >= self.size),
+        )
+
+    def _iterate_rows(self, it: _Iterate, first: int) -> bool:
+        """Full steps (and, with ``frozen_steps``, steps on the stored factorisation) from
+        ``it`` until converged (True) or given up (False)."""
+        options = self.options
+        inp = self._kkt.inp
+        self.rows.evaluate(it.w)
+        frozen_left = 0
+        while True:
+            inp["w"][:] = it.w
+            inp["lam"][:] = it.lam
+            if frozen_left:
+                verdict = self._frozen_rows_step(it, first)
+                if verdict is not None:
+                    return verdict
+                frozen_left = frozen_left - 1 if it.frozen_taken else 0
+                if it.frozen_taken:
+                    continue
+            elif it.iterations and it.step_norm <= options.step_tol and self._converged_rows(it, first):
+                return True
+            if it.iterations == options.max_iter:
+                return False
+            self.rows.evaluate_curvature(it.w, it.nu)
+            self._linearize_convex()
+            self._row_qp.new_factorisation()
+            it.gap_norm = float(self._kkt.out["checks"][0])
+            it.iterations += 1
+            if not self._take(it, self._row_qp.step(it.w, first, it.working)):
+                return False
+            frozen_left = options.frozen_steps if self._frozen is not None else 0
+
+    def _take(self, it: _Iterate, step: _Step | None) -> bool:
+        """Move the iterate by a QP's step; False when there is none, or it is not finite or
+        longer than the trust radius."""
+        if step is None:
+            return False
+        it.qp_calls += bool(step.working)
+        it.step_norm = float(np.abs(step.dw).max())
+        if not (math.isfinite(it.step_norm) and it.step_norm <= self.options.trust_radius):
+            return False
+        it.w += step.dw
+        it.lam[:] = step.lam
+        it.lam_w[:] = step.lam_w
+        it.nu[:] = step.nu
+        it.working = step.working
+        self.rows.evaluate(it.w)
+        return True
+
+    def _frozen_rows_step(self, it: _Iterate, first: int) -> bool | None:
+        """At the iterate: True when the last step converged, False when out of iterations,
+        else None, having taken the step on the stored factorisation (with the rows
+        linearised at the iterate) when it is at most ``_FROZEN_CONTRACTION`` times the step
+        before (``it.frozen_taken``)."""
+        frozen = self._frozen
+        assert frozen is not None
+        self._kkt.inp["lam_w"][:] = it.lam_w + self.rows.jacobian.T @ it.nu
+        frozen()
+        gap, stationarity = (float(v) for v in frozen.out["checks"][:2])
+        it.frozen_taken = False
+        if it.step_norm <= self.options.step_tol and self._kkt_point(it, first, gap, stationarity):
+            return True
+        if it.iterations == self.options.max_iter:
+            return False
+        self._row_qp.forget_rows()
+        out = frozen.out
+        step = self._row_qp.step(it.w, first, it.working, (out["dw"], out["lam_gap"], out["lam_x0"]))
+        if step is None:
+            return None
+        length = float(np.abs(step.dw).max())
+        if not (
+            math.isfinite(length) and length <= max(_FROZEN_CONTRACTION * it.step_norm, self.options.step_tol)
+        ):
+            return None
+        it.iterations += 1
+        it.frozen_steps += 1
+        it.frozen_taken = self._take(it, step)
+        return None
+
+    def _converged_rows(self, it: _Iterate, first: int) -> bool:
+        """The convergence test at the iterate (rows evaluated there), by the check function."""
+        self._kkt.inp["lam_w"][:] = it.lam_w + self.rows.jacobian.T @ it.nu
+        self._check()
+        gap, stationarity = (float(v) for v in self._check.out["checks"])
+        return self._kkt_point(it, first, gap, stationarity)
+
+    def _kkt_point(self, it: _Iterate, first: int, gap: float, stationarity: float) -> bool:
+        """Records the gap and stationarity (with the bound and row multipliers) at the
+        iterate; True when they, the rows' violation and the multipliers' dual feasibility
+        pass the tolerances."""
+        rows = self.rows
+        lower = rows.lower(first)
+        applies = np.isfinite(lower)
+        values = rows.values
+        it.violation = float(np.max(lower[applies] - values[applies], initial=0.0))
+        it.gap_norm, it.stationarity = gap, stationarity
+        options = self.options
+        return (
+            gap <= options.gap_tol
+            and stationarity <= options.stationarity_tol
+            and it.violation <= options.gap_tol
+            and self.dual_feasible(it.w, it.lam_w, first)
+            and _rows_dual_feasible(it.nu, values, lower)
+        )
+
+
+def _rows_dual_feasible(nu: Vector, values: Vector, lower: Vector) -> bool:
+    """nu <= 0 on every row, zero off its constraint and on rows that do not apply."""
+    if not nu.any():
+        return True
+    tol = 1e-9 * max(1.0, float(np.abs(nu).max()))
+    with np.errstate(invalid="ignore"):
+        on_row = values - lower <= _AT_ROW
+    return not bool(np.any(nu > tol) or np.any(~on_row & (np.abs(nu) > tol)))
+
+
+def sqp_engine(nlp: PinnedNlp, options: SqpOptions | None = None) -> SqpEngine:
+    """The compiled SQP of a pinned NLP: ``ConstrainedSqpEngine`` when its problem has path
+    constraints, ``SqpEngine`` otherwise."""
+    if nlp.problem.constraints:
+        return ConstrainedSqpEngine(nlp, options)
+    return SqpEngine(nlp, options)

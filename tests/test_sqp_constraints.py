@@ -1,0 +1,179 @@
+"""The compiled SQP with path constraints (``ConstrainedSqpEngine``) against IPOPT on the same
+pinned NLP, in a shrinking-horizon closed loop, and its warm-started iteration counts."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from robotmpc.control.backends import PinnedIpopt, PinnedSqp
+from robotmpc.control.loop import simulate_closed_loop
+from robotmpc.control.plant import Plant
+from robotmpc.control.settings import ShrinkingHorizonSettings
+from robotmpc.control.shrinking import ShrinkingHorizonMpc
+from robotmpc.errors import ConfigError
+from robotmpc.models import load
+from robotmpc.models.bounds import Bounds
+from robotmpc.models.integrators import RK4
+from robotmpc.models.two_link import ArmParameters, arm_model
+from robotmpc.ocp.nlpsol import IpoptOptions
+from robotmpc.ocp.problems import FixedTimeProblem, SoftTerminal, StateConstraint
+from robotmpc.ocp.sqp import SqpEngine, SqpOptions
+from robotmpc.ocp.sqp.constrained import ConstrainedSqpEngine, sqp_engine
+from robotmpc.ocp.tail_solvers import PinnedNlpSolver, transcribe_pinned
+
+ARM = arm_model(ArmParameters.benchmark())
+WEIGHT = 1e7
+LIMIT = 3.77  # rad/s on dq1; the unconstrained optimum reaches the 4.71 rad/s bound
+
+
+def _arm_constraints() -> tuple[StateConstraint, ...]:
+    """|dq1| <= LIMIT (active), q2 >= -4.2 + 0.1 t (time-dependent), q1 >= -20 (never
+    active), with one point inside each interval."""
+    x, t = ca.SX.sym("x", ARM.nx), ca.SX.sym("t")
+    rows = ca.vertcat(LIMIT**2 - x[2] ** 2, x[1] + 4.2 - 0.1 * t, x[0] + 20.0)
+    return (StateConstraint(ca.Function("c", [x, t], [rows]), intermediate=1),)
+
+
+def _pendulum_problem() -> FixedTimeProblem:
+    """The URDF double pendulum from upright to (0.8, -0.6) rad with dq1 <= 2 rad/s and its
+    tip above a rising plane z >= 0.10 + 0.005 t m (both active near the end)."""
+    model = load("double_pendulum")
+    x, t = ca.SX.sym("x", model.nx), ca.SX.sym("t")
+    tip = model.frame_function(model.tip)(x[: model.nq])[0]
+    rows = ca.vertcat(2.0 - x[2], tip[2] - 0.10 - 0.005 * t)
+    bounds = Bounds.symmetric(u_max=(1.0, 1.0), x_max=(np.inf, np.inf, 3.0, 3.0))
+    constraint = StateConstraint(ca.Function("c", [x, t], [rows]), names=("speed", "plane"))
+    return FixedTimeProblem(
+        model=model, tf=2.0, N=20, R=1.0, terminal=SoftTerminal(1e4), bounds=bounds, constraints=(constraint,)
+    )
+
+
+@pytest.fixture(scope="module")
+def arm_case():
+    problem = FixedTimeProblem(model=ARM, terminal=SoftTerminal(WEIGHT), constraints=_arm_constraints())
+    nlp = transcribe_pinned(problem, RK4())
+    return nlp, ConstrainedSqpEngine(nlp, SqpOptions(step_tol=1e-9)), WEIGHT
+
+
+@pytest.fixture(scope="module")
+def pendulum_case():
+    nlp = transcribe_pinned(_pendulum_problem(), RK4())
+    return nlp, ConstrainedSqpEngine(nlp, SqpOptions(step_tol=1e-9)), 1e4
+
+
+def _warm_start(nlp, raw, x0, first):
+    """The nearby solution with the elapsed nodes and the start at x0, elapsed inputs 0."""
+    w0 = raw.w.copy()
+    for k in range(first + 1):
+        w0[nlp.layout.x_index(k)] = x0
+    for k in range(first):
+        w0[nlp.layout.u_index(k)] = 0.0
+    return w0
+
+
+def _compare(nlp, engine, weight, first, shift):
+    """SQP from IPOPT's solution at a shifted start against IPOPT at the start itself."""
+    target = np.asarray(nlp.problem.x_target)
+    ipopt = PinnedNlpSolver(nlp, IpoptOptions(tol=1e-12, acceptable_tol=1e-12))
+    start = np.asarray(nlp.problem.x0, dtype=float)
+    if first:  # a start on the nominal solution's node `first`
+        nominal = ipopt.solve(
+            nlp.parameters(start, target, weight, 0), 0, nlp.default_guess(start, target, 0)
+        )
+        start = nlp.layout.unpack(nominal.w)[0][first]
+    nearby = ipopt.solve(
+        nlp.parameters(start + shift, target, weight, first),
+        first,
+        nlp.default_guess(start + shift, target, first),
+    )
+    reference = ipopt.solve(
+        nlp.parameters(start, target, weight, first), first, nearby.w, nearby.lam_w, nearby.lam_g
+    )
+    assert nearby.status.success and reference.status.success
+    outcome = engine.solve(
+        start,
+        target,
+        weight,
+        first,
+        _warm_start(nlp, nearby, start, first),
+        engine.multipliers_from_nlp(nearby.lam_g),
+        nearby.lam_w,
+    )
+    assert outcome.converged, outcome
+    scale = max(1.0, float(np.abs(reference.w).max()))
+    np.testing.assert_allclose(outcome.w, reference.w, rtol=0, atol=1e-6 * scale)
+    lam_w, lam_g = engine.nlp_multipliers(outcome.lam_gap, outcome.lam_w)
+    lam_scale = max(1.0, float(np.abs(reference.lam_g).max()))
+    np.testing.assert_allclose(lam_g, reference.lam_g, rtol=0, atol=1e-5 * lam_scale)
+    np.testing.assert_allclose(lam_w, reference.lam_w, rtol=0, atol=1e-5 * lam_scale)
+    return outcome, reference
+
+
+@pytest.mark.parametrize(("first", "limited"), [(0, True), (6, True), (15, False)])
+def test_the_constrained_sqp_meets_ipopt_on_the_two_link_arm(arm_case, first, limited):
+    """Tails from the start, while the speed limit holds the motion, and after it."""
+    nlp, engine, weight = arm_case
+    outcome, reference = _compare(nlp, engine, weight, first, np.array([0.02, -0.02, 0.05, 0.0]))
+    rows = nlp.constraint_rows
+    _, _, lbg, _ = nlp.bounds(first)
+    g = np.asarray(
+        ca.Function("g", [nlp.w, nlp.p], [nlp.g])(
+            reference.w, nlp.parameters(reference.w[:4], np.asarray(nlp.problem.x_target), weight, first)
+        )
+    ).ravel()
+    active = rows[np.isfinite(lbg[rows]) & (g[rows] - lbg[rows] < 1e-7)]
+    assert (active.size > 0) is limited
+    assert outcome.active_rows == active.size
+    # The never-active row (q1 >= -20) has a zero multiplier, the elapsed rows too.
+    lam_g = engine.nlp_multipliers(outcome.lam_gap, outcome.lam_w)[1]
+    inactive = rows[~np.isin(rows, active)]
+    assert np.all(lam_g[inactive] == 0.0)
+
+
+@pytest.mark.parametrize("first", [0, 8])
+def test_the_constrained_sqp_meets_ipopt_on_a_urdf_pendulum(pendulum_case, first):
+    nlp, engine, weight = pendulum_case
+    outcome, _ = _compare(nlp, engine, weight, first, np.array([0.01, -0.01, 0.02, 0.0]))
+    assert outcome.active_rows > 0
+
+
+def test_the_engine_is_chosen_by_the_problem(arm_case):
+    nlp, engine, _ = arm_case
+    assert isinstance(engine, SqpEngine) and engine.compiled
+    with pytest.raises(ConfigError, match="does not take path constraints"):
+        SqpEngine(nlp)
+    plain = transcribe_pinned(FixedTimeProblem(model=ARM, terminal=SoftTerminal(WEIGHT)), RK4())
+    assert type(sqp_engine(plain)) is SqpEngine
+    assert engine.dual_size == nlp.nx * nlp.N + nlp.constraint_rows.size
+
+
+def _speed_limited_settings(**changes) -> ShrinkingHorizonSettings:
+    x, t = ca.SX.sym("x", ARM.nx), ca.SX.sym("t")
+    limit = StateConstraint(ca.Function("c", [x, t], [LIMIT**2 - x[2] ** 2]), intermediate=1)
+    base = {"model": ARM, "h": 0.1, "delta": 0.1, "terminal": SoftTerminal(WEIGHT), "constraints": (limit,)}
+    return ShrinkingHorizonSettings(**{**base, **changes})
+
+
+def test_a_closed_loop_with_a_speed_limit_stays_feasible_and_warm_steps_are_short():
+    free = ShrinkingHorizonMpc(_speed_limited_settings(constraints=()))
+    free_plan, _, _ = free.plan(0, np.asarray(ARM.default_start), None)
+    assert np.abs(free_plan.x[:, 2]).max() > LIMIT + 0.5  # the unconstrained plan violates it
+
+    settings = _speed_limited_settings()
+    controller = ShrinkingHorizonMpc(settings)
+    assert isinstance(controller.backend, PinnedSqp)
+    result = simulate_closed_loop(controller, Plant(ARM))
+    assert not any(step.failed for step in result.steps)
+    for plan in result.plans:
+        assert np.abs(plan.x[1:, 2]).max() <= LIMIT + 1e-7
+    assert np.abs(result.x[:, 2]).max() <= LIMIT + 1e-3  # the plant (RK45) between RK4's nodes
+    warm = result.steps[1:]
+    assert all("SQP converged" in step.solver_status for step in warm)
+    cold = result.steps[0].iterations  # IPOPT's cold first step
+    assert max(step.iterations for step in warm) * 4 <= cold
+
+    ipopt = ShrinkingHorizonMpc(_speed_limited_settings(backend=PinnedIpopt()))
+    reference = simulate_closed_loop(ipopt, Plant(ARM))
+    np.testing.assert_allclose(result.u, reference.u, rtol=0, atol=1e-4 * np.abs(reference.u).max())
