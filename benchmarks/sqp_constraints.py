@@ -9,7 +9,7 @@ unconstrained path, so that it is active.
 
 One closed loop per backend, in one process: the constrained SQP (``PinnedSqp`` with the
 arm options), IPOPT warm-started on the same pinned NLP (``PinnedIpopt``) and fatrop
-(``PinnedFatrop``). Printed per backend: the median, 95th percentile and max per-step
+(``PinnedFatrop``); and, for reference, the SQP on the task without obstacles. Printed per backend: the median, 95th percentile and max per-step
 solve time over the warm steps (step 0 excluded), the iterations, how many steps were
 solved by SQP, the smallest obstacle margin on the plan's nodes and the closed loop's
 terminal error; then the ratio IPOPT / SQP of the median step.
@@ -60,13 +60,13 @@ def margins(arm: RobotArm, x: np.ndarray) -> np.ndarray:
     return np.array([np.asarray(constraint(state, 0.0)).ravel() for state in x])
 
 
-def run(name: str, task: ArmTask, backend, intermediate: int) -> dict:
+def run(name: str, task: ArmTask, backend, intermediate: int | None) -> dict:
+    """One closed loop of ``backend`` (``intermediate`` None: without the obstacles)."""
     settings = task.settings()
     arm = settings.model
     assert isinstance(arm, RobotArm)
-    settings = dataclasses.replace(
-        settings, backend=backend, constraints=obstacle_constraints(arm, intermediate)
-    )
+    constraints = () if intermediate is None else obstacle_constraints(arm, intermediate)
+    settings = dataclasses.replace(settings, backend=backend, constraints=constraints)
     started = time.perf_counter()
     controller = ShrinkingHorizonMpc(settings)
     controller.prepare()
@@ -105,22 +105,24 @@ def main() -> None:
     backends = [("sqp", PinnedSqp(sqp=sqp)), ("ipopt-pinned", PinnedIpopt())]
     if not args.skip_fatrop:
         backends.append(("fatrop-pinned", PinnedFatrop()))
+    reference = run("sqp, no obstacles", task, PinnedSqp(sqp=sqp), None)
     rows = []
     for name, backend in backends:
         try:
             rows.append(run(name, task, backend, args.intermediate))
         except Exception as exc:  # a backend that cannot take the problem: say so, go on
             print(f"{name}: {type(exc).__name__}: {str(exc).splitlines()[-1][:200]}")
+    rows.append(reference)
     print(f"{task.describe()}; 3 spheres + table, {args.intermediate} intermediate points")
     for row in rows:
         print(
-            f"{row['name']:>14}: median {row['median_ms']:8.2f} ms, p95 {row['p95_ms']:8.2f}, "
+            f"{row['name']:>17}: median {row['median_ms']:8.2f} ms, p95 {row['p95_ms']:8.2f}, "
             f"max {row['max_ms']:8.2f}; iterations {row['iterations']}; SQP steps "
             f"{row['sqp_steps']}/{row['steps']}; failed {row['failed']}; min margin plans "
             f"{row['plan_margin']:.2e} loop {row['loop_margin']:.2e}; terminal error "
             f"{row['terminal_error']:.2e}; build {row['build_s']:.1f} s"
         )
-        print(f"{'':>16}per step (ms): {row['times_ms']}")
+        print(f"{'':>19}per step (ms): {row['times_ms']}")
     by_name = {row["name"]: row for row in rows}
     if "sqp" in by_name and "ipopt-pinned" in by_name:
         ratio = by_name["ipopt-pinned"]["median_ms"] / by_name["sqp"]["median_ms"]

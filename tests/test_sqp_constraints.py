@@ -10,6 +10,7 @@ import pytest
 from robotmpc.control.backends import PinnedIpopt, PinnedSqp
 from robotmpc.control.loop import simulate_closed_loop
 from robotmpc.control.plant import Plant
+from robotmpc.control.rti import RealTimeIterationMpc
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
 from robotmpc.errors import ConfigError
@@ -177,3 +178,8 @@ def test_a_closed_loop_with_a_speed_limit_stays_feasible_and_warm_steps_are_shor
     ipopt = ShrinkingHorizonMpc(_speed_limited_settings(backend=PinnedIpopt()))
     reference = simulate_closed_loop(ipopt, Plant(ARM))
     np.testing.assert_allclose(result.u, reference.u, rtol=0, atol=1e-4 * np.abs(reference.u).max())
+
+
+def test_the_real_time_iteration_refuses_path_constraints():
+    with pytest.raises(ConfigError, match="does not take path constraints"):
+        RealTimeIterationMpc(_speed_limited_settings())

@@ -85,6 +85,10 @@ class RealTimeIterationMpc:
             raise ConfigError("the real-time iteration needs a soft terminal")
         if settings.guide is not None:
             raise ConfigError("the real-time iteration does not support guiding constraints")
+        if settings.constraints:
+            raise ConfigError(
+                "the real-time iteration does not take path constraints yet (use ShrinkingHorizonMpc)"
+            )
         self.settings = settings
         self.options = options or RtiOptions()
         self.build_time_s = 0.0

@@ -18,8 +18,11 @@ functions; this module adds two compiled functions (``PathConstraintRows``): the
 their Jacobian, and the Hessian of nu' c (nu the rows' multipliers), which enters the QP's
 Hessian through the KKT function's inputs ``H_stages`` and ``H_end``
 (``SqpEngine.row_curvature``) whatever the linearisation of the dynamics: without it a QP
-misses the curvature of an active obstacle's surface, and the iterations along it
-converge linearly (measured on the Panda: 10 iterations without converging, against ...).
+misses the curvature of an active obstacle's surface and the iterations along it converge
+linearly. Measured on the Panda bench task with the hand outside three spheres
+(``benchmarks/sqp_constraints.py``): from a start 1e-3 off the prepared solution, 10
+iterations without converging without the curvature, 5 (one linearisation and 4 frozen
+steps) with it; on the two-link arm with a speed limit 8 against 4 iterations.
 
 Convergence is tested as ``SqpEngine`` tests it, with the row multipliers: a negligible
 step, the gap, the Lagrangian gradient with the rows' terms J' nu, dual feasibility of the
