@@ -3,6 +3,8 @@ pinned NLP, in a shrinking-horizon closed loop, and its warm-started iteration c
 
 from __future__ import annotations
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -20,7 +22,7 @@ from robotmpc.models.integrators import RK4
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.nlpsol import IpoptOptions
 from robotmpc.ocp.problems import FixedTimeProblem, SoftTerminal, StateConstraint
-from robotmpc.ocp.sqp import SqpEngine, SqpOptions
+from robotmpc.ocp.sqp import ChainedJacobian, GaussNewton, InverseDynamicsDerivatives, SqpEngine, SqpOptions
 from robotmpc.ocp.sqp.constrained import ConstrainedSqpEngine, sqp_engine
 from robotmpc.ocp.tail_solvers import PinnedNlpSolver, transcribe_pinned
 
@@ -137,7 +139,29 @@ def test_the_constrained_sqp_meets_ipopt_on_the_two_link_arm(arm_case, first, li
 def test_the_constrained_sqp_meets_ipopt_on_a_urdf_pendulum(pendulum_case, first):
     nlp, engine, weight = pendulum_case
     outcome, _ = _compare(nlp, engine, weight, first, np.array([0.01, -0.01, 0.02, 0.0]))
-    assert outcome.active_rows > 0
+    nu = outcome.lam_gap[nlp.nx * nlp.N :]  # rows per node: speed, rising plane
+    assert np.any(nu[0::2] < 0) and np.any(nu[1::2] < 0)  # both hold the solution
+
+
+def test_rows_inside_intervals_by_the_chained_jacobian_meet_ipopt():
+    """Gauss-Newton with the Jacobian chained over RK4's stages (the many-joint arms' choice):
+    the rows inside an interval by the variational equation, two points per interval."""
+    problem = _pendulum_problem()
+    constraint = dataclasses.replace(problem.constraints[0], intermediate=2)
+    nlp = transcribe_pinned(dataclasses.replace(problem, constraints=(constraint,)), RK4())
+    linearization = GaussNewton(ChainedJacobian(RK4(), InverseDynamicsDerivatives()))
+    engine = ConstrainedSqpEngine(nlp, SqpOptions(step_tol=1e-9, linearization=linearization, frozen_steps=8))
+    flat = ConstrainedSqpEngine(nlp, SqpOptions(compile=False))
+    w = 0.1 * np.random.default_rng(3).standard_normal(nlp.layout.size)
+    p = nlp.parameters(np.zeros(nlp.nx), np.zeros(nlp.nx), 1.0, 0)
+    for rows in (engine.rows, flat.rows):
+        rows.set_parameters(p)
+        rows.evaluate(w)
+    np.testing.assert_allclose(
+        engine.rows.jacobian.toarray(), flat.rows.jacobian.toarray(), rtol=0, atol=1e-10
+    )
+    outcome, _ = _compare(nlp, engine, 1e4, 0, np.array([0.01, -0.01, 0.02, 0.0]))
+    assert outcome.active_rows > 0 and outcome.frozen_steps > 0
 
 
 def test_the_engine_is_chosen_by_the_problem(arm_case):

@@ -47,15 +47,21 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
+from robotmpc.errors import ConfigError
+from robotmpc.models.integrators import RK4
 from robotmpc.ocp.codegen import compile_function
 from robotmpc.ocp.sqp.active_set import FEASIBILITY_TOL
 from robotmpc.ocp.sqp.buffers import FunctionBuffer
 from robotmpc.ocp.sqp.engine import _FROZEN_CONTRACTION, SqpEngine, SqpOptions, SqpOutcome
+from robotmpc.ocp.sqp.stages import ChainedJacobian, _variational_ode
 from robotmpc.ocp.tail_solvers import PinnedNlp
 
 __all__ = ["ConstrainedSqpEngine", "ConstrainedSqpOutcome", "PathConstraintRows", "sqp_engine"]
 
 Vector = NDArray[np.float64]
+_RK4 = RK4()
+_SINGLE_CHANGES = 40
+"""Working-set changes one at a time after the block updates, before the method gives up."""
 _AT_ROW = 1e-6
 """A row is on its constraint (its multiplier may be nonzero) within this of its margin."""
 
@@ -80,37 +86,36 @@ class PathConstraintRows:
     """
 
     def __init__(self, nlp: PinnedNlp, options: SqpOptions) -> None:
-        rows = [int(r) for r in nlp.constraint_rows]
-        self.count = len(rows)
+        self.count = int(nlp.constraint_rows.size)
         self.nlp_rows = np.asarray(nlp.constraint_rows, dtype=np.intp)
-        g = nlp.g[rows] if rows else ca.SX(0, 1)
-        jac_t = ca.jacobian(g, nlp.w).T  # CSC of J' = CSR of J
-        function = ca.Function(
-            "robotmpc_sqp_constraints", [nlp.w, nlp.p], [g, jac_t], ["w", "p"], ["c", "JT"]
+        jacobian = getattr(options.linearization, "jacobian", None)
+        chained = isinstance(jacobian, ChainedJacobian) and any(
+            c.intermediate for c in nlp.problem.constraints
         )
-        compiled = compile_function(function, enabled=options.compile, optimize=options.optimize)
-        self.compiled, self.compile_time_s = compiled.compiled, compiled.compile_time_s
-        self._call = FunctionBuffer(compiled.function)
-        sparsity = jac_t.sparsity()
+        built = (
+            _chained_rows(nlp, jacobian)
+            if isinstance(jacobian, ChainedJacobian) and chained
+            else _flat_rows(nlp)
+        )
+        values, curvature = (
+            compile_function(f, enabled=options.compile, optimize=options.optimize)
+            for f in (built.values, built.curvature)
+        )
+        self.compiled = values.compiled and curvature.compiled
+        self.compile_time_s = values.compile_time_s + curvature.compile_time_s
+        self._call = FunctionBuffer(values.function)
         self.values = self._call.out["c"]
         self.jacobian = sp.csr_matrix(
-            (
-                self._call.out["JT"],
-                np.asarray(sparsity.row(), dtype=np.intp),
-                np.asarray(sparsity.colind(), dtype=np.intp),
-            ),
+            (self._call.out["J"], built.columns, built.indptr),
             shape=(self.count, nlp.layout.size),
             copy=False,
         )
-        self._nlp = nlp
-        self._lower: dict[int, Vector] = {}
-        curvature = compile_function(
-            _curvature_function(nlp, g), enabled=options.compile, optimize=options.optimize
-        )
-        self.compiled = self.compiled and curvature.compiled
-        self.compile_time_s += curvature.compile_time_s
         self.curvature = FunctionBuffer(curvature.function)
         self.curvature.bind_input("p", self._call.inp["p"])
+        self._nlp = nlp
+        self._lower: dict[int, Vector] = {}
+        if chained:
+            _check_rows(nlp, self)
 
     def set_parameters(self, p: Vector) -> None:
         """The pinned NLP's parameter vector for the next evaluations."""
@@ -145,23 +150,172 @@ class PathConstraintRows:
         return jac.indices[start:end], jac.data[start:end]
 
 
-def _curvature_function(nlp: PinnedNlp, g: ca.SX) -> ca.Function:
-    """(w, p, nu) -> the Hessian of nu' c(w) as the KKT function's ``H_stages`` (nz, nz N:
-    the block of z_k = [x_k, u_k] per stage) and ``H_end`` (nx, nx: x_N). A row couples no
-    two stages (a node row reads x_k, a row inside interval k reads x_k and u_k)."""
+@dataclass(frozen=True)
+class _RowFunctions:
+    """The rows' functions: ``values`` (w, p) -> (c (m), J: the Jacobian's nonzeros in CSR
+    order, with ``columns`` and ``indptr``) and ``curvature`` (w, p, nu) -> (H_stages,
+    H_end)."""
+
+    values: ca.Function
+    curvature: ca.Function
+    columns: NDArray[np.intp]
+    indptr: NDArray[np.intp]
+
+
+def _flat_rows(nlp: PinnedNlp) -> _RowFunctions:
+    """The rows as the NLP's own SX expressions, their Jacobian and exact Hessian by CasADi's
+    symbolic differentiation (cheap for node rows; a row inside an interval flattens the
+    model's RK4 step: the choice for small models)."""
+    rows = [int(r) for r in nlp.constraint_rows]
+    g = nlp.g[rows] if rows else ca.SX(0, 1)
+    jac_t = ca.jacobian(g, nlp.w).T  # CSC of J' = CSR of J
+    values = ca.Function("robotmpc_sqp_constraints", [nlp.w, nlp.p], [g, jac_t], ["w", "p"], ["c", "J"])
+    sparsity = jac_t.sparsity()
     nx, nu_, N = nlp.nx, nlp.nu, nlp.N
     nz = nx + nu_
     nu = ca.SX.sym("nu", g.numel())
     hessian = ca.hessian(ca.dot(nu, g), nlp.w)[0] if g.numel() else ca.SX(nlp.w.numel(), nlp.w.numel())
     stages = ca.horzcat(*[hessian[k * nz : (k + 1) * nz, k * nz : (k + 1) * nz] for k in range(N)])
     end = hessian[N * nz :, N * nz :]
-    return ca.Function(
+    curvature = ca.Function(
         "robotmpc_sqp_row_curvature",
         [nlp.w, nlp.p, nu],
         [ca.densify(stages), ca.densify(end)],
         ["w", "p", "nu"],
         ["H_stages", "H_end"],
     )
+    return _RowFunctions(
+        values,
+        curvature,
+        np.asarray(sparsity.row(), dtype=np.intp),
+        np.asarray(sparsity.colind(), dtype=np.intp),
+    )
+
+
+@dataclass(frozen=True)
+class _RowPoint:
+    """Where a group of rows (one constraint at one point) sits: interval k (N: the end
+    node), the fraction of the interval (0: the node itself), its first row and its size."""
+
+    constraint: int
+    k: int
+    fraction: float
+    row: int
+    size: int
+
+
+def _row_points(nlp: PinnedNlp) -> list[_RowPoint]:
+    """The row groups in the NLP's row order (``transcription._path_constraints``: per
+    interval, per constraint, the node (k > 0), then its intermediate points; the end node
+    last)."""
+    points: list[_RowPoint] = []
+    row = 0
+    constraints = nlp.problem.constraints
+    for k in range(nlp.N + 1):
+        for index, c in enumerate(constraints):
+            places = [0.0] if k > 0 else []
+            if k < nlp.N:
+                places += [j / (c.intermediate + 1) for j in range(1, c.intermediate + 1)]
+            for fraction in places:
+                points.append(_RowPoint(index, k, fraction, row, c.size))
+                row += c.size
+    return points
+
+
+def _chained_rows(nlp: PinnedNlp, chained: ChainedJacobian) -> _RowFunctions:
+    """The rows with the state inside an interval by RK4 on the variational equation (the ODE
+    and its Jacobian one function, as ``ChainedJacobian`` does for the stage): c and
+    J = dc/dx (x_mid) dx_mid/dz exactly; the curvature of a row inside an interval is
+    S' (nu' d2c/dx2) S with S = dx_mid/dz (the dynamics' curvature dropped, as Gauss-Newton
+    drops it for the stage)."""
+    problem = nlp.problem
+    nx, nu_, N, h = nlp.nx, nlp.nu, nlp.N, problem.h
+    nz = nx + nu_
+    size = nlp.layout.size
+    points = _row_points(nlp)
+    count = int(nlp.constraint_rows.size)
+    w, p = ca.MX.sym("w", size), ca.MX.sym("p", nlp.p.numel())
+    nu = ca.MX.sym("nu", count)
+    theta = p[p.numel() - nlp.n_theta :]
+    variational = _variational_ode(chained.ode.function(problem.model), nx, nu_)
+    start_jac = ca.vertcat(ca.vec(ca.DM.eye(nx)), ca.DM.zeros(nx * nu_, 1))
+    pieces = [_row_derivatives(c.function) for c in problem.constraints]
+    values, jac_rows = [], []
+    H_stages = [ca.MX(nz, nz) for _ in range(N)]
+    H_end = ca.MX(nx, nx)
+    columns: list[int] = []
+    indptr = [0]
+    for point in points:
+        c_fun, jac_fun, hess_fun = pieces[point.constraint]
+        t = problem.t0 + (point.k + point.fraction) * h
+        x = w[point.k * nz : point.k * nz + nx]
+        weights = nu[point.row : point.row + point.size]
+        if point.fraction == 0.0:
+            values.append(c_fun(x, t))
+            jac = jac_fun(x, t)  # (m, nx)
+            curvature = hess_fun(x, t, weights)
+            if point.k == N:
+                H_end = H_end + curvature
+            else:
+                H_stages[point.k] = H_stages[point.k] + ca.diagcat(curvature, ca.MX(nu_, nu_))
+            width = nx
+        else:
+            u = w[point.k * nz + nx : (point.k + 1) * nz]
+            start = ca.vertcat(x, start_jac)
+            end = _RK4.interval(variational, start, ca.vertcat(u, theta), point.fraction * h, "row").x_end
+            x_mid, S = end[:nx], ca.reshape(end[nx:], nx, nz)
+            values.append(c_fun(x_mid, t))
+            jac = ca.mtimes(jac_fun(x_mid, t), S)  # (m, nz)
+            H_stages[point.k] = H_stages[point.k] + ca.mtimes([S.T, hess_fun(x_mid, t, weights), S])
+            width = nz
+        jac_rows.append(ca.vec(jac.T))  # row by row: CSR order
+        for _ in range(point.size):
+            columns += list(range(point.k * nz, point.k * nz + width))
+            indptr.append(indptr[-1] + width)
+    c_all = ca.vertcat(*values) if values else ca.MX(0, 1)
+    j_all = ca.vertcat(*jac_rows) if jac_rows else ca.MX(0, 1)
+    value_function = ca.Function("robotmpc_sqp_constraints", [w, p], [c_all, j_all], ["w", "p"], ["c", "J"])
+    curvature_function = ca.Function(
+        "robotmpc_sqp_row_curvature",
+        [w, p, nu],
+        [ca.densify(ca.horzcat(*H_stages)), ca.densify(H_end)],
+        ["w", "p", "nu"],
+        ["H_stages", "H_end"],
+    )
+    return _RowFunctions(
+        value_function,
+        curvature_function,
+        np.asarray(columns, dtype=np.intp),
+        np.asarray(indptr, dtype=np.intp),
+    )
+
+
+def _row_derivatives(function: ca.Function) -> tuple[ca.Function, ca.Function, ca.Function]:
+    """(c(x, t), dc/dx (x, t), nu' d2c/dx2 (x, t, nu)) of a constraint function, each SX."""
+    x = ca.SX.sym("x", function.size1_in(0))
+    t = ca.SX.sym("t")
+    c = function(x, t)
+    nu = ca.SX.sym("nu", c.numel())
+    return (
+        ca.Function("row_c", [x, t], [c]),
+        ca.Function("row_jac", [x, t], [ca.densify(ca.jacobian(c, x))]),
+        ca.Function("row_hess", [x, t, nu], [ca.densify(ca.hessian(ca.dot(nu, c), x)[0])]),
+    )
+
+
+def _check_rows(nlp: PinnedNlp, rows: PathConstraintRows) -> None:
+    """ConfigError when the chained rows are not the NLP's (at a random point)."""
+    rng = np.random.default_rng(0)
+    w = 0.1 * rng.standard_normal(nlp.layout.size)
+    x0 = np.asarray(nlp.problem.x0, dtype=float)
+    p = nlp.parameters(x0, x0, 1.0, 0)
+    expected = np.asarray(
+        ca.Function("rows", [nlp.w, nlp.p], [nlp.g[[int(r) for r in nlp.constraint_rows]]])(w, p)
+    ).ravel()
+    rows.set_parameters(p)
+    rows.evaluate(w)
+    if np.abs(rows.values - expected).max() > 1e-9 * max(1.0, float(np.abs(expected).max())):
+        raise ConfigError("the chained path-constraint rows differ from the NLP's (an unexpected row order)")
 
 
 @dataclass
@@ -252,7 +406,7 @@ class _RowActiveSet:
             or (k < size and k >= self.nx and math.isfinite(ubw[k] if side else lbw[k]))
         }
         added: dict[int, tuple[bool, float]] = {}
-        for _ in range(self.max_iter):
+        for iteration in range(self.max_iter + _SINGLE_CHANGES):
             if not working:
                 added = _violated(w_next0, lower, upper, slack0, size)
                 if not added:
@@ -292,7 +446,10 @@ class _RowActiveSet:
                 return None
             with np.errstate(invalid="ignore"):
                 slack = slack0 + rows.jacobian @ change
-            changed = _update(working, keys, nu, w + dw, lower, upper, slack, size)
+            # After max_iter block updates, one change at a time (block updates can cycle
+            # among closely coupled rows: a node and the points inside its interval).
+            single = iteration >= self.max_iter
+            changed = _update(working, keys, nu, w + dw, lower, upper, slack, size, single=single)
             if changed is not None:
                 added = changed
                 continue
@@ -333,11 +490,13 @@ def _violated(
 
 
 def _schur_solve(schur: Vector, goal: Vector) -> Vector | None:
-    """schur^-1 goal, or None when the Schur system is singular (condition above 1e12)."""
+    """schur^-1 goal, or None when the Schur system is singular (condition above 1e12 once
+    scaled to a unit diagonal: bounds and rows of different units)."""
     if schur.shape[0] == 1:
         value = schur[0, 0]
         return np.asarray(goal / value, dtype=np.float64) if abs(value) > 0 else None
-    if np.linalg.cond(schur) > 1e12:
+    scale = np.sqrt(np.abs(np.diag(schur)))
+    if not np.all(scale > 0) or np.linalg.cond(schur / np.outer(scale, scale)) > 1e12:
         return None
     return np.asarray(np.linalg.solve(schur, goal), dtype=np.float64)
 
@@ -351,19 +510,27 @@ def _update(
     upper: Vector,
     slack: Vector,
     size: int,
+    *,
+    single: bool = False,
 ) -> dict[int, tuple[bool, float]] | None:
     """Drop the held entries whose multiplier has the wrong sign and add the violated ones,
     in place; returns the added ones, or None when there is nothing to change (the step is
-    the QP's solution)."""
+    the QP's solution). ``single``: only the worst of them (the most wrong multiplier, else
+    the most violated entry)."""
     added = _violated(w_next, lower, upper, slack, size)
     for key in keys:
         added.pop(key, None)
     tol = 1e-12 * max(1.0, float(np.abs(nu).max()))
-    wrong = [
-        key for key, value in zip(keys, nu, strict=True) if (value < -tol if working[key] else value > tol)
-    ]
+    signed = {key: (-value if working[key] else value) for key, value in zip(keys, nu, strict=True)}
+    wrong = [key for key, value in signed.items() if value > tol]
     if not (added or wrong):
         return None
+    if single:
+        if wrong:
+            wrong, added = [max(wrong, key=lambda key: signed[key])], {}
+        else:
+            worst = max(added, key=lambda key: added[key][1])
+            added = {worst: added[worst]}
     for key in wrong:
         del working[key]
     working.update({key: side for key, (side, _) in added.items()})
