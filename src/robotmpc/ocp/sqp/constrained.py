@@ -110,6 +110,8 @@ class PathConstraintRows:
             shape=(self.count, nlp.layout.size),
             copy=False,
         )
+        # (sorted columns: no scipy operation reorders the data under the buffer)
+        assert np.shares_memory(self.jacobian.data, self._call.out["J"]) or not self.count
         self.curvature = FunctionBuffer(curvature.function)
         self.curvature.bind_input("p", self._call.inp["p"])
         self._nlp = nlp
