@@ -37,6 +37,7 @@ converged on every seeded run we tried.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Sequence
 from dataclasses import KW_ONLY, dataclass, field
@@ -179,7 +180,6 @@ class AugmentedKalmanFilter(KalmanSteps):
     initial_std: float | Sequence[float] | None = None
     initial_parameter_std: float | Sequence[float] | None = None
     integrator: Integrator = field(default_factory=lambda: RK4(substeps=4))
-    _transition: ca.Function = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         model = _parametric_model(self.model)
@@ -195,8 +195,18 @@ class AugmentedKalmanFilter(KalmanSteps):
         self._set_std("parameter_std", drift, n_theta, hint=hint)
         spread = INITIAL_SHARE * scale if self.initial_parameter_std is None else self.initial_parameter_std
         self._set_std("initial_parameter_std", spread, n_theta, positive=True, hint=hint)
-        transition = explicit_transition(_augmented_ode(model), self.integrator, "augmented_ekf")
-        object.__setattr__(self, "_transition", transition)
+        if not isinstance(self.integrator, Integrator):
+            raise ConfigError(f"`integrator` must be an Integrator, got {type(self.integrator).__name__}")
+        if not self.integrator.is_explicit:
+            raise ConfigError(
+                f"`integrator` must be an explicit scheme (ExplicitEuler, Heun, RK4), got {self.integrator!r}"
+            )
+
+    @functools.cached_property
+    def _transition(self) -> ca.Function:  # type: ignore[override]
+        """The prediction's step and Jacobian, built on first use (a filter can be made, and
+        its arguments checked, without the seconds a 7-joint arm's Jacobian takes)."""
+        return explicit_transition(_augmented_ode(self.model), self.integrator, "augmented_ekf")
 
     def _set_std(
         self, name: str, value: object, length: int, *, positive: bool = False, hint: str = ""
