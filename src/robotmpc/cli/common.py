@@ -18,6 +18,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.models import Bounds, Model, load
 from robotmpc.models.loading import MODEL_SPEC_HELP
 from robotmpc.models.two_link import ArmParameters
+from robotmpc.ocp.problems import StateConstraint
 from robotmpc.reports.files import check_output_folder, os_reason, unwritable_folder
 
 __all__ = [
@@ -28,10 +29,12 @@ __all__ = [
     "UsageError",
     "add_bound_options",
     "add_model_option",
+    "add_obstacle_options",
     "add_plant_options",
     "arm_parameters",
     "bounds_from",
     "check_output_folder",
+    "constraints_from",
     "counted",
     "csv_file",
     "diagonal",
@@ -314,6 +317,56 @@ def add_bound_options(parser: argparse.ArgumentParser) -> None:
         help="joint velocity bound, one value or one per joint "
         "(arms; default the model's: 3 pi/2 rad/s for the two-link arm)",
     )
+
+
+def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
+    """``--obstacles FILE.toml`` and how they become path constraints (``constraints_from``)."""
+    group = parser.add_argument_group("obstacles (URDF, MJCF and catalogue arms)")
+    group.add_argument(
+        "--obstacles",
+        metavar="FILE.toml",
+        default=None,
+        help="[[obstacles]] tables (type sphere|capsule|box|halfspace, size, position, rpy, normal, "
+        "velocity): every link stays --obstacle-margin away from each",
+    )
+    group.add_argument(
+        "--obstacle-margin", type=nonnegative_float, default=0.01, help="with --obstacles: m (default 0.01)"
+    )
+    group.add_argument(
+        "--obstacle-points",
+        type=nonnegative_int,
+        default=1,
+        help="with --obstacles: points inside each interval where the distance is checked too (default 1)",
+    )
+    group.add_argument(
+        "--link-radius",
+        type=positive_float,
+        default=0.05,
+        help="with --obstacles: m, the capsules along links whose URDF gives no sphere, cylinder or capsule "
+        "(default 0.05)",
+    )
+
+
+def constraints_from(args: argparse.Namespace, model: Model) -> tuple[StateConstraint, ...]:
+    """The path constraints the options ask for (``--obstacles``), () without."""
+    path = getattr(args, "obstacles", None)
+    if path is None:
+        for option in ("obstacle_margin", "obstacle_points", "link_radius"):
+            default = {"obstacle_margin": 0.01, "obstacle_points": 1, "link_radius": 0.05}[option]
+            if getattr(args, option, default) != default:
+                raise UsageError(f"--{option.replace('_', '-')} goes with --obstacles FILE.toml")
+        return ()
+    from robotmpc.models.geometry import read_obstacles
+    from robotmpc.ocp.obstacles import obstacle_constraint
+
+    constraint = obstacle_constraint(
+        model,
+        read_obstacles(path),
+        margin=args.obstacle_margin,
+        intermediate=args.obstacle_points,
+        radius=args.link_radius,
+    )
+    return (constraint,)
 
 
 def bounds_from(args: argparse.Namespace, model: Model) -> Bounds:

@@ -38,6 +38,7 @@ from robotmpc.cli.common import (
     add_plant_options,
     add_table_options,
     bounds_from,
+    constraints_from,
     counted,
     model_from,
     nonnegative_float,
@@ -82,6 +83,7 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.parametric import model_parameters
 from robotmpc.models.two_link import REPORT_START
+from robotmpc.ocp.obstacles import Clearance, clearance
 from robotmpc.ocp.problems import ExactTerminal, SoftTerminal
 
 ORDER = 20
@@ -219,6 +221,7 @@ def scenario_from(args: argparse.Namespace, task: Task | None = None) -> ClosedL
         bounds=bounds_from(args, model),
         guide=guide_from(args),
         integrator=integrator_from(args, model),
+        constraints=constraints_from(args, model),
     )
     common: dict[str, Any] = dict(
         settings=with_arm_sqp(settings),
@@ -370,9 +373,16 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         record["plant_model"] = scenario.true_plant_model.name
         record["plant"] = plant_record(scenario.plant(), args)
         record["estimator"] = scenario.estimator.value
+        for near in _plant_clearance(result):
+            record["obstacles"] = near.to_dict()
         print_json(record, task)
     else:
         _print_summary(result, scenario)
+        for near in _plant_clearance(result):
+            print(
+                f"obstacles       closest {near.distance * 1e3:.2f} mm ({near.pair} at t = {near.t:.3f} s; "
+                f"margin {near.margin * 1e3:g} mm, along the plant's motion)"
+            )
     print_note(report_weight_note(scenario), args.json)
     write_tables(args, result)
     if args.plot is not None:
@@ -384,6 +394,11 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     if args.plot_parameters is not None:
         _plot_parameters(result, scenario, args.plot_parameters)
     return _exit_code(result.plant_ok, result.plant_message, result.failures, len(result.steps))
+
+
+def _plant_clearance(result: ClosedLoopResult) -> list[Clearance]:
+    """The smallest distance to the obstacles along the plant's true (dense) motion."""
+    return [clearance(c, result.t_dense, result.x_dense) for c in result.settings.constraints]
 
 
 def _plot_parameters(result: ClosedLoopResult, scenario: ClosedLoopScenario, path: str) -> None:
@@ -447,6 +462,10 @@ def receding_estimation(
     With the MuJoCo plant's ``effects``: their sensor noise (in place of ``--noise-std``) and
     quantisation, which the EKF's measurement noise includes (sqrt(noise^2 + step^2 / 12))."""
     kind = estimator_kind(args, effects)
+    if args.obstacles is not None:
+        raise ConfigError(
+            "--obstacles runs with --mode shrinking; the receding horizon does not take them yet"
+        )
     if kind in ESTIMATED_KINDS or args.adapt is not None:
         raise ConfigError(
             "the offset-free and adaptive estimators (--estimator offset-free|adaptive, --adapt) run with "

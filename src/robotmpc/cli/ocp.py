@@ -19,8 +19,10 @@ from robotmpc.cli.common import (
     UsageError,
     add_bound_options,
     add_model_option,
+    add_obstacle_options,
     add_table_options,
     bounds_from,
+    constraints_from,
     counted,
     diagonal,
     model_from,
@@ -40,6 +42,7 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
 from robotmpc.models.two_link import ArmParameters, TwoLinkArm, joint_order, offers_joint_order
+from robotmpc.ocp.obstacles import clearance
 from robotmpc.ocp.problems import (
     TERMINAL_KINDS,
     FixedTimeProblem,
@@ -156,6 +159,7 @@ def add_model_options(
         "--windowed", action="store_true", help="guiding constraints on tf/12..tf/6, 5tf/6..11tf/12"
     )
     add_bound_options(parser)
+    add_obstacle_options(parser)
 
 
 def _add_problem_options(parser: argparse.ArgumentParser, *, fixed_time: bool) -> None:
@@ -255,14 +259,20 @@ def multistart_note(problem: FixedTimeProblem, args: argparse.Namespace) -> str 
     return f"the benchmark arm's transfers can have several local optima; a single solve finds one; {search}"
 
 
-def _print_result(result: OcpResult, as_json: bool, model: Model, task: Task) -> None:
+def _print_result(
+    result: OcpResult, as_json: bool, problem: FixedTimeProblem | MinimumTimeProblem, task: Task
+) -> None:
+    model = problem.model
     defect = PlanDefect.of(result, model) if result.success and isinstance(model, RobotArm) else None
     if defect is not None:
         _warn_defect(defect)
+    nearest = [clearance(c, result.t, result.x) for c in problem.constraints]
     if as_json:
         record = result.to_dict()
         if defect is not None:
             record["plan_defect"] = defect.to_dict()
+        if nearest:
+            record["obstacles"] = nearest[0].to_dict()
         print_json(record, task)
         return
     error = ", ".join(f"{v:+.3e}" for v in result.terminal_error)
@@ -277,6 +287,11 @@ def _print_result(result: OcpResult, as_json: bool, model: Model, task: Task) ->
     if defect is not None:
         print(
             f"plan defect     {defect.worst:.3e} ({defect.state}; the exact dynamics from each node, per interval)"
+        )
+    for near in nearest:
+        print(
+            f"obstacles       closest {near.distance * 1e3:.2f} mm ({near.pair} at t = {near.t:.3f} s; "
+            f"margin {near.margin * 1e3:g} mm, at the nodes)"
         )
     if offers_joint_order(model):
         peaks = ", ".join(f"{p:.2f} s" for p in result.peak_times())
@@ -294,7 +309,7 @@ def _solve_and_report(
     solver = OcpSolver(problem, MultipleShooting(integrator_from(args, problem.model)), options)
     with solver_output_to_stderr(args.json and args.verbose):
         result = solver.solve()
-    _print_result(result, args.json, problem.model, task)
+    _print_result(result, args.json, problem, task)
     print_note(note, args.json)
     write_tables(args, result)
     if args.plot is not None:
@@ -323,6 +338,7 @@ def _cmd_ocp(args: argparse.Namespace) -> int:
         terminal=terminal_from(args),
         bounds=bounds_from(args, model),
         guide=guide_from(args),
+        constraints=constraints_from(args, model),
     )
     title = f"fixed end time tf = {args.tf:g} s, N = {args.N}"
     task.report(args.json)
@@ -377,7 +393,7 @@ def _multistart_and_report(
     else:
         _print_optima(search)
         if best is not None:
-            _print_result(best, False, problem.model, task)
+            _print_result(best, False, problem, task)
     if best is None:
         failed = (
             "the one start did not converge"
@@ -409,6 +425,7 @@ def _cmd_mintime(args: argparse.Namespace) -> int:
         bounds=bounds_from(args, model),
         guide=guide_from(args),
         tf_guess=args.tf_guess,
+        constraints=constraints_from(args, model),
     )
     weights = ", ".join(f"{v:g}" for v in np.atleast_1d(problem.R))
     task.report(args.json)

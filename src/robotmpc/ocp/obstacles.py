@@ -1,0 +1,95 @@
+"""Obstacles as path constraints: the signed distances of an arm's links to obstacles.
+
+``obstacle_constraint(model, obstacles)`` is the ``StateConstraint`` d(q, t) >= margin, one row
+per (link shape, obstacle) pair (and non-adjacent link pairs with ``self_collision``), from the
+geometry of ``robotmpc.models.geometry``; every solver takes it (IPOPT, and the compiled SQP's
+active-set method on its Riccati factorisation). ``clearance`` measures the smallest distance
+along a trajectory, for plans and for the plant's true motion.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from robotmpc._validation import nonnegative_number
+from robotmpc.errors import ConfigError
+from robotmpc.models.arms.model import RobotArm
+from robotmpc.models.base import Model
+from robotmpc.models.geometry import DEFAULT_RADIUS, ArmCollisionModel, Obstacles, distance_function
+from robotmpc.ocp.problems import StateConstraint
+
+__all__ = ["Clearance", "clearance", "obstacle_constraint"]
+
+
+def _arm_of(model: Model) -> RobotArm:
+    arm = getattr(model, "tip_arm", None)
+    if not isinstance(arm, RobotArm):
+        raise ConfigError(f"obstacles need a URDF, MJCF or catalogue arm, got model `{model.name}`")
+    return arm
+
+
+def obstacle_constraint(
+    model: Model,
+    obstacles: Obstacles,
+    *,
+    margin: float = 0.01,
+    intermediate: int = 1,
+    radius: float = DEFAULT_RADIUS,
+    self_collision: bool = False,
+) -> StateConstraint:
+    """d(q, t) >= ``margin`` (m) for every pair of the arm's link shapes (capsules of
+    ``radius`` m where the URDF gives no sphere, cylinder or capsule) and ``obstacles``, at
+    the nodes and at ``intermediate`` points inside every interval; t is the absolute time
+    of the obstacles' motion. ``model``: a ``RobotArm`` (or a ``ParametricModel`` of one)."""
+    arm = _arm_of(model)
+    margin = nonnegative_number(margin, "obstacle margin", unit="m")
+    collision = ArmCollisionModel(arm, radius=radius, self_collision=self_collision)
+    distances = distance_function(collision, obstacles)
+    if not distances.names:
+        raise ConfigError("the obstacles give no pair to check (no obstacle, or no moving link shape)")
+    x, t = ca.SX.sym("x", model.nx), ca.SX.sym("t")
+    function = ca.Function(
+        "obstacle_distances", [x, t], [distances.function(x[: arm.nq], t)], ["x", "t"], ["d"]
+    )
+    return StateConstraint(function, lower=margin, intermediate=intermediate, names=distances.names)
+
+
+@dataclass(frozen=True)
+class Clearance:
+    """The smallest signed distance along a trajectory (m; negative: penetration), where and
+    when: the pair's name and the time (s); ``margin`` the constraint's."""
+
+    distance: float
+    pair: str
+    t: float
+    margin: float
+
+    @property
+    def penetration(self) -> float:
+        """How deep the closest pair overlaps, m (0 when apart)."""
+        return max(0.0, -self.distance)
+
+    def to_dict(self) -> dict[str, float | str]:
+        return {"min_distance": self.distance, "pair": self.pair, "t": self.t, "margin": self.margin}
+
+
+def clearance(constraint: StateConstraint, t: ArrayLike, x: ArrayLike) -> Clearance:
+    """The smallest distance of ``constraint``'s rows over the states x (n, nx) at times t (n,)."""
+    times = np.asarray(t, dtype=float).ravel()
+    states = np.atleast_2d(np.asarray(x, dtype=float))
+    if states.shape[0] != times.shape[0]:
+        raise ConfigError(f"`t` has {times.shape[0]} times, `x` {states.shape[0]} states")
+    values: NDArray[np.float64] = np.array(
+        [
+            np.asarray(constraint.function(xk, tk), dtype=float).ravel()
+            for tk, xk in zip(times, states, strict=True)
+        ]
+    )
+    k, row = np.unravel_index(int(np.argmin(values)), values.shape)
+    return Clearance(
+        float(values[k, row]), constraint.names[row], float(times[k]), float(constraint.margins[row])
+    )

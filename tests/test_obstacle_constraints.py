@@ -1,0 +1,109 @@
+"""Obstacles as path constraints (robotmpc.ocp.obstacles, --obstacles): a plan that passes
+through a sphere without them keeps the margin with them, planned and in the plant's motion."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from robotmpc.cli import main
+from robotmpc.errors import ConfigError
+from robotmpc.models import load
+from robotmpc.models.geometry import Obstacles, Sphere
+from robotmpc.models.two_link import ArmParameters, arm_model
+from robotmpc.ocp.obstacles import clearance, obstacle_constraint
+from robotmpc.ocp.problems import FixedTimeProblem
+from robotmpc.ocp.solver import OcpSolver
+
+MARGIN = 0.005
+TASK = dict(tf=1.0, N=20, R=0.1)
+
+
+@pytest.fixture(scope="module")
+def arm():
+    return load("twodofs")  # two links in a horizontal plane at z = 0.18 m
+
+
+@pytest.fixture(scope="module")
+def in_the_way(arm):
+    """A sphere 2.5 cm beyond the tip's path at mid-time: the free plan cuts 5 mm into it."""
+    free = OcpSolver(FixedTimeProblem(model=arm, **TASK)).solve()
+    tip = arm.frame_position(free.x[TASK["N"] // 2][: arm.nq])
+    outward = tip[:2] / np.linalg.norm(tip[:2])
+    centre = (*(tip[:2] + 0.025 * outward), float(tip[2]))
+    return free, Obstacles((Sphere(0.02, centre),))
+
+
+def test_the_plan_keeps_the_margin_that_the_free_plan_breaks(arm, in_the_way):
+    free, obstacles = in_the_way
+    constraint = obstacle_constraint(arm, obstacles, margin=MARGIN, intermediate=1, radius=0.01)
+    assert constraint.names == ("Link1:capsule|sphere0", "Link2:capsule|sphere0")
+    assert clearance(constraint, free.t, free.x).distance < -0.004  # it passes through
+    result = OcpSolver(FixedTimeProblem(model=arm, constraints=(constraint,), **TASK)).solve()
+    assert result.success
+    assert clearance(constraint, result.t, result.x).distance >= MARGIN - 1e-7
+    assert result.cost > free.cost
+
+
+def _write(tmp_path: Path, obstacles: Obstacles) -> Path:
+    sphere = obstacles[0]
+    path = tmp_path / "sphere.toml"
+    centre = ", ".join(repr(float(v)) for v in sphere.centre)
+    path.write_text(
+        f'[[obstacles]]\nname = "ball"\ntype = "sphere"\nsize = {sphere.radius}\nposition = [{centre}]\n'
+    )
+    return path
+
+
+def _run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, dict[str, Any], str]:
+    code = main(argv)
+    out, err = capsys.readouterr()
+    start = out.find("{")
+    return code, (json.loads(out[start:]) if start >= 0 else {}), err
+
+
+def test_the_command_line_plans_and_closes_the_loop_around_it(
+    in_the_way, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = _write(tmp_path, in_the_way[1])
+    options = ["--obstacles", str(path), "--obstacle-margin", str(MARGIN), "--link-radius", "0.01"]
+    code, plan, _ = _run(
+        ["ocp", "--model", "twodofs", "--tf", "1", "--N", "20", "--R", "0.1", *options, "--json"], capsys
+    )
+    assert code == 0 and plan["obstacles"]["min_distance"] >= MARGIN - 1e-7
+    assert plan["obstacles"]["pair"].endswith("|ball")
+    loop = ["mpc", "--model", "twodofs", "--tf", "1", "--h", "0.05", "--delta", "0.1", "--R", "0.1"]
+    code, record, _ = _run([*loop, *options, "--json"], capsys)
+    assert code == 0 and record["failures"] == 0
+    # Along the plant's true motion (10 samples per interval): no penetration.
+    assert record["obstacles"]["min_distance"] > 0.0
+    assert any("SQP" in step["solver_status"] for step in record["step_records"])
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["ocp", "--obstacle-margin", "0.02"], "--obstacle-margin goes with --obstacles"),
+        (
+            ["ocp", "--model", "benchmark", "--obstacles", "SPHERE"],
+            "obstacles need a URDF, MJCF or catalogue arm",
+        ),
+        (["mpc", "--model", "twodofs", "--mode", "receding", "--obstacles", "SPHERE"], "--mode shrinking"),
+        (["ocp", "--model", "twodofs", "--obstacles", "missing.toml"], "cannot read the obstacles file"),
+    ],
+)
+def test_bad_obstacle_options_are_refused_before_any_solve(
+    argv: list[str], message: str, in_the_way, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = str(_write(tmp_path, in_the_way[1]))
+    code, _, err = _run([path if a == "SPHERE" else a for a in argv], capsys)
+    assert code == 2 and message in err and "Traceback" not in err
+
+
+def test_a_model_without_links_is_refused_by_name() -> None:
+    with pytest.raises(ConfigError, match="obstacles need a URDF"):
+        obstacle_constraint(arm_model(ArmParameters.benchmark()), Obstacles((Sphere(0.1, (0.0, 0.0, 0.0)),)))
