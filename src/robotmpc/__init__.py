@@ -8,10 +8,14 @@ circle (``tests/test_layers.py`` walks the imports)::
     experiments/  scenarios, studies, bench, the report's reproductions
     control/      settings, backends, shrinking and receding horizon, RTI,
                   terminal ingredients, plant (and the MuJoCo plant with the report's
-                  Table 1 effects), estimators, the one loop driver
-    ocp/          problems, one transcription, results, solvers (nlpsol, SQP, codegen)
-    models/       the Model protocol, TwoLinkArm, OdeModel, bounds, integrators;
-                  arms/: any URDF or MJCF arm (RNEA, CRBA, ABA in CasADi), RobotArm
+                  Table 1 effects), estimators (and the EKF of offset-free and adaptive
+                  NMPC: adaptation), the one loop driver
+    ocp/          problems (path constraints; obstacles), one transcription, results,
+                  solvers (nlpsol, SQP with and without path constraints, codegen)
+    models/       the Model protocol, TwoLinkArm, OdeModel, models with parameters
+                  (parametric), bounds, integrators; arms/: any URDF or MJCF arm (RNEA,
+                  CRBA, ABA in CasADi), RobotArm; geometry/: obstacles, link shapes,
+                  signed distances
     errors, _validation, _random, _cache, _files, _format, _export          (base)
 
 This module re-exports the public names of every layer.
@@ -19,6 +23,7 @@ This module re-exports the public names of every layer.
 
 from importlib import metadata as _metadata
 
+from robotmpc.control.adaptation import AugmentedKalmanFilter
 from robotmpc.control.estimators import ExtendedKalmanFilter, MeasuredState, Sensor
 from robotmpc.control.loop import ClosedLoopResult, simulate_closed_loop
 from robotmpc.control.plant import InputHold, Plant, TorqueDisturbance
@@ -29,6 +34,7 @@ from robotmpc.errors import ConfigError, InfeasibleProblemError, RobotMpcError, 
 from robotmpc.experiments.scenarios import ClosedLoopScenario, EstimatorKind, run_scenario
 from robotmpc.models import Bounds, Model, OdeModel, TwoLinkArm, Variables, load
 from robotmpc.models.integrators import RK4, Collocation, ExplicitEuler, Heun, Integrator
+from robotmpc.models.parametric import InputOffset, ParametricModel, TipPayload, TwoLinkCoefficients
 from robotmpc.models.two_link import ArmModel, ArmParameters, arm_model, forward_dynamics, joint_order
 from robotmpc.ocp.problems import (
     EllipsoidalTerminalSet,
@@ -38,6 +44,7 @@ from robotmpc.ocp.problems import (
     JointOrder,
     MinimumTimeProblem,
     SoftTerminal,
+    StateConstraint,
 )
 from robotmpc.ocp.results import OcpResult, SolveStatus
 from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
@@ -52,6 +59,7 @@ __all__ = [
     "RK4",
     "ArmModel",
     "ArmParameters",
+    "AugmentedKalmanFilter",
     "Bounds",
     "ClosedLoopResult",
     "ClosedLoopScenario",
@@ -68,6 +76,7 @@ __all__ = [
     "InfeasibleProblemError",
     "InitialGuess",
     "InputHold",
+    "InputOffset",
     "Integrator",
     "IpoptOptions",
     "JointOrder",
@@ -78,6 +87,7 @@ __all__ = [
     "OcpResult",
     "OcpSolver",
     "OdeModel",
+    "ParametricModel",
     "Plant",
     "RobotMpcError",
     "Sensor",
@@ -86,10 +96,13 @@ __all__ = [
     "SoftTerminal",
     "SolveFailedError",
     "SolveStatus",
+    "StateConstraint",
     "TerminalDesign",
     "TerminalWeightSchedule",
+    "TipPayload",
     "TorqueDisturbance",
     "TwoLinkArm",
+    "TwoLinkCoefficients",
     "Variables",
     "arm_model",
     "design_terminal",
