@@ -95,7 +95,7 @@ from robotmpc.control.loop import Decision, LoopOutcome, StepRecord, drive_loop
 from robotmpc.control.plant import PlantLike
 from robotmpc.control.terminal import TerminalIngredients
 from robotmpc.errors import ConfigError
-from robotmpc.models.base import Model, Variables, batched_call, inverse_dynamics
+from robotmpc.models.base import BaseModelNames, Model, Variables, batched_call, inverse_dynamics
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.integrators import RK4, Integrator
 from robotmpc.models.parametric import ParametricModel
@@ -146,7 +146,7 @@ _LEVEL_RTOL = 1e-6  # x(T) counts as inside Omega_alpha up to IPOPT's constraint
 
 
 @dataclass(frozen=True, eq=False)
-class DeviationInputModel:
+class DeviationInputModel(BaseModelNames):
     """A model with the input v = u - u_s in place of u: dx/dt = f(x, u_s + v).
 
     The receding-horizon OCP is posed on it, so that the solver's input penalty v'Rv is the
@@ -175,38 +175,6 @@ class DeviationInputModel:
         v = ca.SX.sym("u", self.base.nu)
         xdot = self.base.ode(x, v + ca.DM(self.offset))
         return ca.Function("f", [x, v], [xdot], ["x", "u"], ["xdot"])
-
-    @property
-    def name(self) -> str:
-        return self.base.name
-
-    @property
-    def nx(self) -> int:
-        return int(self.base.nx)
-
-    @property
-    def nu(self) -> int:
-        return int(self.base.nu)
-
-    @property
-    def nq(self) -> int | None:
-        return self.base.nq
-
-    @property
-    def x_names(self) -> tuple[str, ...]:
-        return tuple(self.base.x_names)
-
-    @property
-    def u_names(self) -> tuple[str, ...]:
-        return tuple(self.base.u_names)
-
-    @property
-    def x_units(self) -> tuple[str, ...]:
-        return tuple(self.base.x_units)
-
-    @property
-    def u_units(self) -> tuple[str, ...]:
-        return tuple(self.base.u_units)
 
     @property
     def bounds(self) -> Bounds:

@@ -29,6 +29,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.models.bounds import Bounds
 
 __all__ = [
+    "BaseModelNames",
     "Model",
     "ModelSizes",
     "Variables",
@@ -102,6 +103,45 @@ class ModelSizes:
     def nu(self) -> int:
         """The model's input count."""
         return int(self.model.nu)
+
+
+class BaseModelNames:
+    """Name, sizes, names and units of the model in ``base`` (a mixin of model wrappers that
+    change a model's dynamics, not what its states and inputs are)."""
+
+    base: Model
+
+    @property
+    def name(self) -> str:
+        return self.base.name
+
+    @property
+    def nx(self) -> int:
+        return int(self.base.nx)
+
+    @property
+    def nu(self) -> int:
+        return int(self.base.nu)
+
+    @property
+    def nq(self) -> int | None:
+        return self.base.nq
+
+    @property
+    def x_names(self) -> tuple[str, ...]:
+        return tuple(self.base.x_names)
+
+    @property
+    def u_names(self) -> tuple[str, ...]:
+        return tuple(self.base.u_names)
+
+    @property
+    def x_units(self) -> tuple[str, ...]:
+        return tuple(self.base.x_units)
+
+    @property
+    def u_units(self) -> tuple[str, ...]:
+        return tuple(self.base.u_units)
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from numpy.typing import ArrayLike, NDArray
 from robotmpc.errors import ConfigError
 from robotmpc.models.arms.dynamics import ArmDynamics
 from robotmpc.models.arms.model import RobotArm, ode_and_jacobian
-from robotmpc.models.base import Model, batched_call, solve_equilibrium_input
+from robotmpc.models.base import BaseModelNames, Model, batched_call, solve_equilibrium_input
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.two_link import PARAMETER_NAMES, TwoLinkArm, state_derivative
 
@@ -226,7 +226,7 @@ class TipPayload:
 
 
 @dataclass(frozen=True)
-class ParametricModel:
+class ParametricModel(BaseModelNames):
     """``base`` with parameters: ``adapted`` (a dynamics effect or None) and, with
     ``input_offset``, an input offset d; theta = [adapted parameters, d]. ``nominal``
     overrides the effects' nominal theta (None: theirs).
@@ -357,38 +357,6 @@ class ParametricModel:
         return np.asarray(value, dtype=np.float64).ravel()
 
     # -- the Model protocol (base's names, units, bounds and tasks) ----------------------------
-    @property
-    def name(self) -> str:
-        return self.base.name
-
-    @property
-    def nx(self) -> int:
-        return int(self.base.nx)
-
-    @property
-    def nu(self) -> int:
-        return int(self.base.nu)
-
-    @property
-    def nq(self) -> int | None:
-        return self.base.nq
-
-    @property
-    def x_names(self) -> tuple[str, ...]:
-        return tuple(self.base.x_names)
-
-    @property
-    def u_names(self) -> tuple[str, ...]:
-        return tuple(self.base.u_names)
-
-    @property
-    def x_units(self) -> tuple[str, ...]:
-        return tuple(self.base.x_units)
-
-    @property
-    def u_units(self) -> tuple[str, ...]:
-        return tuple(self.base.u_units)
-
     @property
     def bounds(self) -> Bounds:
         return self.base.bounds
