@@ -263,3 +263,30 @@ def test_arm_task_and_cli_errors(capsys):
         ArmTask(payload_kg=-1.0)
     assert main(["bench", "--integrator", "rk4", "--mc-runs", "0"]) == 2
     assert "needs --model" in capsys.readouterr().err
+
+
+def test_the_obstacle_bench_runs_the_same_constrained_loop_in_every_mode():
+    from robotmpc.models.geometry import Obstacles, Sphere
+    from robotmpc.ocp.obstacles import clearance
+
+    arm = load("twodofs")
+    q = 0.5 * np.asarray(arm.default_target)[: arm.nq]  # a sphere beside the mid-way tip
+    tip = arm.frame_position(q)
+    centre = (*(tip[:2] * (1 + 0.14 / np.linalg.norm(tip[:2]))), float(tip[2]))
+    task = ArmTask(
+        model="twodofs", N=8, h=0.1, integrator=RK4(), obstacles=Obstacles((Sphere(0.02, centre),))
+    )
+    assert task.default_modes == ("baseline", "ipopt-pinned", "sqp")
+    report = run_bench(BenchConfig(repetitions=1, mc_runs=0, task=task))
+    modes = {mode.name: mode for mode in report.modes}
+    reference = np.asarray(modes["baseline"].extra["terminal_error_vector"])
+    for name in ("ipopt-pinned", "sqp"):
+        assert modes[name].extra["failures"] == 0, name
+        np.testing.assert_allclose(
+            modes[name].extra["terminal_error_vector"], reference, rtol=0, atol=1e-4, err_msg=name
+        )
+    crocoddyl = {peer.name: peer for peer in report.peers}["crocoddyl-boxfddp"]
+    assert crocoddyl.status != "ok"  # it takes no path constraints
+    constraint = task.settings().constraints[0]
+    assert constraint.names == ("Link1:capsule|sphere0", "Link2:capsule|sphere0")
+    assert clearance(constraint, [0.0], [np.asarray(arm.default_start)]).distance > 0

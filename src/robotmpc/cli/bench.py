@@ -7,7 +7,7 @@ import json
 import sys
 from typing import Any
 
-from robotmpc.cli.common import EXIT_OK, UsageError, nonnegative_int, positive_int
+from robotmpc.cli.common import EXIT_OK, UsageError, nonnegative_float, nonnegative_int, positive_int
 from robotmpc.experiments.bench import MODE_NAMES, ArmTask, BenchConfig, BenchTask, run_bench
 from robotmpc.models.integrators import INTEGRATOR_NAMES, integrator_from_name
 
@@ -46,12 +46,19 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 def _task(args: argparse.Namespace) -> BenchTask | None:
     """The arm task of ``--model`` (None: the report's two-link closed loop)."""
     if args.model is None:
-        if args.integrator is not None:
-            raise UsageError("robotmpc bench: argument --integrator: needs --model (an arm)")
+        for option, value in (("--integrator", args.integrator), ("--obstacles", args.obstacles)):
+            if value is not None:
+                raise UsageError(f"robotmpc bench: argument {option}: needs --model (an arm)")
         return None
-    if args.integrator is None:
-        return ArmTask(model=args.model)
-    return ArmTask(model=args.model, integrator=integrator_from_name(args.integrator))
+    options: dict[str, Any] = {}
+    if args.integrator is not None:
+        options["integrator"] = integrator_from_name(args.integrator)
+    if args.obstacles is not None:
+        from robotmpc.models.geometry import read_obstacles
+
+        options["obstacles"] = read_obstacles(args.obstacles)
+        options["obstacle_margin"] = args.obstacle_margin
+    return ArmTask(model=args.model, **options)
 
 
 def register(commands: Any) -> None:
@@ -87,6 +94,16 @@ def register(commands: Any) -> None:
         choices=[name for name in INTEGRATOR_NAMES if name != "collocation"],
         default=None,
         help="the arm controllers' integrator (default heun; with --model)",
+    )
+    bench.add_argument(
+        "--obstacles",
+        default=None,
+        metavar="FILE.toml",
+        help="with --model: the arm's links stay --obstacle-margin away from these obstacles at every node "
+        "(modes baseline, ipopt-pinned and sqp; the baseline takes the same rows)",
+    )
+    bench.add_argument(
+        "--obstacle-margin", type=nonnegative_float, default=0.01, help="with --obstacles: m (default 0.01)"
     )
     bench.add_argument(
         "--no-peers", action="store_true", help="skip the peers (Opti + IPOPT is the baseline mode anyway)"

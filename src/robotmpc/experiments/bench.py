@@ -95,11 +95,13 @@ from robotmpc.limits import check_limit
 from robotmpc.models.arms.catalogue import ARMS, arm_file
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
+from robotmpc.models.geometry import Obstacles
 from robotmpc.models.integrators import Heun, Integrator
 from robotmpc.models.loading import load
 from robotmpc.models.ode import OdeModel
 from robotmpc.models.two_link import ArmParameters, arm_model
-from robotmpc.ocp.problems import SoftTerminal
+from robotmpc.ocp.obstacles import obstacle_constraint
+from robotmpc.ocp.problems import SoftTerminal, StateConstraint
 from robotmpc.ocp.sqp import SqpOptions
 from robotmpc.ocp.tail_solvers import PinnedNlpSolver
 
@@ -220,6 +222,8 @@ class ArmTask:
     sqp: SqpOptions | None = None
     gravity_compensated: bool = True
     armature: float = 0.1
+    obstacles: Obstacles | None = None
+    obstacle_margin: float = 0.01
 
     name = "arm"
     baseline_expand = False
@@ -230,7 +234,10 @@ class ArmTask:
         with exact Hessians (one per horizon length) of a 7-joint arm need more memory than
         this kind of machine has with Heun's method (killed at 23.8 GB; 371,139 SX
         instructions per stage Hessian); with explicit Euler (100,045) it ran: build 103 s,
-        86 ms a step."""
+        86 ms a step. With ``obstacles``: the baseline, IPOPT on the pinned NLP and the SQP
+        (fatrop and the real-time iteration take no path constraints)."""
+        if self.obstacles is not None:
+            return ("baseline", "ipopt-pinned", "sqp")
         return tuple(name for name in MODE_NAMES if name != "ipopt-per-horizon")
 
     def __post_init__(self) -> None:
@@ -245,6 +252,8 @@ class ArmTask:
             value = getattr(self, field_name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"`{field_name}` must be a finite number >= 0 {unit}, got {value!r}")
+        if self.obstacles is not None and not isinstance(self.obstacles, Obstacles):
+            raise ConfigError(f"`obstacles` must be Obstacles or None, got {type(self.obstacles).__name__}")
         if not isinstance(self.gravity_compensated, bool):
             raise ConfigError(f"`gravity_compensated` must be a bool, got {self.gravity_compensated!r}")
         if not isinstance(self.integrator, Integrator) or not self.integrator.is_explicit:
@@ -275,8 +284,15 @@ class ArmTask:
         return replace(arm, chain=chain, label=f"{arm.name} (gravity-compensated)")
 
     def settings(self) -> ShrinkingHorizonSettings:
+        arm = self.arm()
+        constraints: tuple[StateConstraint, ...] = ()
+        if self.obstacles is not None:  # the rows at the nodes (the 3 ms goal's setting)
+            constraints = (
+                obstacle_constraint(arm, self.obstacles, margin=self.obstacle_margin, intermediate=0),
+            )
         return ShrinkingHorizonSettings(
-            model=self.arm(),
+            model=arm,
+            constraints=constraints,
             tf=self.N * self.h,
             h=self.h,
             delta=self.h,
@@ -322,6 +338,11 @@ class ArmTask:
             f"closed loop: {self.model} ({gravity}, armature {self.armature:g}), N = {self.N}, "
             f"h = delta = {self.h:g} s, {self.integrator.name}, R = {self.R:g}, soft terminal "
             f"{self.weight:g}, plant with a {self.payload_kg:g} kg payload"
+            + (
+                ""
+                if self.obstacles is None
+                else f", {len(self.obstacles)} obstacles at {self.obstacle_margin:g} m"
+            )
         )
 
 
@@ -716,6 +737,8 @@ class BenchPeer:
 
 
 def _build_crocoddyl(setup: BenchSetup) -> _PeerRunner:
+    if setup.settings.constraints:
+        raise PeerUnavailable("takes no path constraints (its box FDDP has input bounds only)")
     urdf = setup.task.urdf()
     if urdf is None:
         raise PeerUnavailable("needs an arm from a URDF file (crocoddyl loads it through Pinocchio)")

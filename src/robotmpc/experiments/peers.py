@@ -134,7 +134,7 @@ class OptiBaseline:
 
     def _build(self, n: int) -> tuple[ca.Opti, Any, Any, Any, Any]:
         s = self.settings
-        nx, nu = s.model.nx, s.model.nu
+        nx, nu, h = s.model.nx, s.model.nu, s.h
         opti = ca.Opti()
         X = opti.variable(nx, n + 1)
         U = opti.variable(nu, n)
@@ -153,6 +153,10 @@ class OptiBaseline:
             _bounded(opti, U[i, :], s.bounds.u_min[i], s.bounds.u_max[i])
         for i in range(nx):  # the start node is the measurement: never bounded
             _bounded(opti, X[i, 1:], s.bounds.x_min[i], s.bounds.x_max[i])
+        start = (s.intervals_total - n) * h  # the tail's absolute start time
+        for c in s.constraints:  # path constraints at the nodes after the start
+            for k in range(1, n + 1):
+                opti.subject_to(c.function(X[:, k], start + k * h) >= ca.DM(c.margins))
         opti.solver(
             "ipopt",
             {"print_time": False, "expand": self.expand},
