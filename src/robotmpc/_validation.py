@@ -150,21 +150,23 @@ def real_array(value: Any, name: str, *, expected: str = "an array of numbers") 
     """``value`` as a float array of its own shape, every entry a number (non-finite floats
     pass through); a ``ConfigError`` naming ``name`` otherwise (``expected`` says what the
     field takes)."""
-    message = f"`{name}` must be {expected}, got {_shown(value)}"
+    def refused() -> ConfigError:  # the message is built only for a refusal (it prints the value)
+        return ConfigError(f"`{name}` must be {expected}, got {_shown(value)}")
+
     if isinstance(value, (str, bytes)):
-        raise ConfigError(message)
+        raise refused()
     try:
         raw = np.asarray(value)
     except (TypeError, ValueError, OverflowError):
-        raise ConfigError(message) from None
+        raise refused() from None
     kind = raw.dtype.kind
     if kind in "iuf":
         return raw.astype(float)
     if kind != "O":  # bool, str, bytes, complex, dates, structured
-        raise ConfigError(message)
+        raise refused()
     entries = raw.ravel()
     if not all(is_number(entry) for entry in entries):
-        raise ConfigError(message)
+        raise refused()
     try:
         return np.array([float(entry) for entry in entries], dtype=float).reshape(raw.shape)
     except OverflowError:
