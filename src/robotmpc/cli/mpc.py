@@ -379,10 +379,7 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     else:
         _print_summary(result, scenario)
         for near in _plant_clearance(result):
-            print(
-                f"obstacles       closest {near.distance * 1e3:.2f} mm ({near.pair} at t = {near.t:.3f} s; "
-                f"margin {near.margin * 1e3:g} mm, along the plant's motion)"
-            )
+            print(_clearance_text(near))
     print_note(report_weight_note(scenario), args.json)
     write_tables(args, result)
     if args.plot is not None:
@@ -399,6 +396,21 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
 def _plant_clearance(result: ClosedLoopResult) -> list[Clearance]:
     """The smallest distance to the obstacles along the plant's true (dense) motion."""
     return [clearance(c, result.t_dense, result.x_dense) for c in result.settings.constraints]
+
+
+def _receding_clearance(result: RecedingHorizonResult) -> list[Clearance]:
+    """The smallest distance to the obstacles along the plant's true (dense) motion of a
+    receding-horizon run (its grid points when the dense motion is not kept)."""
+    t = result.t if result.t_dense is None else result.t_dense
+    x = result.x if result.x_dense is None else result.x_dense
+    return [clearance(c, t, x) for c in result.settings.constraints]
+
+
+def _clearance_text(near: Clearance) -> str:
+    return (
+        f"obstacles       closest {near.distance * 1e3:.2f} mm ({near.pair} at t = {near.t:.3f} s; "
+        f"margin {near.margin * 1e3:g} mm, along the plant's motion)"
+    )
 
 
 def _plot_parameters(result: ClosedLoopResult, scenario: ClosedLoopScenario, path: str) -> None:
@@ -462,10 +474,6 @@ def receding_estimation(
     With the MuJoCo plant's ``effects``: their sensor noise (in place of ``--noise-std``) and
     quantisation, which the EKF's measurement noise includes (sqrt(noise^2 + step^2 / 12))."""
     kind = estimator_kind(args, effects)
-    if args.obstacles is not None:
-        raise ConfigError(
-            "--obstacles runs with --mode shrinking; the receding horizon does not take them yet"
-        )
     if kind in ESTIMATED_KINDS or args.adapt is not None:
         raise ConfigError(
             "the offset-free and adaptive estimators (--estimator offset-free|adaptive, --adapt) run with "
@@ -558,6 +566,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
     estimator, sensor = receding_estimation(args, design.model, effects)
     kind = estimator_kind(args, effects)
     task.report(args.json)
+    constraints = constraints_from(args, design.model)
     ingredients = design_terminal(design)
     settings = RecedingHorizonSettings(
         ingredients,
@@ -565,6 +574,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         h=args.h,
         delta=args.delta,
         integrator=integrator_from(args, design.model),
+        constraints=constraints,
     )
     controller = RecedingHorizonMpc(settings)
     result = run_receding_horizon(
@@ -587,12 +597,16 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         record["plant_model"] = plant.model.name
         record["plant"] = plant_record(plant, args)
         record["estimator"] = kind.value
+        for near in _receding_clearance(result):
+            record["obstacles"] = near.to_dict()
         print_json(record, task)
     else:
         _print_receding_summary(result, kind)
         plant_text = _plant_text(plant)
         if plant_text is not None:
             print(f"plant           {plant_text}")
+        for near in _receding_clearance(result):
+            print(_clearance_text(near))
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_receding_horizon, save_figure

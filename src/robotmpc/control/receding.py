@@ -47,6 +47,16 @@ sensor=Sensor(...))``) every solve starts from the estimate; the inequality is t
 nominal one perturbed by the estimation error, and l_k is still measured on the plant's
 true states.
 
+Path constraints (``RecedingHorizonSettings.constraints``, e.g. an obstacle's distance
+d(q, t) >= margin) hold in every solve at the nodes after the start and at their intermediate
+points. The problem is posed on [0, T], but its time is a parameter of the NLP: the solve at
+t_k passes t_start = t_k, so node j sees a moving obstacle where it is at t_k + j h. A plan
+that does not keep them at its nodes (to ``CONSTRAINT_TOL``) counts as not feasible. With an
+obstacle in the way the terminal set's argument is no longer the whole story (the shifted
+candidate's feedback tail knows nothing of the obstacle), so the loop guarantees only what
+each solve does: the plan keeps the margin at its points; the plant's motion between them is
+measured afterwards (``clearance`` of ``t_dense``, ``x_dense``).
+
 Every shape comes from the terminal design's model (any ``Model``: nx states, nu inputs).
 ``region_of_attraction`` maps, over a grid of rest states (q1, q2, 0, 0) of an arm (for more
 joints: the first two joints on the grid, the others at the target's angles, all at rest),
@@ -104,6 +114,7 @@ from robotmpc.ocp.problems import GRID_TOL as _GRID_TOL
 from robotmpc.ocp.problems import (
     ExactTerminal,
     FixedTimeProblem,
+    StateConstraint,
     grid_count,
     whole_multiple,
 )
@@ -120,6 +131,7 @@ from robotmpc.ocp.solver import InitialGuess, IpoptOptions, OcpSolver
 from robotmpc.ocp.transcription import MultipleShooting
 
 __all__ = [
+    "CONSTRAINT_TOL",
     "DECREASE_RTOL",
     "DeviationInputModel",
     "RecedingHorizonMpc",
@@ -127,6 +139,7 @@ __all__ = [
     "RecedingHorizonSettings",
     "RecedingStep",
     "RegionOfAttraction",
+    "constraints_hold",
     "region_of_attraction",
     "rest_to_rest_guess",
     "run_receding_horizon",
@@ -143,6 +156,10 @@ the plant is the OCP's own discretisation; the deficit is RK4's error against th
 """
 
 _LEVEL_RTOL = 1e-6  # x(T) counts as inside Omega_alpha up to IPOPT's constraint tolerance
+
+CONSTRAINT_TOL = 1e-6
+"""How far below its margin a plan's node may keep a path constraint and still count as
+feasible, in the constraint's units (m for an obstacle distance): IPOPT's constraint tolerance."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -227,6 +244,11 @@ class RecedingHorizonSettings:
     delta: the sampling interval, s; a multiple of h, at most T.
     integrator: the transcription's integrator.
     ipopt: IPOPT's options.
+    constraints: path constraints of every solve (``StateConstraint``, e.g.
+        ``robotmpc.ocp.obstacles.obstacle_constraint``), each taking the model's nx states;
+        their time is absolute: the solve at t_k evaluates node j at t_k + j h, so a moving
+        obstacle moves along the loop. A plan that violates them at a node counts as not
+        feasible (the loop then applies the shifted candidate).
     """
 
     terminal: TerminalIngredients
@@ -235,6 +257,7 @@ class RecedingHorizonSettings:
     delta: float = 0.1
     integrator: Integrator = field(default_factory=RK4)
     ipopt: IpoptOptions = field(default_factory=IpoptOptions)
+    constraints: tuple[StateConstraint, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.terminal, TerminalIngredients):
@@ -258,6 +281,7 @@ class RecedingHorizonSettings:
                 "the receding horizon does not take a model with estimated parameters yet "
                 "(offset-free and adaptive NMPC run with the shrinking horizon)"
             )
+        object.__setattr__(self, "constraints", _checked_constraints(self.constraints, self.model.nx))
 
     @property
     def N(self) -> int:
@@ -304,6 +328,7 @@ class RecedingHorizonSettings:
             bounds=shifted_bounds(design.bounds, offset),
             Q=design.Q,
             terminal_set=self.terminal.terminal_set,
+            constraints=self.constraints,
         )
 
     def deviation_guess(self, guess: InitialGuess | OcpResult | None) -> InitialGuess | OcpResult | None:
@@ -328,14 +353,46 @@ class RecedingHorizonSettings:
         return float(self.h * inputs + self.h * (np.sum(nodes) - 0.5 * (nodes[0] + nodes[-1])))
 
 
+def _checked_constraints(constraints: Any, nx: int) -> tuple[StateConstraint, ...]:
+    """The settings' path constraints as a tuple; a ``ConfigError`` naming the field when one
+    is no ``StateConstraint`` or takes another state size than the model's nx."""
+    if not isinstance(constraints, (tuple, list)) or not all(
+        isinstance(c, StateConstraint) for c in constraints
+    ):
+        raise ConfigError("RecedingHorizonSettings `constraints` must be a tuple of StateConstraint")
+    for c in constraints:
+        if c.function.size1_in(0) != nx:
+            raise ConfigError(
+                f"RecedingHorizonSettings `constraints`: a constraint takes x of {c.function.size1_in(0)} "
+                f"states, the model has {nx}"
+            )
+    return tuple(constraints)
+
+
+def constraints_hold(constraints: Sequence[StateConstraint], t: ArrayLike, x: ArrayLike) -> bool:
+    """True when every constraint holds, c(x_j, t_j) >= margin - ``CONSTRAINT_TOL``, at the
+    nodes j >= 1 of a plan (states x (N+1, nx) at the absolute times t (N+1,), s); node 0 is the
+    measured state, which no solve can move."""
+    times = np.asarray(t, dtype=float).ravel()
+    states = np.atleast_2d(np.asarray(x, dtype=float))
+    for c in constraints:
+        lower = np.asarray(c.margins) - CONSTRAINT_TOL
+        for tj, xj in zip(times[1:], states[1:], strict=True):
+            if np.any(np.asarray(c.function(xj, tj), dtype=float).ravel() < lower):
+                return False
+    return True
+
+
 def _solve_in_u(
     solver: OcpSolver,
     settings: RecedingHorizonSettings,
     x: ArrayLike,
     guess: InitialGuess | OcpResult | None,
+    t: float = 0.0,
 ) -> OcpResult:
-    """Solve the deviation-input OCP from x with a guess in u; the result's inputs in u."""
-    result = solver.solve(x, initial_guess=settings.deviation_guess(guess))
+    """Solve the deviation-input OCP from x at the absolute time t (s) with a guess in u; the
+    result's inputs in u, its times t + j h."""
+    result = solver.solve(x, initial_guess=settings.deviation_guess(guess), t_start=t)
     return dataclasses.replace(result, u=result.u + settings.input_offset)
 
 
@@ -390,20 +447,25 @@ class RecedingHorizonMpc:
         self._step = settings.integrator.step_function(settings.model.ode, settings.h)
         self._open_loop: OcpSolver | None = None
 
-    def plan(self, x: ArrayLike, guess: InitialGuess | OcpResult | None = None) -> OcpResult:
-        """Solve from the state x (nx,); ``guess`` None is the solver's cold guess.
+    def plan(self, x: ArrayLike, guess: InitialGuess | OcpResult | None = None, t: float = 0.0) -> OcpResult:
+        """Solve from the state x (nx,) at the absolute time t (s: the path constraints see
+        node j at t + j h, and the plan's ``t`` starts there); ``guess`` None is the solver's
+        cold guess.
 
         ``guess`` is in the model's input u (an ``InitialGuess``), or an ``OcpResult`` of this
         controller (warm start from its decision vector). The plan's ``u`` (N, nu) is in u;
         its ``cost``, ``stage_cost`` and ``terminal_cost`` are the OCP's (the input part
         h (u - u_s)'R(u - u_s)), so ``cost`` is the value V of the stability argument.
         """
-        return _solve_in_u(self.solver, self.settings, x, guess)
+        return _solve_in_u(self.solver, self.settings, x, guess, t)
 
     def feasible_plan(self, result: OcpResult) -> bool:
-        """True for a successful solve whose end state lies in Omega_alpha (to 1e-6 relative)."""
+        """True for a successful solve whose end state lies in Omega_alpha (to 1e-6 relative)
+        and whose nodes keep the path constraints (``constraints_hold`` at the plan's times)."""
         ing = self.settings.terminal
-        return result.success and float(ing.level(result.x[-1])) <= ing.alpha * (1 + _LEVEL_RTOL)
+        if not (result.success and float(ing.level(result.x[-1])) <= ing.alpha * (1 + _LEVEL_RTOL)):
+            return False
+        return constraints_hold(self.settings.constraints, result.t, result.x)
 
     def tail(self, x: NDArray[np.float64], count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """``count`` intervals of the linear feedback from x: states (count+1, nx), inputs (count, nu)."""
@@ -478,6 +540,8 @@ class RecedingHorizonResult(LoopOutcome):
     plant_ok, plant_message: the plant integration's outcome.
     y: the measurements at the samples, (K, nx); x_hat the estimates every solve started
         from, (K, nx) (both the plant's state without sensor noise and estimator).
+    t_dense, x_dense: the plant's true trajectory between the grid points, (n_dense,) s and
+        (n_dense, nx) (what ``robotmpc.ocp.obstacles.clearance`` measures); None when not kept.
 
     ``repr`` is one line (model, status, steps, failures, horizon, entry into Omega_alpha, the
     largest final error, shapes); ``summary()`` a short table with units; ``to_csv`` and
@@ -501,6 +565,8 @@ class RecedingHorizonResult(LoopOutcome):
     plant_message: str = ""
     y: NDArray[np.float64] | None = field(default=None, repr=False)
     x_hat: NDArray[np.float64] | None = field(default=None, repr=False)
+    t_dense: NDArray[np.float64] | None = field(default=None, repr=False)
+    x_dense: NDArray[np.float64] | None = field(default=None, repr=False)
 
     @property
     def entered_time(self) -> float | None:
@@ -837,6 +903,8 @@ def run_receding_horizon(
         plant_message=trace.plant_message,
         y=trace.y,
         x_hat=trace.x_hat,
+        t_dense=trace.t_dense,
+        x_dense=trace.x_dense,
     )
 
 
@@ -862,12 +930,12 @@ class _RecedingPolicy:
         ing, m = s.terminal, s.intervals_per_step
         started = time.perf_counter()
         guess = self.candidate if self.previous is not None else self.initial_guess
-        plan = controller.plan(x_hat, guess)
+        plan = controller.plan(x_hat, guess, t)
         retried = not controller.feasible_plan(plan)
         if retried:
             first = self.previous is None and self.initial_guess is None
             logger.info("sample %d: solve failed (%s), retrying", k, plan.solver_status)
-            plan = controller.plan(x_hat, controller.open_loop_guess(x_hat) if first else None)
+            plan = controller.plan(x_hat, controller.open_loop_guess(x_hat) if first else None, t)
         feasible = controller.feasible_plan(plan)
         if feasible:
             segment = plan.u[:m]

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import time
 from collections.abc import Mapping
 from typing import Any
@@ -13,7 +14,6 @@ from numpy.typing import ArrayLike, NDArray
 from robotmpc._validation import is_number, nonnegative_number, positive_number, real_array
 from robotmpc.errors import ConfigError
 from robotmpc.models.base import Variables
-from robotmpc.models.parametric import parameter_vector
 from robotmpc.ocp.nlpsol import FatropOptions, IpoptOptions, build_nlpsol, classify, plain_stats
 from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem, OcpProblem, SoftTerminal, _vector
 from robotmpc.ocp.results import InitialGuess, OcpResult, WarmStart
@@ -105,6 +105,7 @@ class OcpSolver:
         terminal_weight: float | None = None,
         initial_guess: InitialGuess | OcpResult | None = None,
         theta: ArrayLike | None = None,
+        t_start: float | None = None,
     ) -> OcpResult:
         """Solve from x0 (the problem's own when omitted).
 
@@ -116,14 +117,19 @@ class OcpSolver:
         initial_guess: an ``InitialGuess``, or a previous ``OcpResult`` of this solver to
             warm-start from (primal and dual).
         theta: the model's parameters (n_theta,) for a ``ParametricModel`` (None: nominal).
+        t_start: the absolute time of node 0 in s (None: the problem's t0); node k is at
+            t_start + k h. Only time-dependent path constraints (a moving obstacle) read it:
+            a receding horizon posed on [0, T] passes the sampling time t_k. The result's
+            ``t`` starts at it.
         """
         problem = self.problem
         nx = problem.model.nx
         x0_vec = np.asarray(_vector(problem.x0 if x0 is None else x0, nx, "x0"))
         target = np.asarray(_vector(problem.x_target if x_target is None else x_target, nx, "x_target"))
         weight = self._terminal_weight(terminal_weight)
+        time_origin = self._start_time(t_start)
         args: dict[str, Any] = {
-            "p": np.concatenate([x0_vec, target, [weight], parameter_vector(problem.model, theta)]),
+            "p": self.nlp.parameter_values(x0_vec, target, weight, t_start=time_origin, theta=theta),
             "lbx": self.nlp.lbw,
             "ubx": self.nlp.ubw,
             "lbg": self.nlp.lbg,
@@ -144,7 +150,14 @@ class OcpSolver:
         solution = self._solver(**args)
         solve_time = time.perf_counter() - started
         stats = dict(self._solver.stats())
-        return self._result(solution, stats, solve_time, args["p"], target)
+        return self._result(solution, stats, solve_time, args["p"], target, time_origin)
+
+    def _start_time(self, value: float | None) -> float:
+        if value is None:
+            return float(self.problem.t0)
+        if not is_number(value) or not math.isfinite(float(value)):
+            raise ConfigError(f"`t_start` must be a finite time in s, got {value!r}")
+        return float(value)
 
     def _terminal_weight(self, value: float | None) -> float:
         terminal = self.problem.terminal
@@ -161,6 +174,7 @@ class OcpSolver:
         solve_time: float,
         p: NDArray[np.float64],
         target: NDArray[np.float64],
+        t_start: float,
     ) -> OcpResult:
         layout = self.nlp.layout
         w = np.asarray(solution["x"]).ravel()
@@ -169,11 +183,11 @@ class OcpSolver:
         problem = self.problem
         if tf_free is not None:
             tf = tf_free
-            t: NDArray[np.float64] = np.linspace(0.0, tf, problem.N + 1)
+            t: NDArray[np.float64] = t_start + np.linspace(0.0, tf, problem.N + 1)
         else:
             assert not isinstance(problem, MinimumTimeProblem)
-            tf = problem.tf
-            t = problem.t0 + problem.h * np.arange(problem.N + 1, dtype=float)
+            tf = problem.tf + (t_start - problem.t0)
+            t = t_start + problem.h * np.arange(problem.N + 1, dtype=float)
         status, solver_status, message = classify(stats)
         if not status.success:
             logger.info("OCP solve ended with %s (%s)", status.value, solver_status)

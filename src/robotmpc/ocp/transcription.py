@@ -3,14 +3,20 @@
 The decision vector is in stage order, ``w = [x_0, u_0, z_0, x_1, u_1, z_1, ..., x_N (, T)]``,
 with ``z_k`` an integrator's extra variables on interval k (collocation states) and ``T`` the
 end time of a minimum-time problem. ``DecisionLayout`` owns that order: nothing else slices
-``w`` by hand. The NLP's parameters are ``p = [x0 (nx), x_target (nx), terminal weight]``,
-so one built NLP serves any start, target and weight.
+``w`` by hand. The NLP's parameters are ``p = [x0 (nx), x_target (nx), terminal weight,
+t_start, theta]``, so one built NLP serves any start, target, weight and start time:
+``t_start`` (s) is the absolute time of node 0, node k's is ``t_start + k h``; only the path
+constraints (``StateConstraint``, a moving obstacle) read it, so a receding horizon posed on
+[0, T] and solved at t_k passes t_start = t_k (``ParametricNlp.parameter_values``; the
+solver's default is the problem's t0). ``theta`` are the model's parameters (none for a plain
+model).
 
 One builder has one variant, ``MultipleShooting(pinned=True)``: the fixed-size NLP of a
-shrinking horizon (``PinnedNlp``). It appends an activity mask ``a`` (N values, 1 or 0) to
-``p``; an elapsed interval (a_i = 0) has the dynamics x_{i+1} = x_i, so the states of all
-elapsed nodes equal the start state and its input only carries its cost u'Ru and settles
-at u = 0. The solution on the active intervals is then the tail problem's solution, and the
+shrinking horizon (``PinnedNlp``). Its ``p = [x0, x_target, weight, a, theta]`` holds an
+activity mask ``a`` (N values, 1 or 0) in place of t_start (its nodes keep their absolute
+index from t = 0, node k at k h); an elapsed interval (a_i = 0) has the dynamics
+x_{i+1} = x_i, so the states of all elapsed nodes equal the start state and its input only
+carries its cost u'Ru and settles at u = 0. The solution on the active intervals is then the tail problem's solution, and the
 same built solver serves every step of a run and every run of a study: the previous step's
 primal and dual solution is the next step's warm start without any shifting (stages keep
 their absolute index). Its rows are in stage order (x_0 - x0, then per node its guiding
@@ -129,7 +135,8 @@ class ParametricNlp:
     (``StateConstraint``), each at ``constraint_positions`` (in intervals from the start: k at
     node k, k + j / (m + 1) inside interval k); ``equality`` marks the equality rows. The first nx rows
     are x_0 - x0. ``step`` is the one-interval map F(x, u, theta) of a pinned NLP (None
-    otherwise). p ends with the model's parameters theta (none for a plain model).
+    otherwise). p ends with the model's parameters theta (none for a plain model);
+    ``t_start_index`` is the entry of p holding t_start (None for a pinned NLP).
     """
 
     problem: OcpProblem
@@ -150,6 +157,24 @@ class ParametricNlp:
     step: ca.Function | None = None
     constraint_rows: NDArray[np.intp] = field(default_factory=lambda: np.zeros(0, dtype=np.intp))
     constraint_positions: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    t_start_index: int | None = None
+
+    def parameter_values(
+        self,
+        x0: NDArray[np.float64],
+        x_target: NDArray[np.float64],
+        weight: float,
+        *,
+        t_start: float | None = None,
+        theta: ArrayLike | None = None,
+    ) -> NDArray[np.float64]:
+        """p = [x0 (nx), x_target (nx), weight, t_start, theta] of an NLP that is not pinned;
+        ``t_start`` the absolute time of node 0 in s (None: the problem's t0), theta
+        (n_theta,) the model's parameters (None: nominal)."""
+        if self.t_start_index is None:
+            raise ConfigError("a pinned NLP takes PinnedNlp.parameters (x0, x_target, weight, first, theta)")
+        start = self.problem.t0 if t_start is None else float(t_start)
+        return np.concatenate([x0, x_target, [weight], [start], parameter_vector(self.problem.model, theta)])
 
 
 @dataclass(frozen=True)
@@ -270,17 +295,18 @@ class _Rows:
 
 
 def _path_constraints(
-    rows: _Rows, problem: OcpProblem, ode: ca.Function, x: Any, u: Any, h: Any, k: int
+    rows: _Rows, problem: OcpProblem, ode: ca.Function, x: Any, u: Any, h: Any, k: int, t_start: Any
 ) -> None:
     """The path constraints of interval k: at node k (unless k = 0, the measured start) and
-    at the intermediate points, each state by one RK4 step from node k under u (= [u; theta])."""
+    at the intermediate points, each state by one RK4 step from node k under u (= [u; theta]);
+    node k at the absolute time t_start + k h (t_start a number or p's symbol)."""
     for c in problem.constraints:
         if k > 0:
-            rows.at_least(c.function(x, problem.t0 + k * h), c.margins, float(k))
+            rows.at_least(c.function(x, t_start + k * h), c.margins, float(k))
         for j in range(1, c.intermediate + 1):
             fraction = j / (c.intermediate + 1)
             inside = _RK4.interval(ode, x, u, fraction * h, f"c{k}_{j}").x_end
-            rows.at_least(c.function(inside, problem.t0 + (k + fraction) * h), c.margins, k + fraction)
+            rows.at_least(c.function(inside, t_start + (k + fraction) * h), c.margins, k + fraction)
 
 
 def _check_pinnable(problem: OcpProblem, integrator: Integrator) -> FixedTimeProblem:
@@ -339,8 +365,11 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     p_target = ca.SX.sym("x_target", nx)
     p_weight = ca.SX.sym("terminal_weight")
     p_active = ca.SX.sym("active", N if pinned else 0)
+    p_start = ca.SX.sym("t_start", 0 if pinned else 1)
     p_theta = ca.SX.sym("theta", model_parameters(model).size)
-    p = ca.vertcat(p_x0, p_target, p_weight, p_active, p_theta)
+    p = ca.vertcat(p_x0, p_target, p_weight, p_active, p_start, p_theta)
+    # Node k's absolute time is t_start + k h: a pinned NLP's nodes keep their index from t = 0.
+    t_start: Any = problem.t0 if pinned else p_start[0]
     ode = _input_extended(parametric_ode(model))  # (x, [u; theta]): integrators hold theta as u
 
     end_time = ca.SX.sym("tf") if free_time else None
@@ -393,7 +422,7 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
             rows.guide(model.guide_expression(xs[k]), guide_sign(k))
         if n_extra:
             rows.add(piece.equalities, 0.0, 0.0, n_extra)
-        _path_constraints(rows, problem, ode, xs[k], ca.vertcat(us[k], p_theta), h, k)
+        _path_constraints(rows, problem, ode, xs[k], ca.vertcat(us[k], p_theta), h, k, t_start)
         rows.add(xs[k + 1] - x_end, 0.0, 0.0, nx, rows.gaps)
         stage_cost += stage_scale * ca.bilin(r_weight, us[k], us[k])
 
@@ -403,7 +432,7 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     if pinned and guided_rows:
         rows.guide(model.guide_expression(xs[N]), guide_sign(N))
     for c in problem.constraints:
-        rows.at_least(c.function(xs[N], problem.t0 + N * h), c.margins, float(N))
+        rows.at_least(c.function(xs[N], t_start + N * h), c.margins, float(N))
     if end_time is not None:
         assert isinstance(problem, MinimumTimeProblem)
         w_parts.append(end_time)
@@ -459,6 +488,7 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
         step=step,
         constraint_rows=np.asarray(rows.constraints, dtype=np.intp),
         constraint_positions=np.asarray(rows.positions, dtype=float),
+        t_start_index=None if pinned else 2 * nx + 1,
     )
 
 
