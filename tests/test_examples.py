@@ -11,6 +11,10 @@ import pytest
 EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
 SLOW = {"ur5_moving_sphere.py"}
 """Examples whose full run takes over a minute; each has a ``--quick`` variant run by default."""
+# As in test_fuzz_cli: the default run has no `-m` expression; this runs only with `-m slow`.
+ONLY_WITH_M_SLOW = pytest.mark.skipif(
+    "'slow' not in (config.getoption('markexpr') or '')", reason="slow: select with -m slow"
+)
 
 
 def _run(path: Path, tmp_path: Path, *options: str) -> None:
@@ -28,7 +32,7 @@ def _run(path: Path, tmp_path: Path, *options: str) -> None:
 
 @pytest.mark.parametrize(
     "path",
-    [pytest.param(p, marks=pytest.mark.slow) if p.name in SLOW else p for p in EXAMPLES],
+    [pytest.param(p, marks=[pytest.mark.slow, ONLY_WITH_M_SLOW]) if p.name in SLOW else p for p in EXAMPLES],
     ids=[p.name for p in EXAMPLES],
 )
 def test_example_runs(path, tmp_path):

@@ -1070,6 +1070,7 @@ def _roa_point(job: _MapJob, task: tuple[float, float, NDArray[np.float64], floa
     result = _solve_in_u(solver, settings, x0, rest_to_rest_guess(settings, x0))
     e = result.x[-1] - np.asarray(solver.problem.x_target)
     feasible = result.success and float(e @ p_matrix @ e) <= alpha * (1 + _LEVEL_RTOL)
+    feasible = feasible and constraints_hold(settings.constraints, result.t, result.x)
     return feasible, result.cost if feasible else math.nan, result.status.value, result.iterations
 
 
