@@ -231,3 +231,15 @@ def test_a_bad_start_time_is_refused(arm, ball_constraint):
 def test_obstacle_options_without_a_file_are_refused_in_the_receding_mode(capsys):
     assert main([*RECEDING, "--obstacle-margin", "0.02"]) == 2
     assert "--obstacle-margin goes with --obstacles" in capsys.readouterr().err
+
+
+def test_a_static_obstacle_at_the_target_is_refused_a_moving_one_is_not(arm, ingredients):
+    """The loop regulates at x_f: a static obstacle there makes every plan infeasible (refused
+    before any solve); one that only passes through it at t = 0 is the solver's business."""
+    tip = tuple(float(v) for v in arm.frame_position(np.asarray(arm.default_target)[: arm.nq]))
+    static = obstacle_constraint(arm, Obstacles((Sphere(0.01, tip, name="post"),)), radius=LINK_RADIUS)
+    with pytest.raises(ConfigError, match=r"the target keeps -?[0-9.e-]+ from `Link2:capsule\|post`"):
+        _settings(ingredients, (static,))
+    passing = Sphere(0.01, tip, motion=Motion(velocity=(0.0, 0.0, 1.0)), name="passing")
+    moving = obstacle_constraint(arm, Obstacles((passing,)), radius=LINK_RADIUS)
+    assert _settings(ingredients, (moving,)).constraints == (moving,)

@@ -282,6 +282,7 @@ class RecedingHorizonSettings:
                 "(offset-free and adaptive NMPC run with the shrinking horizon)"
             )
         object.__setattr__(self, "constraints", _checked_constraints(self.constraints, self.model.nx))
+        _check_target_clear(self.constraints, np.asarray(self.terminal.x_target, dtype=float))
 
     @property
     def N(self) -> int:
@@ -367,6 +368,21 @@ def _checked_constraints(constraints: Any, nx: int) -> tuple[StateConstraint, ..
                 f"states, the model has {nx}"
             )
     return tuple(constraints)
+
+
+def _check_target_clear(constraints: tuple[StateConstraint, ...], x_target: NDArray[np.float64]) -> None:
+    """A ``ConfigError`` when a constraint's row that does not depend on time (a static
+    obstacle) fails at the target x_f: the loop regulates there, so no plan could end near it."""
+    for c in constraints:
+        moving = np.zeros(c.size, dtype=bool)
+        rows, _ = c.function.sparsity_jac(1, 0).get_triplet()
+        moving[np.asarray(rows, dtype=int)] = True
+        values = np.asarray(c.function(x_target, 0.0), dtype=float).ravel()
+        for i in np.flatnonzero(~moving & (values < np.asarray(c.margins) - CONSTRAINT_TOL)):
+            raise ConfigError(
+                f"RecedingHorizonSettings `constraints`: the target keeps {values[i]:.4g} from `{c.names[i]}`, "
+                f"less than its margin {c.margins[i]:g} (a static obstacle at the target: no plan can end there)"
+            )
 
 
 def constraints_hold(constraints: Sequence[StateConstraint], t: ArrayLike, x: ArrayLike) -> bool:
