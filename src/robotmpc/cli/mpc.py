@@ -6,7 +6,9 @@ Allgower's terminal cost and region (section 3e, ``robotmpc.control.receding``),
 regulates at the target for ``--duration`` s and checks that the optimal value decreases.
 Both modes take the same sensor, estimator and plant options (``--noise-std``,
 ``--estimator``, ``--ekf-process-std``, ``--seed``, ``--disturbance-std``, ``--payload``,
-``--plant-integrator``, ``--plant``, ``--plant-effects``).
+``--plant-integrator``, ``--plant``, ``--plant-effects``) and the obstacles (``--obstacles``,
+moving ones included: the receding horizon's solve at t_k sees them at t_k + j h); the smallest
+distance along the plant's true motion is in the summary and the JSON's ``obstacles``.
 
 The plant (``--plant``): ``ode`` (default) integrates the plant's model (``Plant``);
 ``mujoco`` simulates it with MuJoCo (``MujocoPlant``) with the report's Table 1 effects of
@@ -565,8 +567,8 @@ def _cmd_receding(args: argparse.Namespace) -> int:
     plant = receding_plant(args, effects)
     estimator, sensor = receding_estimation(args, design.model, effects)
     kind = estimator_kind(args, effects)
-    task.report(args.json)
     constraints = constraints_from(args, design.model)
+    task.report(args.json)
     ingredients = design_terminal(design)
     settings = RecedingHorizonSettings(
         ingredients,
