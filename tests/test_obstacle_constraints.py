@@ -92,7 +92,8 @@ def test_the_command_line_plans_and_closes_the_loop_around_it(
             ["ocp", "--model", "benchmark", "--obstacles", "SPHERE"],
             "obstacles need a URDF, MJCF or catalogue arm",
         ),
-        (["mpc", "--model", "twodofs", "--mode", "receding", "--obstacles", "SPHERE"], "--mode shrinking"),
+        # (the test's sphere sits beside the target: the receding horizon refuses it before any solve)
+        (["mpc", "--model", "twodofs", "--mode", "receding", "--obstacles", "SPHERE"], "the target keeps"),
         (["ocp", "--model", "twodofs", "--obstacles", "missing.toml"], "cannot read the obstacles file"),
     ],
 )

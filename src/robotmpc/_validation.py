@@ -150,6 +150,7 @@ def real_array(value: Any, name: str, *, expected: str = "an array of numbers") 
     """``value`` as a float array of its own shape, every entry a number (non-finite floats
     pass through); a ``ConfigError`` naming ``name`` otherwise (``expected`` says what the
     field takes)."""
+
     def refused() -> ConfigError:  # the message is built only for a refusal (it prints the value)
         return ConfigError(f"`{name}` must be {expected}, got {_shown(value)}")
 
