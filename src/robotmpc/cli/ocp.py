@@ -7,7 +7,7 @@ import contextlib
 import logging
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -52,7 +52,7 @@ from robotmpc.ocp.problems import (
     TerminalCondition,
     terminal_from_name,
 )
-from robotmpc.ocp.results import OcpResult
+from robotmpc.ocp.results import InitialGuess, OcpResult
 from robotmpc.ocp.solver import IpoptOptions, OcpSolver
 from robotmpc.ocp.transcription import MultipleShooting
 
@@ -259,8 +259,61 @@ def multistart_note(problem: FixedTimeProblem, args: argparse.Namespace) -> str 
     return f"the benchmark arm's transfers can have several local optima; a single solve finds one; {search}"
 
 
+MUJOCO_SAMPLES = 10
+"""Samples per interval of the MuJoCo replay of a plan with ``--obstacles``."""
+
+
+def mujoco_replay(
+    args: argparse.Namespace, problem: FixedTimeProblem | MinimumTimeProblem, result: OcpResult
+) -> dict[str, Any] | None:
+    """With ``--obstacles``: the plan replayed in MuJoCo (``replay_plan``: MuJoCo steps the arm
+    from every node under the plan's torque, ``MUJOCO_SAMPLES`` samples per interval, and
+    measures every link-obstacle pair with ``mj_geomDistance``) as a JSON record; a record
+    with ``skipped`` when the mujoco package is not installed or the plan failed; None
+    without ``--obstacles``."""
+    path = getattr(args, "obstacles", None)
+    if path is None:
+        return None
+    if not result.success:
+        return {"skipped": "the plan did not converge"}
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return {"skipped": "the mujoco package is not installed (pip install 'robotmpc[arms]')"}
+    from robotmpc.control.mujoco_replay import replay_plan
+    from robotmpc.models.geometry import read_obstacles
+    from robotmpc.ocp.obstacles import collision_model
+
+    collision = collision_model(problem.model, radius=args.link_radius)
+    replay = replay_plan(
+        problem.model,
+        collision,
+        read_obstacles(path),
+        result.t,
+        result.x,
+        result.u,
+        samples_per_interval=MUJOCO_SAMPLES,
+    )
+    return replay.to_dict()
+
+
+def _print_replay(record: dict[str, Any]) -> None:
+    if "skipped" in record:
+        print(f"mujoco replay   skipped: {record['skipped']}")
+        return
+    print(
+        f"mujoco replay   closest {record['min_distance'] * 1e3:.2f} mm ({record['pair']} at t = {record['t']:.3f} s), "
+        f"penetration {record['penetration'] * 1e3:.2f} mm ({record['samples']} samples of MuJoCo's simulation "
+        f"from each node; drift {record['drift']:.2e})"
+    )
+
+
 def _print_result(
-    result: OcpResult, as_json: bool, problem: FixedTimeProblem | MinimumTimeProblem, task: Task
+    result: OcpResult,
+    as_json: bool,
+    problem: FixedTimeProblem | MinimumTimeProblem,
+    task: Task,
+    replay: dict[str, Any] | None = None,
 ) -> None:
     model = problem.model
     defect = PlanDefect.of(result, model) if result.success and isinstance(model, RobotArm) else None
@@ -273,6 +326,8 @@ def _print_result(
             record["plan_defect"] = defect.to_dict()
         if nearest:
             record["obstacles"] = nearest[0].to_dict()
+        if replay is not None:
+            record["mujoco"] = replay
         print_json(record, task)
         return
     error = ", ".join(f"{v:+.3e}" for v in result.terminal_error)
@@ -293,6 +348,8 @@ def _print_result(
             f"obstacles       closest {near.distance * 1e3:.2f} mm ({near.pair} at t = {near.t:.3f} s; "
             f"margin {near.margin * 1e3:g} mm, at the nodes)"
         )
+    if replay is not None:
+        _print_replay(replay)
     if offers_joint_order(model):
         peaks = ", ".join(f"{p:.2f} s" for p in result.peak_times())
         print(f"optimum type    {joint_order(result)} (speed peaks at {peaks})")
@@ -306,10 +363,13 @@ def _solve_and_report(
     note: str | None = None,
 ) -> int:
     options = IpoptOptions(print_level=5 if args.verbose else 0)
-    solver = OcpSolver(problem, MultipleShooting(integrator_from(args, problem.model)), options)
+    transcription = MultipleShooting(integrator_from(args, problem.model))
+    solver = OcpSolver(problem, transcription, options)
     with solver_output_to_stderr(args.json and args.verbose):
         result = solver.solve()
-    _print_result(result, args.json, problem, task)
+        if problem.constraints and not result.success:
+            result = _retry_from_free(problem, solver, transcription, options, result)
+    _print_result(result, args.json, problem, task, mujoco_replay(args, problem, result))
     print_note(note, args.json)
     write_tables(args, result)
     if args.plot is not None:
@@ -321,6 +381,30 @@ def _solve_and_report(
         print(f"robotmpc: {result.message}", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
+
+
+def _retry_from_free(
+    problem: FixedTimeProblem | MinimumTimeProblem,
+    solver: OcpSolver,
+    transcription: MultipleShooting,
+    options: IpoptOptions,
+    failed: OcpResult,
+) -> OcpResult:
+    """The path-constrained problem solved again from the optimum without its path
+    constraints, when the solve from the default guess failed (the straight-line guess can
+    lead IPOPT into an infeasible corner around an obstacle); the first result if that fails
+    too."""
+    print(
+        f"robotmpc: the solve with --obstacles from the default guess ended {failed.status.value}; "
+        "solving again from the optimum without the obstacles",
+        file=sys.stderr,
+    )
+    free = OcpSolver(replace(problem, constraints=()), transcription, options).solve()
+    if not free.success:
+        return failed
+    guess = InitialGuess(x=free.x, u=free.u, tf=free.tf if isinstance(problem, MinimumTimeProblem) else None)
+    second = solver.solve(initial_guess=guess)
+    return second if second.success else failed
 
 
 def _cmd_ocp(args: argparse.Namespace) -> int:
@@ -393,7 +477,7 @@ def _multistart_and_report(
     else:
         _print_optima(search)
         if best is not None:
-            _print_result(best, False, problem, task)
+            _print_result(best, False, problem, task, mujoco_replay(args, problem, best))
     if best is None:
         failed = (
             "the one start did not converge"

@@ -5,6 +5,12 @@ per (link shape, obstacle) pair (and non-adjacent link pairs with ``self_collisi
 geometry of ``robotmpc.models.geometry``; every solver takes it (IPOPT, and the compiled SQP's
 active-set method on its Riccati factorisation). ``clearance`` measures the smallest distance
 along a trajectory, for plans and for the plant's true motion.
+
+The arm: a URDF, MJCF or catalogue ``RobotArm`` (or a ``ParametricModel`` of one), or a
+physical two-link arm (``TwoLinkArm`` of ``ArmParameters.from_physical``, with link lengths):
+its links are capsules in its vertical x-z plane (y = 0), q1 from the horizontal +x upwards
+and q2 relative to link 1, as ``TwoLinkArm.link_points`` draws them (x, z), through
+``rigid_two_link_chain`` (``collision_arm``).
 """
 
 from __future__ import annotations
@@ -17,19 +23,47 @@ from numpy.typing import ArrayLike, NDArray
 
 from robotmpc._validation import nonnegative_number
 from robotmpc.errors import ConfigError
+from robotmpc.models.arms.mjcf_writer import rigid_two_link_chain
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.geometry import DEFAULT_RADIUS, ArmCollisionModel, Obstacles, distance_function
+from robotmpc.models.two_link import TwoLinkArm
 from robotmpc.ocp.problems import StateConstraint
 
-__all__ = ["Clearance", "clearance", "obstacle_constraint"]
+__all__ = ["Clearance", "clearance", "collision_arm", "collision_model", "obstacle_constraint"]
 
 
-def _arm_of(model: Model) -> RobotArm:
+def collision_arm(model: Model) -> RobotArm:
+    """The ``RobotArm`` whose links are checked: the model's own (its ``tip_arm``), or for a
+    physical two-link arm the rigid chain of its parameters (``rigid_two_link_chain``: joints
+    q1, q2 about -y, links along x of lengths l1, l2). ``ConfigError`` for a model without
+    geometry (the benchmark two-link arm has no link lengths)."""
+    if isinstance(model, TwoLinkArm):
+        params = model.params
+        if params.lengths is None:
+            raise ConfigError(
+                f"two-link arm `{model.name}` has no link lengths (its eight parameters do not fix "
+                "them; drawings use nominal 1 m links), so its links have no place to keep from "
+                "obstacles: give a physical arm, ArmParameters.from_physical or a [physical] "
+                "table with l1, l2"
+            )
+        chain = rigid_two_link_chain(params)
+        start = model.default_start or (0.0,) * model.nq
+        return RobotArm(chain, home=tuple(start[: model.nq]), label=model.name)
     arm = getattr(model, "tip_arm", None)
     if not isinstance(arm, RobotArm):
-        raise ConfigError(f"obstacles need a URDF, MJCF or catalogue arm, got model `{model.name}`")
+        raise ConfigError(
+            f"obstacles need a URDF, MJCF or catalogue arm or a physical two-link arm, got model `{model.name}`"
+        )
     return arm
+
+
+def collision_model(
+    model: Model, *, radius: float = DEFAULT_RADIUS, self_collision: bool = False
+) -> ArmCollisionModel:
+    """The link shapes of ``model``'s arm (``collision_arm``): capsules of ``radius`` (m)
+    where the URDF gives no sphere, cylinder or capsule (every link of a two-link arm)."""
+    return ArmCollisionModel(collision_arm(model), radius=radius, self_collision=self_collision)
 
 
 def obstacle_constraint(
@@ -44,10 +78,11 @@ def obstacle_constraint(
     """d(q, t) >= ``margin`` (m) for every pair of the arm's link shapes (capsules of
     ``radius`` m where the URDF gives no sphere, cylinder or capsule) and ``obstacles``, at
     the nodes and at ``intermediate`` points inside every interval; t is the absolute time
-    of the obstacles' motion. ``model``: a ``RobotArm`` (or a ``ParametricModel`` of one)."""
-    arm = _arm_of(model)
+    of the obstacles' motion. ``model``: a ``RobotArm`` (or a ``ParametricModel`` of one),
+    or a physical two-link arm (see ``collision_arm``)."""
     margin = nonnegative_number(margin, "obstacle margin", unit="m")
-    collision = ArmCollisionModel(arm, radius=radius, self_collision=self_collision)
+    collision = collision_model(model, radius=radius, self_collision=self_collision)
+    arm = collision.arm
     distances = distance_function(collision, obstacles)
     if not distances.names:
         raise ConfigError("the obstacles give no pair to check (no obstacle, or no moving link shape)")
