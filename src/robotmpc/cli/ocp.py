@@ -294,7 +294,37 @@ def mujoco_replay(
         result.u,
         samples_per_interval=MUJOCO_SAMPLES,
     )
-    return replay.to_dict()
+    record: dict[str, Any] = replay.to_dict()
+    if getattr(args, "plot", None) is not None:
+        _plot_obstacles(args, problem, result, collision.arm, read_obstacles(path), replay)
+    return record
+
+
+def _plot_obstacles(
+    args: argparse.Namespace,
+    problem: FixedTimeProblem | MinimumTimeProblem,
+    result: OcpResult,
+    arm: RobotArm,
+    obstacles: Any,
+    replay: Any,
+) -> None:
+    """``--plot FILE.png`` with ``--obstacles``: also FILE-obstacles.png, the arm in 3D at
+    MuJoCo's closest approach among the obstacles, with the distance over time."""
+    from robotmpc.reports.animation import obstacle_snapshot
+    from robotmpc.reports.figures import save_figure
+
+    figure = obstacle_snapshot(
+        result.t,
+        result.x,
+        arm,
+        obstacles,
+        at=replay.clearance.t,
+        nearest=(replay.t, replay.nearest),
+        margin=args.obstacle_margin,
+        title=f"closest {replay.clearance.min_distance * 1e3:.1f} mm in MuJoCo",
+    )
+    target = args.plot.with_name(f"{args.plot.stem}-obstacles.png")
+    logger.info("wrote %s", save_figure(figure, target))
 
 
 def _print_replay(record: dict[str, Any]) -> None:

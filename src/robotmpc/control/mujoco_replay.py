@@ -207,24 +207,30 @@ class MujocoScene:
             raise ConfigError(
                 f"`q` must be (n, >= {self.nq}) for the {times.shape[0]} times `t`, got {values.shape}"
             )
-        table = np.array([self.distances(row[: self.nq], tk) for tk, row in zip(times, values, strict=True)])
+        table = self.table(times, values)
         k, p = np.unravel_index(int(np.argmin(table)), table.shape)
         smallest = float(table[k, p])
         return ReplayClearance(
             smallest, self.pairs[p][0], float(times[k]), max(0.0, -smallest), int(times.shape[0])
         )
 
+    def table(self, t: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Every pair's distance (n, pairs), m, at the configurations q (n, >= nq), times t (n,)."""
+        return np.array([self.distances(row[: self.nq], tk) for tk, row in zip(t, q, strict=True)])
+
 
 @dataclass(frozen=True)
 class PlanReplay:
     """A plan replayed in MuJoCo: ``clearance`` over the dense samples ``t`` (m,), ``x``
     (m, nx) that MuJoCo simulated interval by interval from the plan's nodes, and ``drift``:
-    the largest |x_mujoco(t_k+1) - x_plan(t_k+1)| over the intervals (states' units)."""
+    the largest |x_mujoco(t_k+1) - x_plan(t_k+1)| over the intervals (states' units);
+    ``nearest`` (m,): the smallest distance over the pairs at each sample, m."""
 
     clearance: ReplayClearance
     t: NDArray[np.float64]
     x: NDArray[np.float64]
     drift: float
+    nearest: NDArray[np.float64]
 
     def to_dict(self) -> dict[str, float | str | int]:
         return {**self.clearance.to_dict(), "drift": self.drift}
@@ -262,4 +268,5 @@ def replay_plan(
         drift = max(drift, float(np.max(np.abs(piece.x[-1] - states[k + 1]))))
     all_t, all_x = np.concatenate(dense_t), np.vstack(dense_x)
     scene = MujocoScene(collision, obstacles)
-    return PlanReplay(scene.replay(all_t, all_x), all_t, all_x, drift)
+    table = scene.table(all_t, all_x)
+    return PlanReplay(scene.replay(all_t, all_x), all_t, all_x, drift, table.min(axis=1))

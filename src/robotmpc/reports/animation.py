@@ -11,6 +11,11 @@ every joint origin, tip; m), with the base frame's axes at the origin, the tip's
 the target pose, on equally scaled axes, in a fixed number of frames (``ARM_FRAMES``) so
 that a 7-joint arm's GIF stays small. Any other model without ``link_points`` cannot be
 drawn.
+
+Both take ``obstacles`` (``robotmpc.models.geometry.Obstacles``): drawn as wireframes in 3D
+(spheres, capsules, boxes; a half-space as a grid patch of its boundary), projected onto the
+arm's x-z plane for a planar arm (``robotmpc.reports.obstacle_drawing``); a moving obstacle
+is drawn where it is at each frame's time.
 """
 
 from __future__ import annotations
@@ -32,7 +37,9 @@ from PIL import Image
 from robotmpc.errors import ConfigError
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
+from robotmpc.models.geometry import Obstacles
 from robotmpc.models.two_link import ArmParameters, arm_model, as_model
+from robotmpc.reports.obstacle_drawing import outline_3d, outline_plane, shift
 
 __all__ = [
     "ARM_FRAMES",
@@ -42,6 +49,7 @@ __all__ = [
     "arm_points",
     "arm_scene",
     "has_nominal_lengths",
+    "obstacle_snapshot",
 ]
 
 ARM_FRAMES = 48
@@ -106,6 +114,7 @@ def animate_arm(
     model: Model | ArmParameters | None = None,
     fps: int = 12,
     duration_s: float | None = None,
+    obstacles: Obstacles | None = None,
 ) -> Path:
     """Write a GIF of the arm moving along the states x (n, nx) at the times t (n,) in s.
 
@@ -115,10 +124,13 @@ def animate_arm(
     as the two-link arm of that set); a model without it is a ``ConfigError``. Frames are
     resampled to ``fps`` over the motion's own duration (or ``duration_s`` of real time);
     returns the path. A ``RobotArm`` is drawn in 3D by ``animate_arm_3d`` (``ARM_FRAMES``
-    frames; ``fps`` does not apply).
+    frames; ``fps`` does not apply). ``obstacles``: drawn projected onto the arm's plane
+    (x, z of the base frame: the plane of a physical two-link arm), in grey.
     """
     if isinstance(model, RobotArm):
-        return animate_arm_3d(t, x, path, arm=model, title=title, target=target, duration_s=duration_s)
+        return animate_arm_3d(
+            t, x, path, arm=model, title=title, target=target, duration_s=duration_s, obstacles=obstacles
+        )
     drawing = _drawing_model(model)
     nq = _joint_count(drawing)
     times = np.asarray(t, dtype=float)
@@ -180,10 +192,11 @@ def animate_arm(
     (payload,) = ax.plot([], [], "o", color="C3", ms=10, label="payload")
     (trace,) = ax.plot([], [], "-", color="C3", lw=1, alpha=0.6, label="tip trace")
     clock = ax.text(0.02, 0.96, "", transform=ax.transAxes, va="top", fontsize="small")
+    drawn_obstacles = _plane_obstacles(ax, obstacles, reach)
     ax.legend(loc="lower right", fontsize="x-small")
 
     # The static parts are drawn once; each frame restores them and draws the moving artists.
-    moving = (links, joints, payload, trace, clock)
+    moving = (links, joints, payload, trace, clock, *[line for line, _, _ in drawn_obstacles])
     for artist in moving:
         artist.set_animated(True)
     canvas.draw()
@@ -196,12 +209,36 @@ def animate_arm(
         payload.set_data([tip[i, 0]], [tip[i, 1]])
         trace.set_data(tip[: i + 1, 0], tip[: i + 1, 1])
         clock.set_text(f"t = {frame_times[i]:.2f} s")
+        for line, outline, obstacle in drawn_obstacles:
+            move = shift(obstacle, float(frame_times[i]))[[0, 2]]
+            line.set_data(outline[:, 0] + move[0], outline[:, 1] + move[1])
         canvas.restore_region(background)
         for artist in moving:
             ax.draw_artist(artist)
         images.append(_gif_frame(canvas))
     _write_gif(images, path, round(1000 / fps))
     return path
+
+
+def _plane_obstacles(ax: Any, obstacles: Obstacles | None, reach: float) -> list[tuple[Any, Any, Any]]:
+    """Draw the obstacles projected onto the x-z plane; the moving ones' (line, outline at
+    t = 0, obstacle), to move at each frame."""
+    if obstacles is None:
+        return []
+    if not isinstance(obstacles, Obstacles):
+        raise ConfigError(f"`obstacles` must be Obstacles or None, got {type(obstacles).__name__}")
+    moving = []
+    for k, obstacle in enumerate(obstacles):
+        outline = outline_plane(obstacle, reach)
+        if outline.shape[0] == 0:
+            continue
+        style = {"color": "0.35", "lw": 1.5, "label": "obstacles" if k == 0 else None}
+        if obstacle.kind != "halfspace":
+            ax.fill(outline[:, 0], outline[:, 1], color="0.85", zorder=0)
+        (line,) = ax.plot(outline[:, 0], outline[:, 1], **style)
+        if obstacle.motion is not None:
+            moving.append((line, outline, obstacle))
+    return moving
 
 
 def _write_gif(images: list[Image.Image], path: Path, frame_ms: int) -> None:
@@ -266,6 +303,7 @@ class ArmScene:
     trace: Line3D
     clock: Text
     title: str
+    obstacle_lines: tuple[tuple[Line3D, NDArray[np.float64], Any], ...] = ()
 
     @property
     def frames(self) -> int:
@@ -273,7 +311,14 @@ class ArmScene:
 
     @property
     def moving(self) -> tuple[Line3D | Text, ...]:
-        return (self.links, self.joints, self.tip, self.trace, self.clock)
+        return (
+            self.links,
+            self.joints,
+            self.tip,
+            self.trace,
+            self.clock,
+            *[m[0] for m in self.obstacle_lines],
+        )
 
     def show(self, i: int) -> None:
         """Put the moving artists at frame ``i`` (0 <= i < frames)."""
@@ -286,6 +331,9 @@ class ArmScene:
         self.trace.set_data_3d(tips[:, 0], tips[:, 1], tips[:, 2])
         time_text = f"t = {self.frame_times[i]:.2f} s"
         self.clock.set_text(f"{self.title}\n{time_text}" if self.title else time_text)
+        for line, base, obstacle in self.obstacle_lines:
+            moved = base + shift(obstacle, float(self.frame_times[i]))
+            line.set_data_3d(moved[:, 0], moved[:, 1], moved[:, 2])
 
 
 def _cube(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
@@ -313,11 +361,13 @@ def arm_scene(
     frames: int = ARM_FRAMES,
     title: str = "",
     target: ArrayLike | None = None,
+    obstacles: Obstacles | None = None,
 ) -> ArmScene:
     """The 3D scene of ``arm`` moving along the states x (n, nx) at the times t (n,), s,
     resampled (linear interpolation of q) at ``frames`` equally spaced times from t[0] to
-    t[-1]; ``target`` (nq joint positions or nx states) is drawn as a dashed outline. The
-    scene shows frame 0."""
+    t[-1]; ``target`` (nq joint positions or nx states) is drawn as a dashed outline;
+    ``obstacles`` as grey wireframes (a moving one where it is at each frame). The scene
+    shows frame 0."""
     if not isinstance(arm, RobotArm):
         raise ConfigError(f"`arm` must be a RobotArm, got {type(arm).__name__}")
     if isinstance(frames, bool) or not isinstance(frames, int) or not 2 <= frames <= 1000:
@@ -354,11 +404,63 @@ def arm_scene(
     (joints,) = ax.plot([], [], [], "o", color="0.15", ms=5, linestyle="none")
     (tip,) = ax.plot([], [], [], "o", color="C3", ms=7, linestyle="none")
     (trace,) = ax.plot([], [], [], "-", color="C3", lw=1.2, alpha=0.8, label="tip trace")
+    moving = _wireframes(ax, obstacles, centre, half)
     fig.legend(loc="center right", fontsize="x-small", frameon=False)
     clock = fig.text(0.34, 0.97, "", ha="center", va="top", fontsize="small")
-    scene = ArmScene(fig, ax, frame_times, points, links, joints, tip, trace, clock, title)
+    scene = ArmScene(fig, ax, frame_times, points, links, joints, tip, trace, clock, title, moving)
     scene.show(0)
     return scene
+
+
+def _wireframes(
+    ax: Axes3D, obstacles: Obstacles | None, centre: NDArray[np.float64], half: float
+) -> tuple[tuple[Line3D, NDArray[np.float64], Any], ...]:
+    """Draw the obstacles' wireframes; the moving ones' (line, points at t = 0, obstacle)."""
+    if obstacles is None:
+        return ()
+    if not isinstance(obstacles, Obstacles):
+        raise ConfigError(f"`obstacles` must be Obstacles or None, got {type(obstacles).__name__}")
+    moving = []
+    for k, obstacle in enumerate(obstacles):
+        for j, line in enumerate(outline_3d(obstacle, centre, half)):
+            label = "obstacles" if k == 0 and j == 0 else None
+            (drawn,) = ax.plot(*line.T, color="0.45", lw=0.8, alpha=0.8, label=label)
+            if obstacle.motion is not None:
+                moving.append((drawn, line, obstacle))
+    return tuple(moving)
+
+
+def obstacle_snapshot(
+    t: ArrayLike,
+    x: ArrayLike,
+    arm: RobotArm,
+    obstacles: Obstacles,
+    *,
+    at: float,
+    nearest: tuple[ArrayLike, ArrayLike] | None = None,
+    margin: float | None = None,
+    title: str = "",
+) -> Figure:
+    """The 3D scene (``arm_scene``, obstacles drawn) at the time ``at`` (s; e.g. the closest
+    approach), the tip's whole trace, and with ``nearest`` = (times (m,), s; distances (m,),
+    m) a small panel of the smallest link-obstacle distance over time (mm), ``margin`` (m)
+    as a dashed line."""
+    times, states = _check_motion(t, x, arm.nx)
+    frames = max(2, min(1000, 4 * times.shape[0]))
+    scene = arm_scene(times, states, arm, frames=frames, title=title, obstacles=obstacles)
+    scene.show(int(np.argmin(np.abs(scene.frame_times - at))))
+    scene.trace.set_data_3d(*scene.points[:, -1].T)
+    if nearest is not None:
+        ax = scene.figure.add_axes((0.76, 0.1, 0.21, 0.2))
+        when, distance = np.asarray(nearest[0], dtype=float), np.asarray(nearest[1], dtype=float)
+        ax.plot(when, 1e3 * distance, color="C0", lw=1)
+        ax.axhline(0.0, color="k", lw=0.6)
+        if margin is not None:
+            ax.axhline(1e3 * margin, color="C3", lw=0.8, ls="--")
+        ax.set_xlabel("t (s)", fontsize="x-small")
+        ax.set_title("closest (mm)", fontsize="x-small")
+        ax.tick_params(labelsize="xx-small")
+    return scene.figure
 
 
 def animate_arm_3d(
@@ -371,12 +473,13 @@ def animate_arm_3d(
     target: ArrayLike | None = None,
     frames: int = ARM_FRAMES,
     duration_s: float | None = None,
+    obstacles: Obstacles | None = None,
 ) -> Path:
     """Write a GIF of ``arm`` moving along x (n, nx) at the times t (n,), s, in ``frames``
-    frames (``arm_scene``); it plays over the motion's duration (or ``duration_s``), at
-    least 40 ms a frame. Returns the path."""
+    frames (``arm_scene``, ``obstacles`` drawn); it plays over the motion's duration (or
+    ``duration_s``), at least 40 ms a frame. Returns the path."""
     target_path = _gif_path(path)
-    scene = arm_scene(t, x, arm, frames=frames, title=title, target=target)
+    scene = arm_scene(t, x, arm, frames=frames, title=title, target=target, obstacles=obstacles)
     fig, canvas = scene.figure, scene.figure.canvas
     assert isinstance(canvas, FigureCanvasAgg)
     # The static parts are drawn once; each frame restores them and draws the moving artists.
