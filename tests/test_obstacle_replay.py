@@ -180,3 +180,33 @@ def test_cli_records_the_mujoco_replay(capsys) -> None:  # type: ignore[no-untyp
     assert set(replay) >= {"min_distance", "pair", "t", "penetration"}
     assert replay["penetration"] == 0.0
     assert replay["min_distance"] <= record["obstacles"]["min_distance"] + 0.01
+
+
+def test_drawings_show_the_obstacles_where_they_are(two_link, tmp_path: Path) -> None:  # type: ignore[no-untyped-def]
+    from robotmpc.reports.animation import animate_arm, animate_arm_3d, arm_scene, obstacle_snapshot
+
+    velocity = (0.0, 0.1, 0.0)
+    obstacles = Obstacles(
+        (
+            *read_obstacles(TABLE),
+            Sphere(0.05, (0.4, 0.0, 0.5), Motion(velocity=velocity), "drifting"),
+        )
+    )
+    arm = load("panda")
+    t = np.linspace(0.0, 2.0, 11)
+    x = np.tile(np.r_[arm.home, np.zeros(arm.nq)], (t.size, 1))
+    scene = arm_scene(t, x, arm, frames=5, obstacles=obstacles)
+    drifting = [(line, base) for line, base, o in scene.obstacle_lines if o.name == "drifting"]
+    moving = {o.name for _, _, o in scene.obstacle_lines}
+    assert moving == {o.name for o in obstacles if o.motion is not None} == {"drifting", "ball_drifting"}
+    scene.show(4)
+    line, base = drifting[0]
+    moved = np.column_stack(line.get_data_3d())
+    assert np.allclose(moved - base, np.array(velocity) * scene.frame_times[4])
+    gif = animate_arm_3d(t, x, tmp_path / "panda.gif", arm=arm, frames=4, obstacles=obstacles)
+    assert gif.stat().st_size > 0
+    planar = animate_arm(t, np.zeros((t.size, 4)), tmp_path / "two.gif", model=two_link, obstacles=obstacles)
+    assert planar.stat().st_size > 0
+    figure = obstacle_snapshot(t, x, arm, obstacles, at=1.0, nearest=(t, 0.1 + 0 * t), margin=0.01)
+    figure.savefig(tmp_path / "snapshot.png")
+    assert (tmp_path / "snapshot.png").stat().st_size > 0

@@ -66,7 +66,7 @@ def _text(values: Any) -> str:
 
 
 def _quaternion(rotation: NDArray[np.float64]) -> NDArray[np.float64]:
-    quat = np.zeros(4)
+    quat = np.array([1.0, 0.0, 0.0, 0.0])  # (w, x, y, z), overwritten
     _mujoco().mju_mat2Quat(quat, np.ascontiguousarray(rotation, dtype=float).ravel())
     return quat
 

@@ -42,10 +42,10 @@ def collision_arm(model: Model) -> RobotArm:
         params = model.params
         if params.lengths is None:
             raise ConfigError(
+                "obstacles need a URDF, MJCF or catalogue arm or a physical two-link arm: "
                 f"two-link arm `{model.name}` has no link lengths (its eight parameters do not fix "
-                "them; drawings use nominal 1 m links), so its links have no place to keep from "
-                "obstacles: give a physical arm, ArmParameters.from_physical or a [physical] "
-                "table with l1, l2"
+                "them; drawings use nominal 1 m links), so its links have no place among obstacles; "
+                "give ArmParameters.from_physical or a [physical] table with l1, l2"
             )
         chain = rigid_two_link_chain(params)
         start = model.default_start or (0.0,) * model.nq

@@ -11,6 +11,8 @@ t (s) relative to t = 0 (a half-space: its motion along its normal only).
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -84,17 +86,10 @@ def outline_3d(obstacle: Obstacle, centre: NDArray[np.float64], half: float) -> 
     if isinstance(obstacle, Box):
         rotation, middle = np.array(obstacle.pose.rotation), np.array(obstacle.pose.translation)
         h = np.array(obstacle.half_extents)
-        lines = []
-        for axis in range(3):
-            others = [k for k in range(3) if k != axis]
-            for s1 in (-1, 1):
-                for s2 in (-1, 1):
-                    ends = np.zeros((2, 3))
-                    ends[:, axis] = (-h[axis], h[axis])
-                    ends[:, others[0]] = s1 * h[others[0]]
-                    ends[:, others[1]] = s2 * h[others[1]]
-                    lines.append(middle + ends @ rotation.T)
-        return lines
+        corners = [np.array(signs) for signs in itertools.product((-1.0, 1.0), repeat=3)]
+        # An edge joins two corners that differ in one sign.
+        edges = [(a, b) for a, b in itertools.combinations(corners, 2) if np.sum(a != b) == 1]
+        return [middle + np.vstack([a * h, b * h]) @ rotation.T for a, b in edges]
     assert isinstance(obstacle, HalfSpace)
     n = np.array(obstacle.normal)
     foot = centre - n * (float(n @ centre) - obstacle.offset)
