@@ -81,6 +81,9 @@ def test_the_command_line_plans_and_closes_the_loop_around_it(
     assert code == 0 and record["failures"] == 0
     # Along the plant's true motion (10 samples per interval): no penetration.
     assert record["obstacles"]["min_distance"] > 0.0
+    # MuJoCo measures the same motion with the obstacles as geoms: the same distance, independently.
+    assert record["mujoco"]["penetration"] == 0.0
+    assert record["mujoco"]["min_distance"] == pytest.approx(record["obstacles"]["min_distance"], abs=1e-9)
     assert any("SQP" in step["solver_status"] for step in record["step_records"])
 
 

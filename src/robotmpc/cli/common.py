@@ -321,7 +321,7 @@ def add_bound_options(parser: argparse.ArgumentParser) -> None:
 
 def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
     """``--obstacles FILE.toml`` and how they become path constraints (``constraints_from``)."""
-    group = parser.add_argument_group("obstacles (URDF, MJCF and catalogue arms)")
+    group = parser.add_argument_group("obstacles (URDF, MJCF and catalogue arms, physical two-link arms)")
     group.add_argument(
         "--obstacles",
         metavar="FILE.toml",
@@ -336,7 +336,8 @@ def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
         "--obstacle-points",
         type=nonnegative_int,
         default=1,
-        help="with --obstacles: points inside each interval where the distance is checked too (default 1)",
+        help="with --obstacles: points inside each interval where the distance is checked too (default 1; "
+        "a fast motion can pass an obstacle between them: the MuJoCo replay says, and 4 or more keep it)",
     )
     group.add_argument(
         "--link-radius",

@@ -377,11 +377,15 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         record["estimator"] = scenario.estimator.value
         for near in _plant_clearance(result):
             record["obstacles"] = near.to_dict()
+        replay = _loop_replay(args, scenario.settings.model, result.t_dense, result.x_dense)
+        if replay is not None:
+            record["mujoco"] = replay
         print_json(record, task)
     else:
         _print_summary(result, scenario)
         for near in _plant_clearance(result):
             print(_clearance_text(near))
+        _print_loop_replay(_loop_replay(args, scenario.settings.model, result.t_dense, result.x_dense))
     print_note(report_weight_note(scenario), args.json)
     write_tables(args, result)
     if args.plot is not None:
@@ -406,6 +410,43 @@ def _receding_clearance(result: RecedingHorizonResult) -> list[Clearance]:
     t = result.t if result.t_dense is None else result.t_dense
     x = result.x if result.x_dense is None else result.x_dense
     return [clearance(c, t, x) for c in result.settings.constraints]
+
+
+def _loop_replay(args: argparse.Namespace, model: Model, t: Any, x: Any) -> dict[str, Any] | None:
+    """With ``--obstacles``: the plant's dense motion measured by MuJoCo, its obstacles as geoms
+    (``MujocoScene.replay``: ``mj_geomDistance`` for every link-obstacle pair); a record with
+    ``skipped`` without the mujoco package; None without ``--obstacles``."""
+    if args.obstacles is None:
+        return None
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return {"skipped": "the mujoco package is not installed (pip install 'robotmpc[arms]')"}
+    from robotmpc.control.mujoco_replay import MujocoScene
+    from robotmpc.models.geometry import read_obstacles
+    from robotmpc.ocp.obstacles import collision_model
+
+    scene = MujocoScene(collision_model(model, radius=args.link_radius), read_obstacles(args.obstacles))
+    return dict(scene.replay(t, x).to_dict())
+
+
+def _receding_replay(args: argparse.Namespace, result: RecedingHorizonResult) -> dict[str, Any] | None:
+    t = result.t if result.t_dense is None else result.t_dense
+    x = result.x if result.x_dense is None else result.x_dense
+    return _loop_replay(args, result.settings.model, t, x)
+
+
+def _print_loop_replay(record: dict[str, Any] | None) -> None:
+    if record is None:
+        return
+    if "skipped" in record:
+        print(f"mujoco replay   skipped: {record['skipped']}")
+        return
+    print(
+        f"mujoco replay   closest {record['min_distance'] * 1e3:.2f} mm ({record['pair']} at t = "
+        f"{record['t']:.3f} s), penetration {record['penetration'] * 1e3:.2f} mm (the plant's motion, "
+        f"{record['samples']} samples)"
+    )
 
 
 def _clearance_text(near: Clearance) -> str:
@@ -601,6 +642,9 @@ def _cmd_receding(args: argparse.Namespace) -> int:
         record["estimator"] = kind.value
         for near in _receding_clearance(result):
             record["obstacles"] = near.to_dict()
+        replay = _receding_replay(args, result)
+        if replay is not None:
+            record["mujoco"] = replay
         print_json(record, task)
     else:
         _print_receding_summary(result, kind)
@@ -609,6 +653,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
             print(f"plant           {plant_text}")
         for near in _receding_clearance(result):
             print(_clearance_text(near))
+        _print_loop_replay(_receding_replay(args, result))
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_receding_horizon, save_figure
