@@ -214,10 +214,10 @@ def test_constraints_of_another_state_size_are_refused(ingredients):
     x, t = ca.SX.sym("x", 3), ca.SX.sym("t")
     wrong = StateConstraint(ca.Function("c", [x, t], [x[0]]))
     with pytest.raises(
-        ConfigError, match=r"RecedingHorizonSettings `constraints`.*3 states, the model has 4"
+        ConfigError, match=r"`RecedingHorizonSettings constraints`.*3 states, the model has 4"
     ):
         _settings(ingredients, (wrong,))
-    with pytest.raises(ConfigError, match="RecedingHorizonSettings `constraints` must be a tuple of"):
+    with pytest.raises(ConfigError, match="`RecedingHorizonSettings constraints` must be a tuple of"):
         _settings(ingredients, ("ball",))
 
 

@@ -115,6 +115,7 @@ from robotmpc.ocp.problems import (
     ExactTerminal,
     FixedTimeProblem,
     StateConstraint,
+    checked_constraints,
     grid_count,
     whole_multiple,
 )
@@ -198,14 +199,6 @@ class DeviationInputModel(BaseModelNames):
         """The base model's bounds with the input box shifted by -u_s."""
         return shifted_bounds(self.base.bounds, self.offset)
 
-    @property
-    def default_start(self) -> tuple[float, ...] | None:
-        return self.base.default_start
-
-    @property
-    def default_target(self) -> tuple[float, ...] | None:
-        return self.base.default_target
-
     def state_derivative(self, x: ArrayLike, u: ArrayLike) -> NDArray[np.float64]:
         """Numeric dx/dt for x (nx,) or (n, nx) and v (nu,) or (n, nu)."""
         return batched_call(self.ode, x, u)
@@ -281,7 +274,11 @@ class RecedingHorizonSettings:
                 "the receding horizon does not take a model with estimated parameters yet "
                 "(offset-free and adaptive NMPC run with the shrinking horizon)"
             )
-        object.__setattr__(self, "constraints", _checked_constraints(self.constraints, self.model.nx))
+        object.__setattr__(
+            self,
+            "constraints",
+            checked_constraints(self.constraints, self.model.nx, "RecedingHorizonSettings constraints"),
+        )
         _check_target_clear(self.constraints, np.asarray(self.terminal.x_target, dtype=float))
 
     @property
@@ -352,22 +349,6 @@ class RecedingHorizonSettings:
         nodes = np.einsum("ki,ij,kj->k", e, design.Q_matrix, e)
         inputs = np.einsum("ki,ij,kj->", du, design.R_matrix, du)
         return float(self.h * inputs + self.h * (np.sum(nodes) - 0.5 * (nodes[0] + nodes[-1])))
-
-
-def _checked_constraints(constraints: Any, nx: int) -> tuple[StateConstraint, ...]:
-    """The settings' path constraints as a tuple; a ``ConfigError`` naming the field when one
-    is no ``StateConstraint`` or takes another state size than the model's nx."""
-    if not isinstance(constraints, (tuple, list)) or not all(
-        isinstance(c, StateConstraint) for c in constraints
-    ):
-        raise ConfigError("RecedingHorizonSettings `constraints` must be a tuple of StateConstraint")
-    for c in constraints:
-        if c.function.size1_in(0) != nx:
-            raise ConfigError(
-                f"RecedingHorizonSettings `constraints`: a constraint takes x of {c.function.size1_in(0)} "
-                f"states, the model has {nx}"
-            )
-    return tuple(constraints)
 
 
 def _check_target_clear(constraints: tuple[StateConstraint, ...], x_target: NDArray[np.float64]) -> None:

@@ -106,8 +106,8 @@ class ModelSizes:
 
 
 class BaseModelNames:
-    """Name, sizes, names and units of the model in ``base`` (a mixin of model wrappers that
-    change a model's dynamics, not what its states and inputs are)."""
+    """Name, sizes, names, units and task (start, target) of the model in ``base`` (a mixin of
+    model wrappers that change a model's dynamics, not what its states and inputs are)."""
 
     base: Model
 
@@ -142,6 +142,14 @@ class BaseModelNames:
     @property
     def u_units(self) -> tuple[str, ...]:
         return tuple(self.base.u_units)
+
+    @property
+    def default_start(self) -> tuple[float, ...] | None:
+        return self.base.default_start
+
+    @property
+    def default_target(self) -> tuple[float, ...] | None:
+        return self.base.default_target
 
 
 @dataclass(frozen=True)

@@ -361,14 +361,6 @@ class ParametricModel(BaseModelNames):
     def bounds(self) -> Bounds:
         return self.base.bounds
 
-    @property
-    def default_start(self) -> tuple[float, ...] | None:
-        return self.base.default_start
-
-    @property
-    def default_target(self) -> tuple[float, ...] | None:
-        return self.base.default_target
-
     def state_derivative(self, x: ArrayLike, u: ArrayLike) -> Vector:
         """Numeric dx/dt at the nominal theta, x (nx,) or (n, nx), u (nu,) or (n, nu)."""
         return batched_call(self.ode, x, u)

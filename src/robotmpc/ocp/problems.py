@@ -47,6 +47,7 @@ __all__ = [
     "SoftTerminal",
     "StateConstraint",
     "TerminalCondition",
+    "checked_constraints",
     "grid_count",
     "terminal_from_name",
     "whole_multiple",
@@ -281,18 +282,24 @@ class StateConstraint:
         return tuple(lower) if isinstance(lower, tuple) else (float(lower),) * self.size
 
 
-def _check_constraints(problem: FixedTimeProblem | MinimumTimeProblem, nx: int) -> None:
-    constraints = problem.constraints
+def checked_constraints(constraints: Any, nx: int, field: str = "constraints") -> tuple[StateConstraint, ...]:
+    """``constraints`` as a tuple of ``StateConstraint`` that take nx states; a ``ConfigError``
+    naming ``field`` otherwise."""
     if not isinstance(constraints, (tuple, list)) or not all(
         isinstance(c, StateConstraint) for c in constraints
     ):
-        raise ConfigError("`constraints` must be a tuple of StateConstraint")
+        raise ConfigError(f"`{field}` must be a tuple of StateConstraint")
     for c in constraints:
         if c.function.size1_in(0) != nx:
             raise ConfigError(
-                f"StateConstraint `function` takes x of {c.function.size1_in(0)} states, the model has {nx}"
+                f"`{field}`: a StateConstraint `function` takes x of {c.function.size1_in(0)} states, "
+                f"the model has {nx}"
             )
-    object.__setattr__(problem, "constraints", tuple(constraints))
+    return tuple(constraints)
+
+
+def _check_constraints(problem: FixedTimeProblem | MinimumTimeProblem, nx: int) -> None:
+    object.__setattr__(problem, "constraints", checked_constraints(problem.constraints, nx))
 
 
 @dataclass(frozen=True)
