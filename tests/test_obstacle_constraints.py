@@ -111,3 +111,33 @@ def test_bad_obstacle_options_are_refused_before_any_solve(
 def test_a_model_without_links_is_refused_by_name() -> None:
     with pytest.raises(ConfigError, match="obstacles need a URDF"):
         obstacle_constraint(arm_model(ArmParameters.benchmark()), Obstacles((Sphere(0.1, (0.0, 0.0, 0.0)),)))
+
+
+def test_a_study_file_takes_the_obstacles_and_fingerprints_them(in_the_way, tmp_path: Path) -> None:
+    from robotmpc.experiments.studies.config import load_study
+    from robotmpc.experiments.studies.execution import LocalExecutor, run_study
+
+    _write(tmp_path, in_the_way[1])
+    study_text = (
+        '[study]\nname = "s"\nseed = 1\nseeds = 1\n\n[base]\nmodel = "twodofs"\ntf = 1.0\nh = 0.05\n'
+        'delta = 0.5\nR = 0.1\nobstacles = "sphere.toml"\nobstacle_margin = 0.005\nlink_radius = 0.01\n'
+    )
+    (tmp_path / "study.toml").write_text(study_text)
+    study = load_study(tmp_path / "study.toml")
+    (constraint,) = study.configurations[0].scenario.settings.constraints
+    assert constraint.names == ("Link1:capsule|ball", "Link2:capsule|ball") and constraint.margins == (
+        0.005,
+        0.005,
+    )
+    assert study.files["sphere.toml"]["kind"] == "obstacles"
+    with LocalExecutor(1) as executor:
+        outcome = run_study(study, tmp_path / "out", executor=executor)
+    assert (outcome.completed, outcome.failed) == (1, 0)
+    before = study.fingerprint()
+    (tmp_path / "sphere.toml").write_text(
+        (tmp_path / "sphere.toml").read_text().replace("size = 0.02", "size = 0.021")
+    )
+    assert load_study(tmp_path / "study.toml").fingerprint() != before
+    (tmp_path / "study.toml").write_text(study_text.replace('obstacles = "sphere.toml"\n', ""))
+    with pytest.raises(ConfigError, match="go with `obstacles`"):
+        load_study(tmp_path / "study.toml")

@@ -85,13 +85,16 @@ from robotmpc.limits import check_limit
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
+from robotmpc.models.geometry import Obstacles, read_obstacles
 from robotmpc.models.integrators import integrator_from_name
 from robotmpc.models.loading import load
 from robotmpc.models.two_link import PARAMETER_NAMES, ArmParameters, TwoLinkArm, arm_model
+from robotmpc.ocp.obstacles import obstacle_constraint
 from robotmpc.ocp.problems import (
     ExactTerminal,
     GuidingConstraints,
     JointOrder,
+    StateConstraint,
     terminal_from_name,
 )
 
@@ -208,6 +211,11 @@ class BaseScenario(BaseModel):
     becomes the plant's ``effects.payload`` (refused beside one), and the sensor noise is
     ``noise_std`` or ``effects.sensor.noise_std`` (one of the two); the sensor's
     quantisation applies on top (``MujocoScenario``). Unset, they leave the fingerprint as it was.
+
+    ``obstacles`` (an ``[[obstacles]]`` file, relative to the study; its bytes enter the
+    fingerprint) keeps the arm's links ``obstacle_margin`` m away (default 0.01) at every node
+    and at ``obstacle_points`` points inside each interval (default 1), the links' capsules of
+    ``link_radius`` m (default 0.05) where the URDF has no primitive (``robotmpc.ocp.obstacles``).
     """
 
     model_config = _MODEL_CONFIG
@@ -251,6 +259,10 @@ class BaseScenario(BaseModel):
     payload_com: Point | None = None
     plant: Literal["ode", "mujoco"] | None = None
     plant_effects: EffectsSpec | None = None
+    obstacles: Annotated[str, Field(min_length=1, max_length=4096)] | None = None
+    obstacle_margin: Annotated[float, Field(ge=0, le=10)] | None = None
+    obstacle_points: Annotated[int, Field(ge=0, le=20)] | None = None
+    link_radius: Annotated[float, Field(gt=0, le=10)] | None = None
 
 
 AXIS_NAMES: tuple[str, ...] = tuple(BaseScenario.model_fields)
@@ -641,6 +653,7 @@ class _Models:
         self._arms: dict[str, TwoLinkArm] = {}
         self._files: dict[str, dict[str, Any]] = {}
         self._effects: dict[str, PlantEffects] = {}
+        self._obstacles: dict[str, Obstacles] = {}
 
     def files(self) -> dict[str, dict[str, Any]]:
         """Each file read, by spec: what it holds, its absolute path and the keys that name it."""
@@ -726,6 +739,18 @@ class _Models:
         self._files[spec]["keys"].add(key)
         return self._effects[spec]
 
+    def obstacles(self, spec: str, key: str) -> Obstacles:
+        """The obstacles of an ``obstacles`` file (relative to the study), recorded as a file of
+        the study (kind ``obstacles``, its bytes' sha256) named by ``key``."""
+        if spec not in self._obstacles:
+            path = Path(self.path(spec) if spec.endswith(".toml") else str(self.base_dir / spec))
+            self._obstacles[spec] = read_obstacles(path)
+            digest = hashlib.sha256(path.read_bytes()).hexdigest()
+            record = {"kind": "obstacles", "sha256": digest, "path": str(path.resolve()), "keys": set()}
+            self._files[spec] = self._files.get(spec) or record
+        self._files[spec]["keys"].add(key)
+        return self._obstacles[spec]
+
     def arm(self, spec: str) -> TwoLinkArm:
         """The two-link arm of a ``controller_params`` or ``plant_params`` spec."""
         if spec not in self._arms:
@@ -741,6 +766,7 @@ class _Resolved:
     controller: Model
     plant: Model
     effects: PlantEffects | None = None
+    obstacles: Obstacles | None = None
 
 
 def _key(name: str, axis_order: Sequence[str]) -> str:
@@ -862,7 +888,13 @@ def _resolve(base: BaseScenario, models: _Models, axis_order: Sequence[str]) -> 
             f"{key(name)}: bounds the joint torques and speeds of an arm; model `{controller.name}` "
             "has no joints (give its bounds in the model)"
         )
-    return _Resolved(base.model_copy(update=update), controller, plant, effects)
+    obstacles = None
+    if base.obstacles is not None:
+        try:
+            obstacles = models.obstacles(base.obstacles, key("obstacles"))
+        except ConfigError as exc:
+            raise ConfigError(f"{key('obstacles')}: {exc}") from None
+    return _Resolved(base.model_copy(update=update), controller, plant, effects, obstacles)
 
 
 def _check_payload(base: BaseScenario, plant: Model, key: Callable[[str], str]) -> None:
@@ -1035,8 +1067,10 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
     effects = resolved.effects
     noisy = max(base.noise_std) > 0 or _sensor_is_noisy(effects)
     kind = EstimatorKind(base.estimator or ("noisy" if noisy else "exact"))
+    model = estimated_model(controller, kind, base.adapt)
     settings = ShrinkingHorizonSettings(
-        model=estimated_model(controller, kind, base.adapt),
+        model=model,
+        constraints=_obstacle_constraints(resolved, model),
         tf=base.tf,
         h=base.h,
         delta=base.tf if base.open_loop else base.delta,
@@ -1066,6 +1100,23 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
     return ClosedLoopScenario(
         **common, payload=base.payload or 0.0, payload_com=base.payload_com or (0.0, 0.0, 0.0)
     )
+
+
+def _obstacle_constraints(resolved: _Resolved, model: Model) -> tuple[StateConstraint, ...]:
+    """The ``obstacles`` as the path constraint of every solve (none without)."""
+    base = resolved.base
+    if resolved.obstacles is None:
+        if any(getattr(base, k) is not None for k in ("obstacle_margin", "obstacle_points", "link_radius")):
+            raise ConfigError("obstacle_margin, obstacle_points and link_radius go with `obstacles`")
+        return ()
+    constraint = obstacle_constraint(
+        model,
+        resolved.obstacles,
+        margin=0.01 if base.obstacle_margin is None else base.obstacle_margin,
+        intermediate=1 if base.obstacle_points is None else base.obstacle_points,
+        radius=0.05 if base.link_radius is None else base.link_radius,
+    )
+    return (constraint,)
 
 
 def _one_or_all(values: tuple[float, ...] | None) -> float | tuple[float, ...] | None:
