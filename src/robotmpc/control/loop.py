@@ -478,17 +478,13 @@ class LoopTrace:
     theta_std: NDArray[np.float64]
 
 
-def _parameter_estimate(state: EstimatorState, nx: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _parameter_estimate(state: EstimatorState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The estimator state's model-parameter estimate (n_theta,) and its standard deviations
-    (from the covariance's last n_theta diagonal entries; NaN without a covariance)."""
-    theta = getattr(state, "theta", None)
-    if theta is None:
+    (``EstimatorState.theta_std``; NaN without a covariance); (0,) arrays without ``theta``."""
+    if state.theta is None:
         return np.zeros(0), np.zeros(0)
-    theta = np.asarray(theta, dtype=float)
-    covariance = state.covariance
-    if covariance is None or covariance.shape[0] != nx + theta.shape[0]:
-        return theta, np.full(theta.shape, np.nan)
-    return theta, np.sqrt(np.clip(np.diag(covariance)[nx:], 0.0, None))
+    std = state.theta_std
+    return np.array(state.theta), np.full(state.n_theta, np.nan) if std is None else std
 
 
 def drive_loop(
@@ -539,7 +535,7 @@ def drive_loop(
             x_hat = np.array(state.x_hat)
         else:
             x_hat, state = estimator.update(state, y, last_segment, h)
-        theta_hat, theta_std = _parameter_estimate(state, x_true.shape[0])
+        theta_hat, theta_std = _parameter_estimate(state)
         parameters.append(theta_hat)
         parameter_stds.append(theta_std)
         if theta_hat.size:

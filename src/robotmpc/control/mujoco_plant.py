@@ -287,22 +287,21 @@ class MujocoPlant(ModelSizes):
             )
         return True
 
-    def _loads(self, chain: Chain) -> tuple[tuple[int, BodyInertia], ...]:
+    def _payload(self) -> tuple[BodyInertia, str | None] | None:
+        """The payload effect as a body inertia in its frame's coordinates, and that frame
+        (None: the tip); None without a payload."""
         payload = self.effects.payload
         if payload is None:
-            return ()
-        where = chain.frame(payload.frame or chain.tip or chain.frames[-1].name)
-        if where.body < 0:
-            raise ConfigError(f"frame `{where.name}` is fixed to the base: a load there does nothing")
-        load = BodyInertia.of(payload.mass, np.asarray(payload.com), payload.inertia_matrix)
-        return ((where.body, load.moved(where.placement)),)
+            return None
+        return BodyInertia.of(payload.mass, np.asarray(payload.com), payload.inertia_matrix), payload.frame
+
+    def _loads(self, chain: Chain) -> tuple[tuple[int, BodyInertia], ...]:
+        found = self._payload()
+        return () if found is None else (chain.tip_load(*found),)
 
     def _with_payload(self, chain: Chain) -> Chain:
-        payload = self.effects.payload
-        if payload is None:
-            return chain
-        load = BodyInertia.of(payload.mass, np.asarray(payload.com), payload.inertia_matrix)
-        return chain.with_tip_load(load, payload.frame)
+        found = self._payload()
+        return chain if found is None else chain.with_tip_load(*found)
 
     def _mjcf_options(self, chain: Chain, damping: bool) -> MjcfOptions:
         effects, dof = self.effects, chain.dof

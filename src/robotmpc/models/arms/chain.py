@@ -259,13 +259,18 @@ class Chain:
         known = ", ".join(f.name for f in self.frames)
         raise ConfigError(f"arm `{self.name}` has no frame `{name}`; its frames are: {known}")
 
-    def with_tip_load(self, load: BodyInertia, frame: str | None = None) -> Chain:
-        """The chain with ``load`` (given in ``frame``'s coordinates, default the tip) added
-        to the body that carries that frame."""
+    def tip_load(self, load: BodyInertia, frame: str | None = None) -> tuple[int, BodyInertia]:
+        """Where ``load`` (given in ``frame``'s coordinates, default the tip) sits: the index of
+        the joint whose body carries that frame, and the load in that body's frame."""
         where = self.frame(frame or self.tip or self.frames[-1].name)
         if where.body < 0:
             raise ConfigError(f"frame `{where.name}` is fixed to the base: a load there does nothing")
+        return where.body, load.moved(where.placement)
+
+    def with_tip_load(self, load: BodyInertia, frame: str | None = None) -> Chain:
+        """The chain with ``load`` (given in ``frame``'s coordinates, default the tip) added
+        to the body that carries that frame."""
+        body, moved = self.tip_load(load, frame)
         joints = list(self.joints)
-        carrier = joints[where.body]
-        joints[where.body] = carrier.carrying(load.moved(where.placement))
+        joints[body] = joints[body].carrying(moved)
         return replace(self, joints=tuple(joints))
