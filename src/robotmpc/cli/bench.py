@@ -10,6 +10,7 @@ from typing import Any
 from robotmpc.cli.common import EXIT_OK, UsageError, nonnegative_float, nonnegative_int, positive_int
 from robotmpc.experiments.bench import MODE_NAMES, ArmTask, BenchConfig, BenchTask, run_bench
 from robotmpc.models.integrators import INTEGRATOR_NAMES, integrator_from_name
+from robotmpc.ocp.obstacles import DEFAULT_MARGIN
 
 ORDER = 90
 
@@ -103,7 +104,10 @@ def register(commands: Any) -> None:
         "(modes baseline, ipopt-pinned and sqp; the baseline takes the same rows)",
     )
     bench.add_argument(
-        "--obstacle-margin", type=nonnegative_float, default=0.01, help="with --obstacles: m (default 0.01)"
+        "--obstacle-margin",
+        type=nonnegative_float,
+        default=DEFAULT_MARGIN,
+        help=f"with --obstacles: m (default {DEFAULT_MARGIN:g})",
     )
     bench.add_argument(
         "--no-peers", action="store_true", help="skip the peers (Opti + IPOPT is the baseline mode anyway)"

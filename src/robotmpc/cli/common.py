@@ -18,6 +18,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.models import Bounds, Model, load
 from robotmpc.models.loading import MODEL_SPEC_HELP
 from robotmpc.models.two_link import ArmParameters
+from robotmpc.ocp.obstacles import DEFAULT_MARGIN, DEFAULT_POINTS, DEFAULT_RADIUS, obstacle_constraint
 from robotmpc.ocp.problems import StateConstraint
 from robotmpc.reports.files import check_output_folder, os_reason, unwritable_folder
 
@@ -39,12 +40,14 @@ __all__ = [
     "csv_file",
     "diagonal",
     "model_from",
+    "mujoco_missing",
     "nonnegative_float",
     "numbers",
     "parquet_file",
     "plot_file",
     "positive_float",
     "positive_int",
+    "print_replay",
     "progress_printer",
     "solver_output_to_stderr",
     "unwritable_folder",
@@ -330,21 +333,25 @@ def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
         "velocity): every link stays --obstacle-margin away from each",
     )
     group.add_argument(
-        "--obstacle-margin", type=nonnegative_float, default=0.01, help="with --obstacles: m (default 0.01)"
+        "--obstacle-margin",
+        type=nonnegative_float,
+        default=DEFAULT_MARGIN,
+        help=f"with --obstacles: m (default {DEFAULT_MARGIN:g})",
     )
     group.add_argument(
         "--obstacle-points",
         type=nonnegative_int,
-        default=1,
-        help="with --obstacles: points inside each interval where the distance is checked too (default 1; "
-        "a fast motion can pass an obstacle between them: the MuJoCo replay says, and 4 or more keep it)",
+        default=DEFAULT_POINTS,
+        help=f"with --obstacles: points inside each interval where the distance is checked too (default "
+        f"{DEFAULT_POINTS}; a fast motion can pass an obstacle between them: the MuJoCo replay says, and 4 "
+        "or more keep it)",
     )
     group.add_argument(
         "--link-radius",
         type=positive_float,
-        default=0.05,
+        default=DEFAULT_RADIUS,
         help="with --obstacles: m, the capsules along links whose URDF gives no sphere, cylinder or capsule "
-        "(default 0.05)",
+        f"(default {DEFAULT_RADIUS:g})",
     )
 
 
@@ -352,13 +359,16 @@ def constraints_from(args: argparse.Namespace, model: Model) -> tuple[StateConst
     """The path constraints the options ask for (``--obstacles``), () without."""
     path = getattr(args, "obstacles", None)
     if path is None:
-        for option in ("obstacle_margin", "obstacle_points", "link_radius"):
-            default = {"obstacle_margin": 0.01, "obstacle_points": 1, "link_radius": 0.05}[option]
+        defaults = {
+            "obstacle_margin": DEFAULT_MARGIN,
+            "obstacle_points": DEFAULT_POINTS,
+            "link_radius": DEFAULT_RADIUS,
+        }
+        for option, default in defaults.items():
             if getattr(args, option, default) != default:
                 raise UsageError(f"--{option.replace('_', '-')} goes with --obstacles FILE.toml")
         return ()
     from robotmpc.models.geometry import read_obstacles
-    from robotmpc.ocp.obstacles import obstacle_constraint
 
     constraint = obstacle_constraint(
         model,
@@ -368,6 +378,30 @@ def constraints_from(args: argparse.Namespace, model: Model) -> tuple[StateConst
         radius=args.link_radius,
     )
     return (constraint,)
+
+
+def mujoco_missing() -> dict[str, str] | None:
+    """The replay record of a machine without the mujoco package (None when it is there)."""
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return {"skipped": "the mujoco package is not installed (pip install 'robotmpc[arms]')"}
+    return None
+
+
+def print_replay(record: dict[str, Any] | None, what: str) -> None:
+    """The summary line of a MuJoCo replay record (``what`` says what was replayed)."""
+    if record is None:
+        return
+    if "skipped" in record:
+        print(f"mujoco replay   skipped: {record['skipped']}")
+        return
+    drift = f"; drift {record['drift']:.2e}" if "drift" in record else ""
+    print(
+        f"mujoco replay   closest {record['min_distance'] * 1e3:.2f} mm ({record['pair']} at t = "
+        f"{record['t']:.3f} s), penetration {record['penetration'] * 1e3:.2f} mm ({record['samples']} "
+        f"samples of {what}{drift})"
+    )
 
 
 def bounds_from(args: argparse.Namespace, model: Model) -> Bounds:

@@ -43,12 +43,14 @@ from robotmpc.cli.common import (
     constraints_from,
     counted,
     model_from,
+    mujoco_missing,
     nonnegative_float,
     nonnegative_int,
     numbers,
     plot_file,
     positive_float,
     print_note,
+    print_replay,
     write_tables,
 )
 from robotmpc.cli.ocp import add_model_options, guide_from, integrator_from, is_benchmark, terminal_from
@@ -385,7 +387,9 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         _print_summary(result, scenario)
         for near in _plant_clearance(result):
             print(_clearance_text(near))
-        _print_loop_replay(_loop_replay(args, scenario.settings.model, result.t_dense, result.x_dense))
+        print_replay(
+            _loop_replay(args, scenario.settings.model, result.t_dense, result.x_dense), "the plant's motion"
+        )
     print_note(report_weight_note(scenario), args.json)
     write_tables(args, result)
     if args.plot is not None:
@@ -404,11 +408,17 @@ def _plant_clearance(result: ClosedLoopResult) -> list[Clearance]:
     return [clearance(c, result.t_dense, result.x_dense) for c in result.settings.constraints]
 
 
-def _receding_clearance(result: RecedingHorizonResult) -> list[Clearance]:
-    """The smallest distance to the obstacles along the plant's true (dense) motion of a
-    receding-horizon run (its grid points when the dense motion is not kept)."""
+def _receding_motion(result: RecedingHorizonResult) -> tuple[Any, Any]:
+    """A receding-horizon run's true (dense) motion (t, x): its grid points when the dense
+    motion is not kept."""
     t = result.t if result.t_dense is None else result.t_dense
     x = result.x if result.x_dense is None else result.x_dense
+    return t, x
+
+
+def _receding_clearance(result: RecedingHorizonResult) -> list[Clearance]:
+    """The smallest distance to the obstacles along the plant's true motion of a receding run."""
+    t, x = _receding_motion(result)
     return [clearance(c, t, x) for c in result.settings.constraints]
 
 
@@ -418,10 +428,9 @@ def _loop_replay(args: argparse.Namespace, model: Model, t: Any, x: Any) -> dict
     ``skipped`` without the mujoco package; None without ``--obstacles``."""
     if args.obstacles is None:
         return None
-    try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        return {"skipped": "the mujoco package is not installed (pip install 'robotmpc[arms]')"}
+    missing = mujoco_missing()
+    if missing is not None:
+        return missing
     from robotmpc.control.mujoco_replay import MujocoScene
     from robotmpc.models.geometry import read_obstacles
     from robotmpc.ocp.obstacles import collision_model
@@ -431,22 +440,7 @@ def _loop_replay(args: argparse.Namespace, model: Model, t: Any, x: Any) -> dict
 
 
 def _receding_replay(args: argparse.Namespace, result: RecedingHorizonResult) -> dict[str, Any] | None:
-    t = result.t if result.t_dense is None else result.t_dense
-    x = result.x if result.x_dense is None else result.x_dense
-    return _loop_replay(args, result.settings.model, t, x)
-
-
-def _print_loop_replay(record: dict[str, Any] | None) -> None:
-    if record is None:
-        return
-    if "skipped" in record:
-        print(f"mujoco replay   skipped: {record['skipped']}")
-        return
-    print(
-        f"mujoco replay   closest {record['min_distance'] * 1e3:.2f} mm ({record['pair']} at t = "
-        f"{record['t']:.3f} s), penetration {record['penetration'] * 1e3:.2f} mm (the plant's motion, "
-        f"{record['samples']} samples)"
-    )
+    return _loop_replay(args, result.settings.model, *_receding_motion(result))
 
 
 def _clearance_text(near: Clearance) -> str:
@@ -653,7 +647,7 @@ def _cmd_receding(args: argparse.Namespace) -> int:
             print(f"plant           {plant_text}")
         for near in _receding_clearance(result):
             print(_clearance_text(near))
-        _print_loop_replay(_receding_replay(args, result))
+        print_replay(_receding_replay(args, result), "the plant's motion")
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_receding_horizon, save_figure

@@ -26,6 +26,7 @@ from robotmpc.cli.common import (
     counted,
     diagonal,
     model_from,
+    mujoco_missing,
     nonnegative_float,
     nonnegative_int,
     numbers,
@@ -33,6 +34,7 @@ from robotmpc.cli.common import (
     positive_float,
     positive_int,
     print_note,
+    print_replay,
     solver_output_to_stderr,
     write_tables,
 )
@@ -276,19 +278,19 @@ def mujoco_replay(
         return None
     if not result.success:
         return {"skipped": "the plan did not converge"}
-    try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        return {"skipped": "the mujoco package is not installed (pip install 'robotmpc[arms]')"}
+    missing = mujoco_missing()
+    if missing is not None:
+        return missing
     from robotmpc.control.mujoco_replay import replay_plan
     from robotmpc.models.geometry import read_obstacles
     from robotmpc.ocp.obstacles import collision_model
 
     collision = collision_model(problem.model, radius=args.link_radius)
+    obstacles = read_obstacles(path)
     replay = replay_plan(
         problem.model,
         collision,
-        read_obstacles(path),
+        obstacles,
         result.t,
         result.x,
         result.u,
@@ -296,7 +298,7 @@ def mujoco_replay(
     )
     record: dict[str, Any] = replay.to_dict()
     if getattr(args, "plot", None) is not None:
-        _plot_obstacles(args, problem, result, collision.arm, read_obstacles(path), replay)
+        _plot_obstacles(args, problem, result, collision.arm, obstacles, replay)
     return record
 
 
@@ -325,17 +327,6 @@ def _plot_obstacles(
     )
     target = args.plot.with_name(f"{args.plot.stem}-obstacles.png")
     logger.info("wrote %s", save_figure(figure, target))
-
-
-def _print_replay(record: dict[str, Any]) -> None:
-    if "skipped" in record:
-        print(f"mujoco replay   skipped: {record['skipped']}")
-        return
-    print(
-        f"mujoco replay   closest {record['min_distance'] * 1e3:.2f} mm ({record['pair']} at t = {record['t']:.3f} s), "
-        f"penetration {record['penetration'] * 1e3:.2f} mm ({record['samples']} samples of MuJoCo's simulation "
-        f"from each node; drift {record['drift']:.2e})"
-    )
 
 
 def _print_result(
@@ -379,7 +370,7 @@ def _print_result(
             f"margin {near.margin * 1e3:g} mm, at the nodes)"
         )
     if replay is not None:
-        _print_replay(replay)
+        print_replay(replay, "MuJoCo's simulation from each node")
     if offers_joint_order(model):
         peaks = ", ".join(f"{p:.2f} s" for p in result.peak_times())
         print(f"optimum type    {joint_order(result)} (speed peaks at {peaks})")

@@ -100,7 +100,7 @@ from robotmpc.models.integrators import Heun, Integrator
 from robotmpc.models.loading import load
 from robotmpc.models.ode import OdeModel
 from robotmpc.models.two_link import ArmParameters, arm_model
-from robotmpc.ocp.obstacles import obstacle_constraint
+from robotmpc.ocp.obstacles import DEFAULT_MARGIN, obstacle_constraint
 from robotmpc.ocp.problems import SoftTerminal, StateConstraint
 from robotmpc.ocp.sqp import SqpOptions
 from robotmpc.ocp.tail_solvers import PinnedNlpSolver
@@ -223,7 +223,7 @@ class ArmTask:
     gravity_compensated: bool = True
     armature: float = 0.1
     obstacles: Obstacles | None = None
-    obstacle_margin: float = 0.01
+    obstacle_margin: float = DEFAULT_MARGIN
 
     name = "arm"
     baseline_expand = False

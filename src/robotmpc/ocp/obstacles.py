@@ -30,7 +30,21 @@ from robotmpc.models.geometry import DEFAULT_RADIUS, ArmCollisionModel, Obstacle
 from robotmpc.models.two_link import TwoLinkArm
 from robotmpc.ocp.problems import StateConstraint
 
-__all__ = ["Clearance", "clearance", "collision_arm", "collision_model", "obstacle_constraint"]
+__all__ = [
+    "DEFAULT_MARGIN",
+    "DEFAULT_POINTS",
+    "DEFAULT_RADIUS",
+    "Clearance",
+    "clearance",
+    "collision_arm",
+    "collision_model",
+    "obstacle_constraint",
+]
+
+DEFAULT_MARGIN = 0.01
+"""The distance every link keeps from every obstacle unless told otherwise, m."""
+DEFAULT_POINTS = 1
+"""Points inside each interval where the distance is checked too, unless told otherwise."""
 
 
 def collision_arm(model: Model) -> RobotArm:
@@ -70,8 +84,8 @@ def obstacle_constraint(
     model: Model,
     obstacles: Obstacles,
     *,
-    margin: float = 0.01,
-    intermediate: int = 1,
+    margin: float = DEFAULT_MARGIN,
+    intermediate: int = DEFAULT_POINTS,
     radius: float = DEFAULT_RADIUS,
     self_collision: bool = False,
 ) -> StateConstraint:

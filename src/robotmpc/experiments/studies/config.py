@@ -213,9 +213,9 @@ class BaseScenario(BaseModel):
     quantisation applies on top (``MujocoScenario``). Unset, they leave the fingerprint as it was.
 
     ``obstacles`` (an ``[[obstacles]]`` file, relative to the study; its bytes enter the
-    fingerprint) keeps the arm's links ``obstacle_margin`` m away (default 0.01) at every node
-    and at ``obstacle_points`` points inside each interval (default 1), the links' capsules of
-    ``link_radius`` m (default 0.05) where the URDF has no primitive (``robotmpc.ocp.obstacles``).
+    fingerprint) keeps the arm's links ``obstacle_margin`` m away at every node and at
+    ``obstacle_points`` points inside each interval, the links' capsules of ``link_radius`` m
+    where the URDF has no primitive (defaults: ``robotmpc.ocp.obstacles``'s 0.01 m, 1, 0.05 m).
     """
 
     model_config = _MODEL_CONFIG
@@ -1109,13 +1109,11 @@ def _obstacle_constraints(resolved: _Resolved, model: Model) -> tuple[StateConst
         if any(getattr(base, k) is not None for k in ("obstacle_margin", "obstacle_points", "link_radius")):
             raise ConfigError("obstacle_margin, obstacle_points and link_radius go with `obstacles`")
         return ()
-    constraint = obstacle_constraint(
-        model,
-        resolved.obstacles,
-        margin=0.01 if base.obstacle_margin is None else base.obstacle_margin,
-        intermediate=1 if base.obstacle_points is None else base.obstacle_points,
-        radius=0.05 if base.link_radius is None else base.link_radius,
-    )
+    given = {"margin": base.obstacle_margin, "intermediate": base.obstacle_points, "radius": base.link_radius}
+    options = {
+        name: value for name, value in given.items() if value is not None
+    }  # else obstacle_constraint's
+    constraint = obstacle_constraint(model, resolved.obstacles, **options)  # type: ignore[arg-type]
     return (constraint,)
 
 
