@@ -48,7 +48,14 @@ from robotmpc.ocp.results import InitialGuess
 
 _RK4 = RK4()
 
-__all__ = ["DecisionLayout", "MultipleShooting", "ParametricNlp", "PinnedNlp", "transcribe"]
+__all__ = [
+    "DecisionLayout",
+    "MultipleShooting",
+    "ParametricNlp",
+    "PinnedNlp",
+    "held_parameters",
+    "transcribe",
+]
 
 
 @dataclass(frozen=True)
@@ -331,13 +338,14 @@ def _node_fraction(problem: OcpProblem, k: int) -> float:
     return (problem.t0 + k * problem.h) / problem.tf
 
 
-def _input_extended(ode_p: ca.Function) -> ca.Function:
+def held_parameters(ode_p: ca.Function, symbol: type[ca.SX] | type[ca.MX] = ca.SX) -> ca.Function:
     """(x, [u; theta]) -> xdot of an ODE (x, u, theta) -> xdot: integrators hold theta over
-    an interval as they hold u."""
-    x = ca.SX.sym("x", ode_p.size1_in(0))
-    u = ca.SX.sym("u", ode_p.size1_in(1))
-    theta = ca.SX.sym("theta", ode_p.size1_in(2))
-    return ca.Function("f", [x, ca.vertcat(u, theta)], [ode_p(x, u, theta)], ["x", "u"], ["xdot"])
+    an interval as they hold u. ``symbol`` ``ca.SX`` inlines the ODE; ``ca.MX`` keeps it a
+    function call."""
+    nu = ode_p.size1_in(1)
+    x: Any = symbol.sym("x", ode_p.size1_in(0))
+    u_theta: Any = symbol.sym("u", nu + ode_p.size1_in(2))
+    return ca.Function("f", [x, u_theta], [ode_p(x, u_theta[:nu], u_theta[nu:])], ["x", "u"], ["xdot"])
 
 
 def _parametric_step(step: ca.Function, nx: int, nu: int) -> ca.Function:
@@ -370,7 +378,7 @@ def transcribe(problem: OcpProblem, transcription: MultipleShooting | None = Non
     p = ca.vertcat(p_x0, p_target, p_weight, p_active, p_start, p_theta)
     # Node k's absolute time is t_start + k h: a pinned NLP's nodes keep their index from t = 0.
     t_start: Any = problem.t0 if pinned else p_start[0]
-    ode = _input_extended(parametric_ode(model))  # (x, [u; theta]): integrators hold theta as u
+    ode = held_parameters(parametric_ode(model))  # (x, [u; theta]): integrators hold theta as u
 
     end_time = ca.SX.sym("tf") if free_time else None
     if end_time is not None:

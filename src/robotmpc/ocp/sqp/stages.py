@@ -33,6 +33,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.models.integrators import RK4, Integrator
 from robotmpc.models.parametric import ParametricModel, model_parameters, parametric_ode
 from robotmpc.ocp.tail_solvers import PinnedNlp
+from robotmpc.ocp.transcription import held_parameters
 
 __all__ = [
     "STAGE_INPUTS",
@@ -226,19 +227,11 @@ def _reverse_check(nlp: PinnedNlp, integrator: Integrator, inputs: list[Any]) ->
     J' lambda by reverse mode through it (the ODE's adjoint, not its Jacobian: for the
     Panda's explicit Euler step 14,000 SX instructions against 21,000 with J)."""
     x, u, lam, active, theta = inputs
-    ode = _held_parameters(parametric_ode(nlp.problem.model))
+    ode = held_parameters(parametric_ode(nlp.problem.model), ca.MX)
     step = integrator.interval(ode, x, ca.vertcat(u, theta), nlp.problem.h, "check").x_end
     x_next = active * step + (1 - active) * x
     jtl = ca.jtimes(x_next, ca.vertcat(x, u), lam, True)
     return ca.Function("check_live", inputs, [x_next, jtl], STAGE_INPUTS, _CHECK_OUT)
-
-
-def _held_parameters(ode_p: ca.Function) -> ca.Function:
-    """(x, [u; theta]) -> xdot (MX) of (x, u, theta) -> xdot, the ODE a function call."""
-    nu = ode_p.size1_in(1)
-    x = ca.MX.sym("x", ode_p.size1_in(0))
-    u_theta = ca.MX.sym("u", nu + ode_p.size1_in(2))
-    return ca.Function("f", [x, u_theta], [ode_p(x, u_theta[:nu], u_theta[nu:])], ["x", "u"], ["xdot"])
 
 
 def _check_consistent(nlp: PinnedNlp, chained_step: ca.Function) -> None:
