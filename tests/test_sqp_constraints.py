@@ -164,6 +164,58 @@ def test_rows_inside_intervals_by_the_chained_jacobian_meet_ipopt():
     assert outcome.active_rows > 0 and outcome.frozen_steps > 0
 
 
+def _full_curvature(nlp, w, p, nu):
+    """The stage and end blocks of the Hessian of nu' g_rows over w, by CasADi on the NLP's
+    own expressions (the reference for ``RowCurvature``)."""
+    rows = [int(r) for r in nlp.constraint_rows]
+    weights = ca.SX.sym("nu", len(rows))
+    hessian = ca.hessian(ca.dot(weights, nlp.g[rows]), nlp.w)[0]
+    full = np.asarray(ca.Function("H", [nlp.w, nlp.p, weights], [hessian])(w, p, nu))
+    nz, N = nlp.nx + nlp.nu, nlp.N
+    return [full[k * nz : (k + 1) * nz, k * nz : (k + 1) * nz] for k in range(N)], full[N * nz :, N * nz :]
+
+
+@pytest.mark.parametrize("active", ["few", "all"])
+def test_the_rows_curvature_is_the_hessian_of_the_nlp_rows(arm_case, active):
+    """``RowCurvature`` (a compiled function per kind of point, called where nu != 0) equals
+    the Hessian of nu' c over w taken on the whole NLP, inside the intervals (exact through
+    the RK4 step) and at the nodes, for a few active rows and for all of them."""
+    nlp, engine, _ = arm_case
+    rng = np.random.default_rng(7)
+    w = 0.3 * rng.standard_normal(nlp.layout.size)
+    p = nlp.parameters(np.asarray(nlp.problem.x0, dtype=float), np.asarray(nlp.problem.x_target), WEIGHT, 0)
+    nu = -rng.uniform(0.5, 2.0, engine.rows.count)
+    if active == "few":
+        nu[rng.permutation(nu.size)[5:]] = 0.0
+    curvature = engine.rows.curvature
+    curvature.set_parameters(p)
+    curvature.evaluate(w, nu)
+    stages, end = _full_curvature(nlp, w, p, nu)
+    nz, nx = nlp.nx + nlp.nu, nlp.nx
+    scale = max(1.0, max(float(np.abs(block).max()) for block in stages))
+    for k, expected in enumerate(stages):
+        block = curvature.H_stages[k * nz * nz : (k + 1) * nz * nz].reshape(nz, nz).T
+        np.testing.assert_allclose(block, expected, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(curvature.H_end.reshape(nx, nx).T, end, rtol=0, atol=1e-10 * scale)
+    assert any(np.abs(block).max() > 0 for block in stages)  # the rows do curve
+
+
+def test_a_solve_may_take_its_own_iteration_limit(arm_case):
+    """``max_iter`` of a solve (the cold solve's ``cold_max_iter``) overrides the options'."""
+    with pytest.raises(ConfigError, match="cold_max_iter"):
+        SqpOptions(cold_max_iter=0)
+    nlp, engine, weight = arm_case
+    x0, target = np.asarray(nlp.problem.x0, dtype=float), np.asarray(nlp.problem.x_target)
+    shifted = x0 + np.array([0.01, -0.01, 0.02, 0.0])
+    ipopt = PinnedNlpSolver(nlp, IpoptOptions(tol=1e-12, acceptable_tol=1e-12))
+    nearby = ipopt.solve(nlp.parameters(shifted, target, weight, 0), 0, nlp.default_guess(shifted, target, 0))
+    guess, dual = _warm_start(nlp, nearby, x0, 0), engine.multipliers_from_nlp(nearby.lam_g)
+    short = engine.solve(x0, target, weight, 0, guess, dual, nearby.lam_w, max_iter=1)
+    full = engine.solve(x0, target, weight, 0, guess, dual, nearby.lam_w)
+    assert short.iterations == 1 and not short.converged
+    assert full.converged and full.iterations > 1
+
+
 def test_the_engine_is_chosen_by_the_problem(arm_case):
     nlp, engine, _ = arm_case
     assert isinstance(engine, SqpEngine) and engine.compiled

@@ -31,7 +31,8 @@ def arm_sqp_options(integrator: Integrator) -> SqpOptions:
     costs a third of a linearisation), each solve starting on the last factorisation
     (``frozen_start``: in the bench's loop one linearisation per run, 0.68 against 0.94 ms a
     step in one profile), up to 20 iterations, cold problems by SQP first (``cold_start``:
-    the bench's cold first step 6.5 ms, 10 iterations, against IPOPT's 0.6 s), compiled at
+    the bench's cold first step 6.5 ms, 10 iterations, against IPOPT's 0.6 s; up to 50
+    iterations, as an active obstacle needs 30), compiled at
     -O2 for this processor whatever the source size (``CompileLevel.O2_NATIVE``)."""
     linearization = GaussNewton(ChainedJacobian(integrator, InverseDynamicsDerivatives()))
     return SqpOptions(
@@ -40,6 +41,7 @@ def arm_sqp_options(integrator: Integrator) -> SqpOptions:
         frozen_steps=8,
         max_iter=20,
         cold_start=True,
+        cold_max_iter=50,
     )
 
 

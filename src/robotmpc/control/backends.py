@@ -323,7 +323,16 @@ class PinnedEngine:
         sqp = self._sqp
         if sqp is None or not sqp.options.cold_start:
             return self._result(self._cold.solve(p, first, w0), first, x_target, weight)
-        outcome = sqp.solve(x0, x_target, weight, first, w0, np.zeros(self.nlp.nx * self.nlp.N), theta=theta)
+        outcome = sqp.solve(
+            x0,
+            x_target,
+            weight,
+            first,
+            w0,
+            np.zeros(self.nlp.nx * self.nlp.N),
+            theta=theta,
+            max_iter=sqp.options.cold_max_iter,
+        )
         if outcome.converged:
             return self._result(
                 self._sqp_solution(outcome, fallback=False), first, x_target, weight, message=_SQP_SOLVED
@@ -443,6 +452,7 @@ def _sqp_stats(outcome: Any, *, fallback: bool) -> dict[str, Any]:
         "sqp_fallback_to_ipopt": fallback,
         "sqp_step_norm": outcome.step_norm,
         "sqp_gap_norm": outcome.gap_norm,
+        "sqp_active_rows": getattr(outcome, "active_rows", 0),
     }
 
 

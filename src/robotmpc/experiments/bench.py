@@ -523,6 +523,9 @@ def _sqp_extras(result: ClosedLoopResult) -> dict[str, Any]:
         "sqp_qp_solver_steps": int(sum(bool(p.stats.get("sqp_qp_solver_calls")) for p in plans)),
         "sqp_conic_qp_steps": int(sum(bool(p.stats.get("sqp_conic_qp_calls")) for p in plans)),
         "ipopt_fallback_steps": int(sum(bool(p.stats.get("sqp_fallback_to_ipopt")) for p in plans)),
+        "plan_steps": len(plans),
+        "path_row_steps": int(sum(bool(p.stats.get("sqp_active_rows")) for p in plans)),
+        "path_rows_max": int(max((p.stats.get("sqp_active_rows", 0) for p in plans), default=0)),
     }
 
 
@@ -932,6 +935,12 @@ class BenchReport:
                         f"{extra['cold_ipopt_s'] * 1e3:.0f} ms)"
                     )
                 lines.append(line)
+        for m in self.modes:  # path constraints held by the SQP's QPs (obstacles)
+            if m.extra.get("path_row_steps"):
+                lines.append(
+                    f"{m.name}: path-constraint rows held by the last QP of {m.extra['path_row_steps']} "
+                    f"of {m.extra['plan_steps']} steps (at most {m.extra['path_rows_max']} at once)"
+                )
         lines += self._peer_lines()
         mc = self.monte_carlo
         if mc.get("runs"):

@@ -14,9 +14,10 @@ are added while violated and dropped while their multiplier has the wrong sign. 
 set starts from the previous iteration's, or from the warm start's multipliers, so that a
 closed loop whose active obstacles change slowly needs one Schur system per iteration. The
 factorisation, the QP data and the convergence test are ``SqpEngine``'s own compiled
-functions; this module adds two compiled functions (``PathConstraintRows``): the rows and
-their Jacobian, and the Hessian of nu' c (nu the rows' multipliers), which enters the QP's
-Hessian through the KKT function's inputs ``H_stages`` and ``H_end``
+functions; this module adds (``PathConstraintRows``) one compiled function for the rows and
+their Jacobian, and the Hessian of nu' c (nu the rows' multipliers; ``RowCurvature``, one
+small compiled function per kind of point, called only where nu is nonzero), which enters
+the QP's Hessian through the KKT function's inputs ``H_stages`` and ``H_end``
 (``SqpEngine.row_curvature``) whatever the linearisation of the dynamics: without it a QP
 misses the curvature of an active obstacle's surface and the iterations along it converge
 linearly. Measured on the Panda bench task with the hand outside three spheres
@@ -41,6 +42,7 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -49,14 +51,22 @@ from numpy.typing import ArrayLike, NDArray
 
 from robotmpc.errors import ConfigError
 from robotmpc.models.integrators import RK4
+from robotmpc.models.parametric import parametric_ode
 from robotmpc.ocp.codegen import compile_function
 from robotmpc.ocp.sqp.active_set import FEASIBILITY_TOL
 from robotmpc.ocp.sqp.buffers import FunctionBuffer
 from robotmpc.ocp.sqp.engine import _FROZEN_CONTRACTION, SqpEngine, SqpOptions, SqpOutcome
 from robotmpc.ocp.sqp.stages import ChainedJacobian, _variational_ode
 from robotmpc.ocp.tail_solvers import PinnedNlp
+from robotmpc.ocp.transcription import held_parameters
 
-__all__ = ["ConstrainedSqpEngine", "ConstrainedSqpOutcome", "PathConstraintRows", "sqp_engine"]
+__all__ = [
+    "ConstrainedSqpEngine",
+    "ConstrainedSqpOutcome",
+    "PathConstraintRows",
+    "RowCurvature",
+    "sqp_engine",
+]
 
 Vector = NDArray[np.float64]
 _RK4 = RK4()
@@ -80,9 +90,10 @@ class PathConstraintRows:
     """The path-constraint rows of a pinned NLP and their Jacobian, one compiled call.
 
     ``evaluate(w)`` sets ``values`` (m,) and ``jacobian`` (a CSR matrix (m, size) whose data
-    is the function's output buffer, updated in place) at w for the parameters of
-    ``set_parameters`` (the pinned NLP's p: the model parameters enter the rows inside an
-    interval through its RK4 step).
+    is the function's output buffer, updated in place; ``jacobian_t`` its transpose, a CSC
+    matrix on the same buffer) at w for the parameters of ``set_parameters`` (the pinned
+    NLP's p: the model parameters enter the rows inside an interval through its RK4 step).
+    ``evaluate_curvature(w, nu)`` sets the Hessian blocks of nu' c (``RowCurvature``).
     """
 
     def __init__(self, nlp: PinnedNlp, options: SqpOptions) -> None:
@@ -97,12 +108,10 @@ class PathConstraintRows:
             if isinstance(jacobian, ChainedJacobian) and chained
             else _flat_rows(nlp)
         )
-        values, curvature = (
-            compile_function(f, enabled=options.compile, optimize=options.optimize)
-            for f in (built.values, built.curvature)
-        )
-        self.compiled = values.compiled and curvature.compiled
-        self.compile_time_s = values.compile_time_s + curvature.compile_time_s
+        values = compile_function(built.values, enabled=options.compile, optimize=options.optimize)
+        self.curvature = RowCurvature(nlp, options, jacobian if chained else None)
+        self.compiled = values.compiled and self.curvature.compiled
+        self.compile_time_s = values.compile_time_s + self.curvature.compile_time_s
         self._call = FunctionBuffer(values.function)
         self.values = self._call.out["c"]
         self.jacobian = sp.csr_matrix(
@@ -112,8 +121,11 @@ class PathConstraintRows:
         )
         # (sorted columns: no scipy operation reorders the data under the buffer)
         assert np.shares_memory(self.jacobian.data, self._call.out["J"]) or not self.count
-        self.curvature = FunctionBuffer(curvature.function)
-        self.curvature.bind_input("p", self._call.inp["p"])
+        self.jacobian_t = sp.csc_matrix(  # J' on the same buffer (``jacobian.T`` builds a new one)
+            (self._call.out["J"], built.columns, built.indptr),
+            shape=(nlp.layout.size, self.count),
+            copy=False,
+        )
         self._nlp = nlp
         self._lower: dict[int, Vector] = {}
         if chained:
@@ -122,6 +134,7 @@ class PathConstraintRows:
     def set_parameters(self, p: Vector) -> None:
         """The pinned NLP's parameter vector for the next evaluations."""
         self._call.inp["p"][:] = p
+        self.curvature.set_parameters(p)
 
     def evaluate(self, w: Vector) -> None:
         """The rows and their Jacobian at w."""
@@ -129,11 +142,8 @@ class PathConstraintRows:
         self._call()
 
     def evaluate_curvature(self, w: Vector, nu: Vector) -> None:
-        """The Hessian blocks of nu' c at w (outputs ``H_stages``, ``H_end`` of ``curvature``)."""
-        inp = self.curvature.inp
-        inp["w"][:] = w
-        inp["nu"][:] = nu
-        self.curvature()
+        """The Hessian blocks of nu' c at w (``curvature.H_stages``, ``curvature.H_end``)."""
+        self.curvature.evaluate(w, nu)
 
     def lower(self, first: int) -> Vector:
         """The rows' margins for a tail from ``first`` (-inf for rows of elapsed stages and the
@@ -154,41 +164,25 @@ class PathConstraintRows:
 
 @dataclass(frozen=True)
 class _RowFunctions:
-    """The rows' functions: ``values`` (w, p) -> (c (m), J: the Jacobian's nonzeros in CSR
-    order, with ``columns`` and ``indptr``) and ``curvature`` (w, p, nu) -> (H_stages,
-    H_end)."""
+    """The rows' function ``values`` (w, p) -> (c (m), J: the Jacobian's nonzeros in CSR
+    order, with ``columns`` and ``indptr``)."""
 
     values: ca.Function
-    curvature: ca.Function
     columns: NDArray[np.intp]
     indptr: NDArray[np.intp]
 
 
 def _flat_rows(nlp: PinnedNlp) -> _RowFunctions:
-    """The rows as the NLP's own SX expressions, their Jacobian and exact Hessian by CasADi's
-    symbolic differentiation (cheap for node rows; a row inside an interval flattens the
-    model's RK4 step: the choice for small models)."""
+    """The rows as the NLP's own SX expressions and their Jacobian by CasADi's symbolic
+    differentiation (cheap for node rows; a row inside an interval flattens the model's RK4
+    step: the choice for small models)."""
     rows = [int(r) for r in nlp.constraint_rows]
     g = nlp.g[rows] if rows else ca.SX(0, 1)
     jac_t = ca.jacobian(g, nlp.w).T  # CSC of J' = CSR of J
     values = ca.Function("robotmpc_sqp_constraints", [nlp.w, nlp.p], [g, jac_t], ["w", "p"], ["c", "J"])
     sparsity = jac_t.sparsity()
-    nx, nu_, N = nlp.nx, nlp.nu, nlp.N
-    nz = nx + nu_
-    nu = ca.SX.sym("nu", g.numel())
-    hessian = ca.hessian(ca.dot(nu, g), nlp.w)[0] if g.numel() else ca.SX(nlp.w.numel(), nlp.w.numel())
-    stages = ca.horzcat(*[hessian[k * nz : (k + 1) * nz, k * nz : (k + 1) * nz] for k in range(N)])
-    end = hessian[N * nz :, N * nz :]
-    curvature = ca.Function(
-        "robotmpc_sqp_row_curvature",
-        [nlp.w, nlp.p, nu],
-        [ca.densify(stages), ca.densify(end)],
-        ["w", "p", "nu"],
-        ["H_stages", "H_end"],
-    )
     return _RowFunctions(
         values,
-        curvature,
         np.asarray(sparsity.row(), dtype=np.intp),
         np.asarray(sparsity.colind(), dtype=np.intp),
     )
@@ -224,51 +218,53 @@ def _row_points(nlp: PinnedNlp) -> list[_RowPoint]:
     return points
 
 
+def _inside_state(nlp: PinnedNlp, chained: ChainedJacobian | None, fraction: float) -> ca.Function:
+    """(z = [x; u] (nz), theta) -> (x_mid, S = dx_mid/dz (nx, nz)): the state a fraction of
+    an interval after its node by one RK4 step. ``chained``: on the variational equation (MX,
+    the ODE a function call); None: the ODE inlined (SX), as the transcription writes it."""
+    nx, nu_ = nlp.nx, nlp.nu
+    h = fraction * nlp.problem.h
+    model = nlp.problem.model
+    symbol: Any = ca.SX if chained is None else ca.MX
+    z, theta = symbol.sym("z", nx + nu_), symbol.sym("theta", nlp.n_theta)
+    if chained is None:
+        ode = held_parameters(parametric_ode(model))
+        x_mid = _RK4.interval(ode, z[:nx], ca.vertcat(z[nx:], theta), h, "row").x_end
+        return ca.Function("inside", [z, theta], [x_mid, ca.jacobian(x_mid, z)])
+    variational = _variational_ode(chained.ode.function(model), nx, nu_)
+    start = ca.vertcat(z[:nx], ca.vec(ca.DM.eye(nx)), ca.DM.zeros(nx * nu_, 1))
+    end = _RK4.interval(variational, start, ca.vertcat(z[nx:], theta), h, "row").x_end
+    return ca.Function("inside", [z, theta], [end[:nx], ca.reshape(end[nx:], nx, nx + nu_)])
+
+
 def _chained_rows(nlp: PinnedNlp, chained: ChainedJacobian) -> _RowFunctions:
     """The rows with the state inside an interval by RK4 on the variational equation (the ODE
     and its Jacobian one function, as ``ChainedJacobian`` does for the stage): c and
-    J = dc/dx (x_mid) dx_mid/dz exactly; the curvature of a row inside an interval is
-    S' (nu' d2c/dx2) S with S = dx_mid/dz (the dynamics' curvature dropped, as Gauss-Newton
-    drops it for the stage)."""
+    J = dc/dx (x_mid) dx_mid/dz exactly."""
     problem = nlp.problem
-    nx, nu_, N, h = nlp.nx, nlp.nu, nlp.N, problem.h
+    nx, nu_, h = nlp.nx, nlp.nu, problem.h
     nz = nx + nu_
-    size = nlp.layout.size
-    points = _row_points(nlp)
-    count = int(nlp.constraint_rows.size)
-    w, p = ca.MX.sym("w", size), ca.MX.sym("p", nlp.p.numel())
-    nu = ca.MX.sym("nu", count)
+    w, p = ca.MX.sym("w", nlp.layout.size), ca.MX.sym("p", nlp.p.numel())
     theta = p[p.numel() - nlp.n_theta :]
-    variational = _variational_ode(chained.ode.function(problem.model), nx, nu_)
-    start_jac = ca.vertcat(ca.vec(ca.DM.eye(nx)), ca.DM.zeros(nx * nu_, 1))
     pieces = [_row_derivatives(c.function) for c in problem.constraints]
+    inside: dict[float, ca.Function] = {}
     values, jac_rows = [], []
-    H_stages = [ca.MX(nz, nz) for _ in range(N)]
-    H_end = ca.MX(nx, nx)
     columns: list[int] = []
     indptr = [0]
-    for point in points:
-        c_fun, jac_fun, hess_fun = pieces[point.constraint]
+    for point in _row_points(nlp):
+        c_fun, jac_fun, _ = pieces[point.constraint]
         t = problem.t0 + (point.k + point.fraction) * h
-        x = w[point.k * nz : point.k * nz + nx]
-        weights = nu[point.row : point.row + point.size]
         if point.fraction == 0.0:
+            x = w[point.k * nz : point.k * nz + nx]
             values.append(c_fun(x, t))
             jac = jac_fun(x, t)  # (m, nx)
-            curvature = hess_fun(x, t, weights)
-            if point.k == N:
-                H_end = H_end + curvature
-            else:
-                H_stages[point.k] = H_stages[point.k] + ca.diagcat(curvature, ca.MX(nu_, nu_))
             width = nx
         else:
-            u = w[point.k * nz + nx : (point.k + 1) * nz]
-            start = ca.vertcat(x, start_jac)
-            end = _RK4.interval(variational, start, ca.vertcat(u, theta), point.fraction * h, "row").x_end
-            x_mid, S = end[:nx], ca.reshape(end[nx:], nx, nz)
+            if point.fraction not in inside:
+                inside[point.fraction] = _inside_state(nlp, chained, point.fraction)
+            x_mid, S = inside[point.fraction](w[point.k * nz : (point.k + 1) * nz], theta)
             values.append(c_fun(x_mid, t))
             jac = ca.mtimes(jac_fun(x_mid, t), S)  # (m, nz)
-            H_stages[point.k] = H_stages[point.k] + ca.mtimes([S.T, hess_fun(x_mid, t, weights), S])
             width = nz
         jac_rows.append(ca.vec(jac.T))  # row by row: CSR order
         for _ in range(point.size):
@@ -277,19 +273,97 @@ def _chained_rows(nlp: PinnedNlp, chained: ChainedJacobian) -> _RowFunctions:
     c_all = ca.vertcat(*values) if values else ca.MX(0, 1)
     j_all = ca.vertcat(*jac_rows) if jac_rows else ca.MX(0, 1)
     value_function = ca.Function("robotmpc_sqp_constraints", [w, p], [c_all, j_all], ["w", "p"], ["c", "J"])
-    curvature_function = ca.Function(
-        "robotmpc_sqp_row_curvature",
-        [w, p, nu],
-        [ca.densify(ca.horzcat(*H_stages)), ca.densify(H_end)],
-        ["w", "p", "nu"],
-        ["H_stages", "H_end"],
-    )
     return _RowFunctions(
-        value_function,
-        curvature_function,
-        np.asarray(columns, dtype=np.intp),
-        np.asarray(indptr, dtype=np.intp),
+        value_function, np.asarray(columns, dtype=np.intp), np.asarray(indptr, dtype=np.intp)
     )
+
+
+def _point_curvature(
+    nlp: PinnedNlp, constraint: int, fraction: float, chained: ChainedJacobian | None
+) -> ca.Function:
+    """The Hessian of nu' c for one constraint at one kind of point: at a node
+    (x, t, nu) -> (nx, nx); inside an interval (z, theta, t, nu) -> (nz, nz), exact through
+    the RK4 step (``chained`` None) or S' (nu' d2c/dx2) S with S = dx_mid/dz (the dynamics'
+    curvature dropped, as Gauss-Newton drops it for the stage)."""
+    c = nlp.problem.constraints[constraint]
+    _, _, hess_fun = _row_derivatives(c.function)
+    name = f"robotmpc_sqp_row_curvature_{constraint}_{round(fraction * 1e6)}"
+    if fraction == 0.0:
+        x, t, nu = ca.SX.sym("x", nlp.nx), ca.SX.sym("t"), ca.SX.sym("nu", c.size)
+        return ca.Function(name, [x, t, nu], [hess_fun(x, t, nu)], ["x", "t", "nu"], ["H"])
+    symbol: Any = ca.SX if chained is None else ca.MX
+    z, theta = symbol.sym("z", nlp.nx + nlp.nu), symbol.sym("theta", nlp.n_theta)
+    t, nu = symbol.sym("t"), symbol.sym("nu", c.size)
+    x_mid, S = _inside_state(nlp, chained, fraction)(z, theta)
+    if chained is None:
+        hessian = ca.hessian(ca.dot(nu, c.function(x_mid, t)), z)[0]
+    else:
+        hessian = ca.mtimes([S.T, hess_fun(x_mid, t, nu), S])
+    return ca.Function(name, [z, theta, t, nu], [ca.densify(hessian)], ["z", "theta", "t", "nu"], ["H"])
+
+
+class RowCurvature:
+    """The Hessian of nu' c in the QP's blocks, evaluated only at the points whose rows have
+    a nonzero multiplier (the others add nothing): ``evaluate(w, nu)`` sets ``H_stages``
+    (nz x nz N, column-major, the KKT function's input) and ``H_end`` (nx x nx). One compiled
+    function per constraint and kind of point (a node, each fraction inside an interval),
+    called per active point: on the Panda with 33 link rows per node the whole Hessian took
+    1.5 ms a linearisation, one point 0.05 ms."""
+
+    def __init__(self, nlp: PinnedNlp, options: SqpOptions, chained: ChainedJacobian | None) -> None:
+        nx, nz, N = nlp.nx, nlp.nx + nlp.nu, nlp.N
+        self._nx, self._nz, self._n_theta = nx, nz, nlp.n_theta
+        self._t0, self._h = nlp.problem.t0, nlp.problem.h
+        self._points = _row_points(nlp)
+        sizes = [point.size for point in self._points]
+        self._point_of_row = np.repeat(np.arange(len(self._points)), sizes).astype(np.intp)
+        self._kinds: dict[tuple[int, float], FunctionBuffer] = {}
+        self.compile_time_s = 0.0
+        self.compiled = True
+        for point in self._points:
+            key = (point.constraint, point.fraction)
+            if key not in self._kinds:
+                built = compile_function(
+                    _point_curvature(nlp, *key, chained), enabled=options.compile, optimize=options.optimize
+                )
+                self._kinds[key] = FunctionBuffer(built.function)
+                self.compile_time_s += built.compile_time_s
+                self.compiled = self.compiled and built.compiled
+        self.H_stages = np.zeros(nz * nz * N)
+        self.H_end = np.zeros(nx * nx)
+        self._stage_blocks = self.H_stages.reshape(N, nz, nz)  # views, each block column-major
+        self._end_block = self.H_end.reshape(nx, nx)
+        self._theta = np.zeros(nlp.n_theta)
+
+    def set_parameters(self, p: Vector) -> None:
+        """The pinned NLP's parameter vector (theta is its tail)."""
+        self._theta[:] = p[len(p) - self._n_theta :]
+
+    def evaluate(self, w: Vector, nu: Vector) -> None:
+        """The blocks at w for the rows' multipliers nu (m,)."""
+        self.H_stages[:] = 0.0
+        self.H_end[:] = 0.0
+        nx, nz = self._nx, self._nz
+        for index in np.unique(self._point_of_row[np.flatnonzero(nu)]):
+            point = self._points[index]
+            call = self._kinds[(point.constraint, point.fraction)]
+            inp = call.inp
+            inp["t"][0] = self._t0 + (point.k + point.fraction) * self._h
+            inp["nu"][:] = nu[point.row : point.row + point.size]
+            start = point.k * nz
+            if point.fraction == 0.0:
+                inp["x"][:] = w[start : start + nx]
+                call()
+                block = call.out["H"].reshape(nx, nx)
+                if point.k == len(self._stage_blocks):
+                    self._end_block += block
+                else:
+                    self._stage_blocks[point.k][:nx, :nx] += block
+            else:
+                inp["z"][:] = w[start : start + nz]
+                inp["theta"][:] = self._theta
+                call()
+                self._stage_blocks[point.k] += call.out["H"].reshape(nz, nz)
 
 
 def _row_derivatives(function: ca.Function) -> tuple[ca.Function, ca.Function, ca.Function]:
@@ -546,6 +620,7 @@ class _Iterate:
     lam_w: Vector
     nu: Vector
     working: dict[int, bool]
+    max_iter: int
     iterations: int = 0
     qp_calls: int = 0
     step_norm: float = math.inf
@@ -580,8 +655,9 @@ class ConstrainedSqpEngine(SqpEngine):
         self._row_qp = _RowActiveSet(
             self, self.rows, max_active=options.max_active, max_iter=options.max_active_set_iter
         )
-        for name in ("H_stages", "H_end"):  # the rows' curvature enters H in place
-            self._kkt.bind_input(name, self.rows.curvature.out[name])
+        curvature = self.rows.curvature  # the rows' curvature enters H in place
+        self._kkt.bind_input("H_stages", curvature.H_stages)
+        self._kkt.bind_input("H_end", curvature.H_end)
         self.build_time_s = time.perf_counter() - started
 
     @property
@@ -623,6 +699,8 @@ class ConstrainedSqpEngine(SqpEngine):
         lam_gap: Vector,
         lam_w0: Vector | None = None,
         theta: ArrayLike | None = None,
+        *,
+        max_iter: int | None = None,
     ) -> ConstrainedSqpOutcome:
         """Full-step SQP from (w, [lambda; nu]) until converged or ``max_iter`` (as
         ``SqpEngine.solve``; ``lam_gap`` may also be lambda alone: nu then starts at 0)."""
@@ -640,6 +718,7 @@ class ConstrainedSqpEngine(SqpEngine):
             lam_w=np.zeros(self.size),
             nu=nu,
             working=guess,
+            max_iter=max_iter or self.options.max_iter,
         )
         converged = self._iterate_rows(it, first)
         return ConstrainedSqpOutcome(
@@ -677,7 +756,7 @@ class ConstrainedSqpEngine(SqpEngine):
                     continue
             elif it.iterations and it.step_norm <= options.step_tol and self._converged_rows(it, first):
                 return True
-            if it.iterations == options.max_iter:
+            if it.iterations == it.max_iter:
                 return False
             self.rows.evaluate_curvature(it.w, it.nu)
             self._linearize_convex()
@@ -712,13 +791,13 @@ class ConstrainedSqpEngine(SqpEngine):
         before (``it.frozen_taken``)."""
         frozen = self._frozen
         assert frozen is not None
-        self._kkt.inp["lam_w"][:] = it.lam_w + self.rows.jacobian.T @ it.nu
+        self._kkt.inp["lam_w"][:] = it.lam_w + self.rows.jacobian_t @ it.nu
         frozen()
         gap, stationarity = (float(v) for v in frozen.out["checks"][:2])
         it.frozen_taken = False
         if it.step_norm <= self.options.step_tol and self._kkt_point(it, first, gap, stationarity):
             return True
-        if it.iterations == self.options.max_iter:
+        if it.iterations == it.max_iter:
             return False
         self._row_qp.forget_rows()
         out = frozen.out
@@ -737,7 +816,7 @@ class ConstrainedSqpEngine(SqpEngine):
 
     def _converged_rows(self, it: _Iterate, first: int) -> bool:
         """The convergence test at the iterate (rows evaluated there), by the check function."""
-        self._kkt.inp["lam_w"][:] = it.lam_w + self.rows.jacobian.T @ it.nu
+        self._kkt.inp["lam_w"][:] = it.lam_w + self.rows.jacobian_t @ it.nu
         self._check()
         gap, stationarity = (float(v) for v in self._check.out["checks"])
         return self._kkt_point(it, first, gap, stationarity)
