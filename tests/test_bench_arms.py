@@ -276,14 +276,14 @@ def test_the_obstacle_bench_runs_the_same_constrained_loop_in_every_mode():
     task = ArmTask(
         model="twodofs", N=8, h=0.1, integrator=RK4(), obstacles=Obstacles((Sphere(0.02, centre),))
     )
-    assert task.default_modes == ("baseline", "ipopt-pinned", "sqp")
+    assert task.default_modes == ("baseline", "ipopt-pinned", "sqp", "rti")
     report = run_bench(BenchConfig(repetitions=1, mc_runs=0, task=task))
     modes = {mode.name: mode for mode in report.modes}
     reference = np.asarray(modes["baseline"].extra["terminal_error_vector"])
-    for name in ("ipopt-pinned", "sqp"):
+    for name, atol in (("ipopt-pinned", 1e-4), ("sqp", 1e-4), ("rti", RTI_ATOL)):
         assert modes[name].extra["failures"] == 0, name
         np.testing.assert_allclose(
-            modes[name].extra["terminal_error_vector"], reference, rtol=0, atol=1e-4, err_msg=name
+            modes[name].extra["terminal_error_vector"], reference, rtol=0, atol=atol, err_msg=name
         )
     crocoddyl = {peer.name: peer for peer in report.peers}["crocoddyl-boxfddp"]
     assert crocoddyl.status != "ok"  # it takes no path constraints

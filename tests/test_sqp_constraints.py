@@ -4,6 +4,7 @@ pinned NLP, in a shrinking-horizon closed loop, and its warm-started iteration c
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import casadi as ca
 import numpy as np
@@ -27,6 +28,7 @@ from robotmpc.ocp.sqp.constrained import ConstrainedSqpEngine, sqp_engine
 from robotmpc.ocp.tail_solvers import PinnedNlpSolver, transcribe_pinned
 
 ARM = arm_model(ArmParameters.benchmark())
+MISMATCHED = arm_model(ArmParameters.mismatched())
 WEIGHT = 1e7
 LIMIT = 3.77  # rad/s on dq1; the unconstrained optimum reaches the 4.71 rad/s bound
 
@@ -256,6 +258,134 @@ def test_a_closed_loop_with_a_speed_limit_stays_feasible_and_warm_steps_are_shor
     np.testing.assert_allclose(result.u, reference.u, rtol=0, atol=1e-4 * np.abs(reference.u).max())
 
 
-def test_the_real_time_iteration_refuses_path_constraints():
-    with pytest.raises(ConfigError, match="does not take path constraints"):
-        RealTimeIterationMpc(_speed_limited_settings())
+def _prepared_qp(controller: RealTimeIterationMpc, first: int) -> dict[str, Any]:
+    """The QP the real-time iteration prepared for the tail from ``first`` (its engine's last
+    linearisation) as plain data: H, grad, A, gap, the variable bounds, and the rows that
+    apply (c, J, lower; ``applies`` marks them among all rows)."""
+    engine = controller.iteration.sqp
+    rows = engine.rows
+    lower = rows.lower(first)
+    applies = np.isfinite(lower)
+    lbw, ubw = engine.qp_bounds(first)
+    return {
+        "qp": engine.qp_data(),
+        "c": rows.values[applies].copy(),
+        "J": rows.jacobian[applies].tocsc(),
+        "lower": lower[applies],
+        "lbw": lbw,
+        "ubw": ubw,
+        "applies": applies,
+    }
+
+
+def _qp_by_ipopt(data: dict[str, Any], w: np.ndarray, x0: np.ndarray) -> dict[str, np.ndarray]:
+    """min 1/2 dw' H dw + grad' dw  s.t.  A dw = -gap, c + J dw >= lower, lbw <= w + dw <= ubw
+    and w[:nx] + dw[:nx] = x0, by IPOPT (H is convex on the dynamics only, not a convex QP
+    solver's input): dw and the multipliers in CasADi's signs (lam_a: [gaps; rows])."""
+    qp, nx = data["qp"], x0.size
+    dw = ca.MX.sym("dw", w.size)
+    H, A, J = (ca.DM(m) for m in (qp.H, qp.A, data["J"]))
+    cost = 0.5 * ca.dot(dw, ca.mtimes(H, dw)) + ca.dot(ca.DM(qp.grad), dw)
+    lbx, ubx = data["lbw"] - w, data["ubw"] - w
+    lbx[:nx] = ubx[:nx] = x0 - w[:nx]
+    rows = data["c"].size
+    options = {"tol": 1e-13, "bound_relax_factor": 0.0, "print_level": 0, "hessian_constant": "yes"}
+    problem = {"x": dw, "f": cost, "g": ca.vertcat(ca.mtimes(A, dw), ca.mtimes(J, dw))}
+    solver = ca.nlpsol("qp", "ipopt", problem, {"print_time": False, "ipopt": options})
+    solution = solver(
+        x0=0.0,
+        lbx=lbx,
+        ubx=ubx,
+        lbg=np.concatenate([-qp.gap, data["lower"] - data["c"]]),
+        ubg=np.concatenate([-qp.gap, np.full(rows, np.inf)]),
+    )
+    assert solver.stats()["success"]
+    return {
+        key: np.asarray(solution[name]).ravel()
+        for key, name in (("dw", "x"), ("lam_a", "lam_g"), ("lam_x", "lam_x"))
+    }
+
+
+@pytest.mark.parametrize("torque_limit", [None, 650.0], ids=["speed-limit", "speed-limit-and-torque-bound"])
+def test_the_rti_feedback_is_the_prepared_qp_at_the_estimate(torque_limit):
+    """The real-time iteration with path constraints: its feedback at an estimate x_hat off
+    the predicted state is the exact solution of the prepared QP (the rows linearised, their
+    curvature in H, the bounds) at x_hat, by IPOPT on the same QP data, primal and dual,
+    both when the affine law of the prepared working set holds and when the active set
+    changes (the rows' QP on the prepared factorisation), each off x_pred. With |u| <= 650 N m
+    a torque bound is held with the rows."""
+    bounds = (
+        {} if torque_limit is None else {"bounds": Bounds.arm(u_max=(torque_limit,) * 2, dq_max=(4.71,) * 2)}
+    )
+    settings = _speed_limited_settings(**bounds)
+    controller = RealTimeIterationMpc(settings)
+    controller.prepare()
+    nlp, engine = controller.engine.nlp, controller.iteration.sqp
+    nx, n_gap, first = nlp.nx, nlp.nx * nlp.N, settings.intervals_per_step
+    start = np.asarray(ARM.default_start, dtype=float)
+    kinds, bound_held = set(), False
+    for shift in (0.0, 0.01, 0.1, 0.3):
+        # (the third: the torque bound leaves the active set, the rows' slack stays >= 0)
+        for direction in ([0.0, 0.0, 1.0, 0.0], [0.3, -0.2, -1.0, 0.5], [0.56, 0.43, 0.14, 0.69]):
+            plan0, _, _ = controller.plan(0, start, None)
+            data = _prepared_qp(controller, first)
+            w = plan0.warm_start.w
+            x_hat = nlp.layout.unpack(w)[0][first] + shift * np.array(direction)
+            plan1, _, _ = controller.plan(1, x_hat, plan0)
+            assert plan1.solver_status.startswith("RTI feedback") and plan1.stats["active_rows"] > 0
+            if shift:
+                kinds.add(plan1.stats["feedback"])
+            reference = _qp_by_ipopt(data, w, x_hat)
+            dw = plan1.warm_start.w - w
+            np.testing.assert_allclose(dw, reference["dw"], rtol=0, atol=1e-8 * np.abs(reference["dw"]).max())
+            dual = engine.multipliers_from_nlp(plan1.warm_start.lam_g)  # [lambda; nu]
+            lam_w = plan1.warm_start.lam_w
+            scale = 1e-9 * np.abs(reference["lam_a"]).max()
+            np.testing.assert_allclose(dual[:n_gap], reference["lam_a"][:n_gap], rtol=0, atol=scale)
+            nu = dual[n_gap:]
+            np.testing.assert_allclose(nu[data["applies"]], reference["lam_a"][n_gap:], rtol=0, atol=scale)
+            assert np.all(nu[~data["applies"]] == 0.0)
+            np.testing.assert_allclose(lam_w[nx:], reference["lam_x"][nx:], rtol=0, atol=scale)
+            bound_held |= bool(np.any(lam_w[nx:] != 0.0))
+    assert kinds == {"affine", "qp"}
+    assert bound_held is (torque_limit is not None)
+
+
+def _disc_obstacle(centre: np.ndarray, radius: float) -> StateConstraint:
+    """(q1, q2) outside a disc: |q - centre| - radius >= 0 (rad), at the nodes and one point
+    inside each interval."""
+    x, t = ca.SX.sym("x", ARM.nx), ca.SX.sym("t")
+    distance = ca.sqrt((x[0] - centre[0]) ** 2 + (x[1] - centre[1]) ** 2) - radius
+    return StateConstraint(ca.Function("disc", [x, t], [distance]), intermediate=1)
+
+
+def test_an_rti_loop_passes_an_obstacle_as_the_converged_loop_does():
+    """The benchmark's closed loop (the controller on the mismatched model) past an obstacle in
+    joint space, a disc of 0.3 rad the free loop cuts 0.1 rad into: the real-time iteration
+    keeps its plans outside the disc at every node (the linearised rows of a convex obstacle
+    are conservative), its plant as close to the disc as the converged controller's, and
+    ends at the converged loop's terminal state."""
+    base = ShrinkingHorizonSettings(model=MISMATCHED, tf=3.0, h=0.1, delta=0.1, terminal=SoftTerminal(WEIGHT))
+    free = simulate_closed_loop(ShrinkingHorizonMpc(base), Plant(ARM))
+    mid = len(free.x) // 2
+    direction = free.x[mid + 1, :2] - free.x[mid - 1, :2]
+    radius = 0.3
+    centre = free.x[mid, :2] + (radius - 0.1) * np.array([-direction[1], direction[0]]) / np.linalg.norm(
+        direction
+    )
+
+    def margin(x):
+        return float(np.min(np.hypot(x[:, 0] - centre[0], x[:, 1] - centre[1]) - radius))
+
+    assert margin(free.x) < -0.09
+    settings = dataclasses.replace(base, constraints=(_disc_obstacle(centre, radius),))
+    rti = simulate_closed_loop(RealTimeIterationMpc(settings), Plant(ARM))
+    converged = simulate_closed_loop(ShrinkingHorizonMpc(settings), Plant(ARM))
+    assert rti.failures == 0 and converged.failures == 0
+    plans = rti.plans[1:]
+    assert all(plan.solver_status.startswith("RTI feedback") for plan in plans)
+    assert {plan.stats["feedback"] for plan in plans} == {"affine", "qp"}
+    assert sum(plan.stats["active_rows"] > 0 for plan in plans) >= 5  # the disc binds
+    assert min(margin(plan.x[1:]) for plan in rti.plans) >= -1e-6
+    assert margin(rti.x) == pytest.approx(margin(converged.x), abs=5e-4)
+    np.testing.assert_allclose(rti.x[-1], converged.x[-1], rtol=0, atol=1e-3)

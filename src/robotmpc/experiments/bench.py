@@ -234,10 +234,10 @@ class ArmTask:
         with exact Hessians (one per horizon length) of a 7-joint arm need more memory than
         this kind of machine has with Heun's method (killed at 23.8 GB; 371,139 SX
         instructions per stage Hessian); with explicit Euler (100,045) it ran: build 103 s,
-        86 ms a step. With ``obstacles``: the baseline, IPOPT on the pinned NLP and the SQP
-        (fatrop and the real-time iteration take no path constraints)."""
+        86 ms a step. With ``obstacles``: the baseline, IPOPT on the pinned NLP, the SQP and
+        the real-time iteration (fatrop takes no path constraints)."""
         if self.obstacles is not None:
-            return ("baseline", "ipopt-pinned", "sqp")
+            return ("baseline", "ipopt-pinned", "sqp", "rti")
         return tuple(name for name in MODE_NAMES if name != "ipopt-per-horizon")
 
     def __post_init__(self) -> None:
@@ -535,6 +535,9 @@ def _rti_extras(result: ClosedLoopResult) -> dict[str, Any]:
         "preparation_median_s": float(np.median(preparation)) if preparation else 0.0,
         "feedback_steps": len(result.plans) - 1,
         "feedback_qp_steps": int(sum(p.stats.get("feedback") == "qp" for p in result.plans)),
+        "plan_steps": len(result.plans),
+        "path_row_steps": int(sum(bool(p.stats.get("active_rows")) for p in result.plans)),
+        "path_rows_max": int(max((p.stats.get("active_rows", 0) for p in result.plans), default=0)),
     }
 
 

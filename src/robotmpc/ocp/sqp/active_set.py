@@ -84,16 +84,25 @@ class FactorSolves:
 
     def start_sensitivity(self) -> Vector:
         """d dw / d x0 of the bound-free step, (size, nx)."""
+        return self.start_responses()[0]
+
+    def start_responses(self) -> tuple[Vector, Vector, Vector]:
+        """d (dw, lambda, lam_x0) / d x0 of the bound-free step: (size, nx), (nx N, nx), (nx, nx)."""
         linear = self._linear
         linear.inp["G"][:] = 0.0
-        D0, dw = linear.inp["D0"], linear.out["dw"]
-        sensitivity = np.empty((self.size, self.nx))
+        D0, out = linear.inp["D0"], linear.out
+        responses = (
+            np.empty((self.size, self.nx)),
+            np.empty((self.nx * self.N, self.nx)),
+            np.empty((self.nx, self.nx)),
+        )
         for i in range(self.nx):
             D0[:] = 0.0
             D0[i] = 1.0
             linear()
-            sensitivity[:, i] = dw
-        return sensitivity
+            for response, name in zip(responses, ("dw", "lam_gap", "lam_x0"), strict=True):
+                response[:, i] = out[name]
+        return responses
 
     def gradient_responses(self, indices: NDArray[np.intp]) -> tuple[Vector, Vector, Vector]:
         """How the bound-free step answers a unit increase of the cost gradient at each of

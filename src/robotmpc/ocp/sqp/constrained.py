@@ -65,6 +65,7 @@ __all__ = [
     "ConstrainedSqpOutcome",
     "PathConstraintRows",
     "RowCurvature",
+    "RowQpStep",
     "sqp_engine",
 ]
 
@@ -407,6 +408,10 @@ class _Step:
     working: dict[int, bool]
 
 
+RowQpStep = _Step
+"""The solution of a QP with rows (``ConstrainedSqpEngine.row_qp_step``)."""
+
+
 class _RowActiveSet:
     """The active-set method for bounds and path-constraint rows on the last factorisation."""
 
@@ -688,6 +693,59 @@ class ConstrainedSqpEngine(SqpEngine):
             for r in np.flatnonzero(np.abs(nu) > threshold)
             if math.isfinite(lower[r])
         }
+
+    # -- one linearisation and its QP, for the real-time iteration (robotmpc.control.rti) --
+
+    def linearize_rows(
+        self,
+        w: Vector,
+        dual: Vector,
+        x0: Vector,
+        x_target: Vector,
+        weight: float,
+        first: int,
+        theta: ArrayLike | None = None,
+    ) -> None:
+        """The QP of the iterate (w (size,), [lambda; nu] (dual_size,)) for the tail from
+        ``first`` and the start x0 (nx,): the rows and their Jacobian at w, their curvature
+        with nu, and the KKT factorisation (Gauss-Newton where the exact Hessian is not
+        convex on the dynamics)."""
+        self.set_problem(x0, x_target, weight, first, theta)
+        self.rows.set_parameters(self.nlp.parameters(x0, x_target, weight, first, theta))
+        n_gap = self.nx * self.N
+        self.rows.evaluate(w)
+        self.rows.evaluate_curvature(w, dual[n_gap:])
+        self._kkt.inp["w"][:] = w
+        self._kkt.inp["lam"][:] = dual[:n_gap]
+        self._linearize_convex()
+        self._row_qp.new_factorisation()
+
+    def row_qp_step(
+        self, w: Vector, first: int, guess: dict[int, bool], base: tuple[Vector, Vector, Vector] | None = None
+    ) -> RowQpStep | None:
+        """The last linearisation's QP with its bounds and rows by the active-set method from
+        the working set ``guess``, or None when it cannot. ``base``: the bound-free step
+        (dw, lambda, lam_x0) it starts from (default the linearisation's; for another start
+        state, the linearisation's plus ``start_responses`` times the start's change)."""
+        return self._row_qp.step(w, first, guess, base)
+
+    def entry_responses(self, keys: list[int]) -> tuple[Vector, Vector, Vector]:
+        """How the bound-free step answers a unit gradient change along each working-set
+        entry (a unit vector for a bound, J_r' for row r; keys as ``RowQpStep.working``'s):
+        rows of (dw, lambda, lam_x0), cached per linearisation."""
+        responses = [self._row_qp._response(key) for key in keys]
+        widths = (self.size, self.nx * self.N, self.nx)
+        dw, lam, lam_x0 = (
+            np.array([r[i] for r in responses]).reshape(len(keys), widths[i]) for i in range(3)
+        )
+        return dw, lam, lam_x0
+
+    def working_set_from(self, lam_w: Vector | None, dual: Vector, first: int) -> dict[int, bool]:
+        """The bounds and rows with a significant multiplier in lam_w and [lambda; nu], as the
+        warm start's working set of ``solve``."""
+        guess = self.working_set_guess(lam_w, first)
+        guess.update(self._row_guess(np.asarray(dual)[self.nx * self.N :], first))
+        return guess
 
     def solve(
         self,

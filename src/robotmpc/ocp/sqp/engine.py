@@ -357,6 +357,18 @@ class SqpEngine:
         return out["dw"], out["lam_gap"], out["lam_x0"], float(out["pivot"][0]), sensitivity
 
     @property
+    def free_step(self) -> tuple[Vector, Vector, Vector]:
+        """(dw, lambda, lam_x0) of the last linearisation without the inequality bounds (views
+        of the engine's buffers)."""
+        out = self._kkt.out
+        return out["dw"], out["lam_gap"], out["lam_x0"]
+
+    def start_responses(self) -> tuple[Vector, Vector, Vector]:
+        """How the last linearisation's bound-free step answers a change of the start state:
+        d (dw, lambda, lam_x0) / d x0, (size, nx), (nx N, nx), (nx, nx)."""
+        return self._solves.start_responses()
+
+    @property
     def factor(self) -> Vector:
         """The packed Riccati factorisation of the last linearisation (a view of the engine's
         buffer; layout in ``robotmpc.ocp.sqp.functions``: per stage A, B, P_{k+1},
