@@ -381,12 +381,11 @@ def constraints_from(args: argparse.Namespace, model: Model) -> tuple[StateConst
 
 
 def mujoco_missing() -> dict[str, str] | None:
-    """The replay record of a machine without the mujoco package (None when it is there)."""
-    try:
-        import mujoco  # noqa: F401
-    except ImportError:
-        return {"skipped": "the mujoco package is not installed (pip install 'robotmpc[arms]')"}
-    return None
+    """The replay record of a machine without the mujoco package (None when it is there;
+    ``robotmpc.control.mujoco_replay.mujoco_missing``, imported when asked)."""
+    from robotmpc.control.mujoco_replay import mujoco_missing as missing
+
+    return missing()
 
 
 def print_replay(record: dict[str, Any] | None, what: str) -> None:

@@ -224,18 +224,19 @@ class PinnedEngine:
         x_target: NDArray[np.float64],
         weight: float,
         theta: ArrayLike | None = None,
+        guess: InitialGuess | None = None,
     ) -> OcpResult:
-        """Solve the full problem (first = 0) from a nominal start, cold, and keep the solution
-        as the warm start of every later first step without one (``solve(start=None)`` at
-        ``first = 0`` with the same target and weight): that step then solves the problem
-        from its own start state by SQP (or the warm solver) from the prepared solution, and
-        cold, as unprepared, if that does not converge (with fatrop the first step stays
-        IPOPT's cold solve: fatrop from the prepared solution is slower). Returns the prepared
-        solution."""
+        """Solve the full problem (first = 0) from a nominal start, cold (from ``guess``, default
+        the straight line), and keep the solution as the warm start of every later first step
+        without one (``solve(start=None)`` at ``first = 0`` with the same target and weight):
+        that step then solves the problem from its own start state by SQP (or the warm solver)
+        from the prepared solution, and cold, as unprepared, if that does not converge (with
+        fatrop the first step stays IPOPT's cold solve: fatrop from the prepared solution is
+        slower). Returns the prepared solution."""
         self._prepared = None
         target = np.array(x_target, dtype=float)
         weight = finite_weight(weight)
-        result = self.solve(np.asarray(x0, dtype=float), target, weight, 0, None, theta)
+        result = self.solve(np.asarray(x0, dtype=float), target, weight, 0, guess, theta)
         if result.success:
             self._prepared = (result, target, weight)
         return result

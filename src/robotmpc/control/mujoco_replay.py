@@ -33,10 +33,27 @@ from robotmpc.models.arms.mjcf_writer import body_name, chain_mjcf
 from robotmpc.models.base import Model
 from robotmpc.models.geometry import ArmCollisionModel, Box, Capsule, HalfSpace, Obstacles, Sphere
 
-__all__ = ["DISTMAX", "MujocoScene", "PlanReplay", "ReplayClearance", "replay_plan", "scene_mjcf"]
+__all__ = [
+    "DISTMAX",
+    "MujocoScene",
+    "PlanReplay",
+    "ReplayClearance",
+    "mujoco_missing",
+    "replay_plan",
+    "scene_mjcf",
+]
 
 DISTMAX = 100.0
 """m: the farthest distance MuJoCo measures (``mj_geomDistance`` returns this beyond it)."""
+
+
+def mujoco_missing() -> dict[str, str] | None:
+    """The replay record of a machine without the mujoco package (None when it is there)."""
+    try:
+        import mujoco  # noqa: F401
+    except ImportError:
+        return {"skipped": "the mujoco package is not installed (pip install 'robotmpc[arms]')"}
+    return None
 
 
 @dataclass(frozen=True)

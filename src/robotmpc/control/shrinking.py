@@ -107,7 +107,7 @@ class ShrinkingHorizonMpc:
             if not (can_fall_back and intervals * s.model.nu < s.model.nx):
                 self.solver(intervals)
 
-    def prepare(self, x0: ArrayLike | None = None) -> float:
+    def prepare(self, x0: ArrayLike | None = None, guess: InitialGuess | None = None) -> float:
         """Solve the first step's problem once, before any loop, from a nominal start.
 
         The solution is kept with the controller as the warm start of every run's first
@@ -120,6 +120,8 @@ class ShrinkingHorizonMpc:
         ----------
         x0: the nominal start state (nx,), in the model's units; default the settings' problem start
             (the report's).
+        guess: where that solve starts (default the straight line from x0 to the target); with
+            obstacles, say, a plan that goes around them.
         """
         s = self.settings
         self.prebuild()
@@ -127,10 +129,11 @@ class ShrinkingHorizonMpc:
         started = time.perf_counter()
         weight = s.terminal_weight_at(0.0)
         if isinstance(self.backend, PerHorizonIpopt):
-            result = self.solver(s.intervals_total).solve(start, terminal_weight=weight)
+            result = self.solver(s.intervals_total).solve(start, terminal_weight=weight, initial_guess=guess)
             self._prepared = result if result.success else None
         else:
-            self._engine(False).prepare(start, np.asarray(s.x_target), 0.0 if weight is None else weight)
+            target = np.asarray(s.x_target)
+            self._engine(False).prepare(start, target, 0.0 if weight is None else weight, guess=guess)
         self.prepared_start = tuple(float(v) for v in start)
         self.preparation_time_s = time.perf_counter() - started
         return self.preparation_time_s

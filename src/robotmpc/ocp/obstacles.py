@@ -4,7 +4,9 @@
 per (link shape, obstacle) pair (and non-adjacent link pairs with ``self_collision``), from the
 geometry of ``robotmpc.models.geometry``; every solver takes it (IPOPT, and the compiled SQP's
 active-set method on its Riccati factorisation). ``clearance`` measures the smallest distance
-along a trajectory, for plans and for the plant's true motion.
+along a trajectory, for plans and for the plant's true motion; ``clearance_profile`` the smallest
+at each sample (what the figures draw). ``solve_past_obstacles`` solves a problem with path
+constraints from the optimum without them when the default guess fails.
 
 The arm: a URDF, MJCF or catalogue ``RobotArm`` (or a ``ParametricModel`` of one), or a
 physical two-link arm (``TwoLinkArm`` of ``ArmParameters.from_physical``, with link lengths):
@@ -15,7 +17,8 @@ and q2 relative to link 1, as ``TwoLinkArm.link_points`` draws them (x, z), thro
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -28,17 +31,24 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.geometry import DEFAULT_RADIUS, ArmCollisionModel, Obstacles, distance_function
 from robotmpc.models.two_link import TwoLinkArm
-from robotmpc.ocp.problems import StateConstraint
+from robotmpc.ocp.problems import MinimumTimeProblem, StateConstraint
+from robotmpc.ocp.results import InitialGuess, OcpResult
+from robotmpc.ocp.solver import OcpSolver
 
 __all__ = [
     "DEFAULT_MARGIN",
     "DEFAULT_POINTS",
     "DEFAULT_RADIUS",
     "Clearance",
+    "ClearanceProfile",
+    "ObstacleConstraint",
     "clearance",
+    "clearance_profile",
     "collision_arm",
     "collision_model",
     "obstacle_constraint",
+    "obstacle_constraints",
+    "solve_past_obstacles",
 ]
 
 DEFAULT_MARGIN = 0.01
@@ -80,6 +90,17 @@ def collision_model(
     return ArmCollisionModel(collision_arm(model), radius=radius, self_collision=self_collision)
 
 
+@dataclass(frozen=True)
+class ObstacleConstraint(StateConstraint):
+    """A ``StateConstraint`` whose rows are signed distances of link shapes to obstacles, m
+    (``obstacle_constraint`` makes it; the figures draw its clearance)."""
+
+
+def obstacle_constraints(constraints: tuple[StateConstraint, ...]) -> tuple[ObstacleConstraint, ...]:
+    """The obstacle constraints among ``constraints``, in their order."""
+    return tuple(c for c in constraints if isinstance(c, ObstacleConstraint))
+
+
 def obstacle_constraint(
     model: Model,
     obstacles: Obstacles,
@@ -88,7 +109,7 @@ def obstacle_constraint(
     intermediate: int = DEFAULT_POINTS,
     radius: float = DEFAULT_RADIUS,
     self_collision: bool = False,
-) -> StateConstraint:
+) -> ObstacleConstraint:
     """d(q, t) >= ``margin`` (m) for every pair of the arm's link shapes (capsules of
     ``radius`` m where the URDF gives no sphere, cylinder or capsule) and ``obstacles``, at
     the nodes and at ``intermediate`` points inside every interval; t is the absolute time
@@ -104,7 +125,7 @@ def obstacle_constraint(
     function = ca.Function(
         "obstacle_distances", [x, t], [distances.function(x[: arm.nq], t)], ["x", "t"], ["d"]
     )
-    return StateConstraint(function, lower=margin, intermediate=intermediate, names=distances.names)
+    return ObstacleConstraint(function, lower=margin, intermediate=intermediate, names=distances.names)
 
 
 @dataclass(frozen=True)
@@ -126,19 +147,73 @@ class Clearance:
         return {"min_distance": self.distance, "pair": self.pair, "t": self.t, "margin": self.margin}
 
 
-def clearance(constraint: StateConstraint, t: ArrayLike, x: ArrayLike) -> Clearance:
-    """The smallest distance of ``constraint``'s rows over the states x (n, nx) at times t (n,)."""
+@dataclass(frozen=True)
+class ClearanceProfile:
+    """The smallest of a constraint's rows at each sample: ``t`` (n,) s, ``distance`` (n,) m
+    (the constraint's units), ``row`` (n,) the index of that sample's smallest row; ``names``
+    and ``margins`` of the rows."""
+
+    t: NDArray[np.float64]
+    distance: NDArray[np.float64]
+    row: NDArray[np.intp]
+    names: tuple[str, ...]
+    margins: tuple[float, ...]
+
+    def pair(self, k: int) -> str:
+        """The name of sample k's smallest row (for obstacles "link shape|obstacle")."""
+        return self.names[int(self.row[k])]
+
+    def closest(self) -> Clearance:
+        """The smallest over the samples (the first sample where it is reached)."""
+        k = int(np.argmin(self.distance))
+        row = int(self.row[k])
+        return Clearance(float(self.distance[k]), self.names[row], float(self.t[k]), self.margins[row])
+
+
+def clearance_profile(constraint: StateConstraint, t: ArrayLike, x: ArrayLike) -> ClearanceProfile:
+    """The smallest of ``constraint``'s rows at each of the states x (n, nx) at times t (n,)."""
     times = np.asarray(t, dtype=float).ravel()
     states = np.atleast_2d(np.asarray(x, dtype=float))
-    if states.shape[0] != times.shape[0]:
-        raise ConfigError(f"`t` has {times.shape[0]} times, `x` {states.shape[0]} states")
+    if states.shape[0] != times.shape[0] or times.shape[0] == 0:
+        raise ConfigError(
+            f"`t` has {times.shape[0]} times, `x` {states.shape[0]} states (need as many, >= 1)"
+        )
     values: NDArray[np.float64] = np.array(
         [
             np.asarray(constraint.function(xk, tk), dtype=float).ravel()
             for tk, xk in zip(times, states, strict=True)
         ]
     )
-    k, row = np.unravel_index(int(np.argmin(values)), values.shape)
-    return Clearance(
-        float(values[k, row]), constraint.names[row], float(times[k]), float(constraint.margins[row])
-    )
+    rows = np.argmin(values, axis=1)
+    smallest = values[np.arange(times.shape[0]), rows]
+    return ClearanceProfile(times, smallest, rows, constraint.names, constraint.margins)
+
+
+def clearance(constraint: StateConstraint, t: ArrayLike, x: ArrayLike) -> Clearance:
+    """The smallest distance of ``constraint``'s rows over the states x (n, nx) at times t (n,)."""
+    return clearance_profile(constraint, t, x).closest()
+
+
+def solve_past_obstacles(
+    solver: OcpSolver,
+    guess: InitialGuess | None = None,
+    *,
+    on_retry: Callable[[OcpResult], None] | None = None,
+) -> OcpResult:
+    """``solver.solve`` (from ``guess``, default the straight-line one); when its problem has
+    path constraints and that fails, the problem without them is solved and the constrained
+    one again from that optimum (the straight-line guess can lead IPOPT into an infeasible
+    corner around an obstacle); ``on_retry`` gets the failed result first. The first result
+    if the retry fails too."""
+    first = solver.solve(initial_guess=guess)
+    problem = solver.problem
+    if first.success or not problem.constraints:
+        return first
+    if on_retry is not None:
+        on_retry(first)
+    free = OcpSolver(replace(problem, constraints=()), solver.transcription, solver.options).solve()
+    if not free.success:
+        return first
+    tf = free.tf if isinstance(problem, MinimumTimeProblem) else None
+    second = solver.solve(initial_guess=InitialGuess(x=free.x, u=free.u, tf=tf))
+    return second if second.success else first
