@@ -154,6 +154,22 @@ def test_with_the_constraint_the_plans_keep_the_margin_and_the_plant_never_touch
     np.testing.assert_allclose(guarded.x_dense[::10], guarded.x, atol=1e-12)
 
 
+def test_the_receding_figure_shows_the_clearance_along_the_plants_motion(runs, ball_constraint):
+    from robotmpc.reports.figures import plot_receding_horizon
+
+    free, guarded = runs
+    plain, figure = plot_receding_horizon(free), plot_receding_horizon(guarded)
+    assert len(figure.axes) == len(plain.axes) + 1  # the loop without obstacles has no panel
+    lines = {line.get_label(): line for line in figure.axes[-1].get_lines()}
+    motion = [
+        1e3 * clearance(ball_constraint, [t], [x]).distance
+        for t, x in zip(guarded.t_dense, guarded.x_dense, strict=True)
+    ]
+    np.testing.assert_allclose(lines["plant's motion"].get_ydata(), motion, rtol=0, atol=1e-12)
+    at_nodes = np.asarray(lines["plans' nodes"].get_ydata())
+    assert at_nodes.size == len(guarded.plans) and at_nodes.min() >= 1e3 * (MARGIN - CONSTRAINT_TOL)
+
+
 def test_the_loop_still_heads_for_the_target(runs, arm):
     free, guarded = runs
     target = np.asarray(arm.default_target)

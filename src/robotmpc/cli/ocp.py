@@ -7,7 +7,7 @@ import contextlib
 import logging
 import sys
 from collections.abc import Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -44,7 +44,7 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
 from robotmpc.models.two_link import ArmParameters, TwoLinkArm, joint_order, offers_joint_order
-from robotmpc.ocp.obstacles import clearance
+from robotmpc.ocp.obstacles import clearance, solve_past_obstacles
 from robotmpc.ocp.problems import (
     TERMINAL_KINDS,
     FixedTimeProblem,
@@ -54,7 +54,7 @@ from robotmpc.ocp.problems import (
     TerminalCondition,
     terminal_from_name,
 )
-from robotmpc.ocp.results import InitialGuess, OcpResult
+from robotmpc.ocp.results import OcpResult
 from robotmpc.ocp.solver import IpoptOptions, OcpSolver
 from robotmpc.ocp.transcription import MultipleShooting
 
@@ -387,16 +387,20 @@ def _solve_and_report(
     transcription = MultipleShooting(integrator_from(args, problem.model))
     solver = OcpSolver(problem, transcription, options)
     with solver_output_to_stderr(args.json and args.verbose):
-        result = solver.solve()
-        if problem.constraints and not result.success:
-            result = _retry_from_free(problem, solver, transcription, options, result)
+        result = solve_past_obstacles(solver, on_retry=_say_retry)
     _print_result(result, args.json, problem, task, mujoco_replay(args, problem, result))
     print_note(note, args.json)
     write_tables(args, result)
     if args.plot is not None:
         from robotmpc.reports.figures import plot_trajectories, save_figure
 
-        figure = plot_trajectories([result], bounds=problem.bounds, title=title, x_target=problem.x_target)
+        figure = plot_trajectories(
+            [result],
+            bounds=problem.bounds,
+            title=title,
+            x_target=problem.x_target,
+            constraints=problem.constraints,
+        )
         logger.info("wrote %s", save_figure(figure, args.plot))
     if not result.success:
         print(f"robotmpc: {result.message}", file=sys.stderr)
@@ -404,28 +408,12 @@ def _solve_and_report(
     return EXIT_OK
 
 
-def _retry_from_free(
-    problem: FixedTimeProblem | MinimumTimeProblem,
-    solver: OcpSolver,
-    transcription: MultipleShooting,
-    options: IpoptOptions,
-    failed: OcpResult,
-) -> OcpResult:
-    """The path-constrained problem solved again from the optimum without its path
-    constraints, when the solve from the default guess failed (the straight-line guess can
-    lead IPOPT into an infeasible corner around an obstacle); the first result if that fails
-    too."""
+def _say_retry(failed: OcpResult) -> None:
     print(
         f"robotmpc: the solve with --obstacles from the default guess ended {failed.status.value}; "
         "solving again from the optimum without the obstacles",
         file=sys.stderr,
     )
-    free = OcpSolver(replace(problem, constraints=()), transcription, options).solve()
-    if not free.success:
-        return failed
-    guess = InitialGuess(x=free.x, u=free.u, tf=free.tf if isinstance(problem, MinimumTimeProblem) else None)
-    second = solver.solve(initial_guess=guess)
-    return second if second.success else failed
 
 
 def _cmd_ocp(args: argparse.Namespace) -> int:
@@ -512,7 +500,13 @@ def _multistart_and_report(
         from robotmpc.reports.figures import plot_trajectories, save_figure
 
         results = [optimum.result for optimum in search.optima]
-        figure = plot_trajectories(results, bounds=problem.bounds, title=title, x_target=problem.x_target)
+        figure = plot_trajectories(
+            results,
+            bounds=problem.bounds,
+            title=title,
+            x_target=problem.x_target,
+            constraints=problem.constraints,
+        )
         logger.info("wrote %s", save_figure(figure, args.plot))
     return EXIT_OK
 

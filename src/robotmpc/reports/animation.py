@@ -39,6 +39,7 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.geometry import Obstacles
 from robotmpc.models.two_link import ArmParameters, arm_model, as_model
+from robotmpc.reports.clearance_figures import distance_axis
 from robotmpc.reports.obstacle_drawing import outline_3d, outline_plane, shift
 
 __all__ = [
@@ -443,7 +444,8 @@ def obstacle_snapshot(
 ) -> Figure:
     """The 3D scene (``arm_scene``, obstacles drawn) at the time ``at`` (s; e.g. the closest
     approach), the tip's whole trace, and with ``nearest`` = (times (m,), s; distances (m,),
-    m) a small panel of the smallest link-obstacle distance over time (mm), ``margin`` (m)
+    m) a small panel of the smallest link-obstacle distance over time (mm, linear near contact,
+    logarithmic beyond: ``robotmpc.reports.clearance_figures.distance_axis``), ``margin`` (m)
     as a dashed line."""
     times, states = _check_motion(t, x, arm.nx)
     frames = max(2, min(1000, 4 * times.shape[0]))
@@ -457,8 +459,9 @@ def obstacle_snapshot(
         ax.axhline(0.0, color="k", lw=0.6)
         if margin is not None:
             ax.axhline(1e3 * margin, color="C3", lw=0.8, ls="--")
+        linear = distance_axis(ax, 1e3 * distance, [] if margin is None else [margin], headroom=1.3)
         ax.set_xlabel("t (s)", fontsize="x-small")
-        ax.set_title("closest (mm)", fontsize="x-small")
+        ax.set_title(f"closest (mm; log beyond {linear:g})", fontsize="x-small")
         ax.tick_params(labelsize="xx-small")
     return scene.figure
 

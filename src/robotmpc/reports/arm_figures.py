@@ -11,7 +11,8 @@ motion stays off the visible range (its value is in the panel's title) so that a
 
 ``plot_trajectories`` and ``plot_closed_loop`` choose this layout by themselves for an arm
 whose variables follow the joint convention (``q:NAME``, ``dq:NAME``, and one input per
-joint), and for any arm with ``layout="joints"``.
+joint), and for any arm with ``layout="joints"``. With obstacle constraints a panel across the
+columns below the joints shows the clearance (``robotmpc.reports.clearance_figures``).
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from robotmpc.errors import ConfigError
 from robotmpc.models.base import Variables
 from robotmpc.models.bounds import Bounds
 from robotmpc.ocp.results import OcpResult
+from robotmpc.reports.clearance_figures import CLEARANCE_HEIGHT, ClearanceSeries, draw_clearance
 
 if TYPE_CHECKING:
     from robotmpc.control.loop import ClosedLoopResult
@@ -164,8 +166,19 @@ _PanelData = tuple[list[list[NDArray[np.float64]]], list[list[NDArray[np.float64
 """The data drawn in each state panel and each input panel (a list of arrays per panel)."""
 
 
-def _grid(fig: Figure, joints: int) -> NDArray[np.object_]:
-    return np.asarray(fig.subplots(joints, len(COLUMNS), sharex=True, squeeze=False), dtype=object)
+def _grid(fig: Figure, joints: int, panel: bool) -> tuple[NDArray[np.object_], Axes | None]:
+    """The (joints, 3) axes over a shared time axis and, with ``panel``, one more axes across
+    the columns below them (the clearance)."""
+    if not panel:
+        return np.asarray(fig.subplots(joints, len(COLUMNS), sharex=True, squeeze=False), dtype=object), None
+    axes = fig.subplots(
+        joints + 1, len(COLUMNS), sharex=True, squeeze=False, height_ratios=[1.0] * joints + [1.3]
+    )
+    spec = axes[-1, 0].get_subplotspec().get_gridspec()
+    for ax in axes[-1]:
+        ax.remove()
+    below = fig.add_subplot(spec[joints, :], sharex=axes[0, 0])
+    return np.asarray(axes[:-1], dtype=object), below
 
 
 def _limits(
@@ -184,8 +197,10 @@ def _decorate_grid(
     bounds: Bounds | None,
     target: NDArray[np.float64] | None,
     data: _PanelData,
+    panel: Axes | None = None,
 ) -> None:
-    """Every panel's bounds, target and title; ``data`` the drawn x columns and u columns."""
+    """Every panel's bounds, target and title; ``data`` the drawn x columns and u columns;
+    the time axis's label on the bottom row, or on ``panel`` below the grid."""
     nq = grid.shape[0]
     x_low, x_high, u_low, u_high = _limits(bounds, variables.nx, variables.nu)
     x_labels, u_labels = labels
@@ -208,7 +223,7 @@ def _decorate_grid(
             None,
             u_data[j],
         )
-    for ax in grid[-1, :]:
+    for ax in grid[-1, :] if panel is None else [panel]:
         ax.set_xlabel("time t (s)")
 
 
@@ -243,16 +258,21 @@ def results_target(results: Sequence[OcpResult]) -> NDArray[np.float64] | None:
 
 
 def _joint_canvas(
-    variables: Variables,
-) -> tuple[int, Figure, NDArray[np.object_], _PanelData]:
-    """An empty joint figure: nq, the figure, its (nq, 3) grid of axes, and one empty list per
-    state and per input for the plotted data (what ``_decorate_grid`` scales the panels to)."""
+    variables: Variables, clearance: Sequence[ClearanceSeries] = ()
+) -> tuple[int, Figure, NDArray[np.object_], _PanelData, Axes | None]:
+    """An empty joint figure: nq, the figure, its (nq, 3) grid of axes, one empty list per
+    state and per input for the plotted data (what ``_decorate_grid`` scales the panels to),
+    and with ``clearance`` the panel below the grid where it is drawn (else None)."""
     nq = variables.nq
     assert nq is not None  # joint_layout_applies checked it
-    fig = _new_figure((_WIDTH_IN, joint_figure_height(nq)))
+    height = joint_figure_height(nq) + (CLEARANCE_HEIGHT if clearance else 0.0)
+    fig = _new_figure((_WIDTH_IN, height))
     x_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nx)]
     u_data: list[list[NDArray[np.float64]]] = [[] for _ in range(variables.nu)]
-    return nq, fig, _grid(fig, nq), (x_data, u_data)
+    grid, panel = _grid(fig, nq, bool(clearance))
+    if panel is not None:
+        draw_clearance(panel, clearance)
+    return nq, fig, grid, (x_data, u_data), panel
 
 
 def _finish_joint_figure(
@@ -266,10 +286,11 @@ def _finish_joint_figure(
     span: tuple[float, float],
     handles: list[Line2D],
     title: str | None,
+    panel: Axes | None = None,
 ) -> None:
     """Titles, bounds and targets on the panels, the time axis over ``span`` (s), and the
-    legend: ``handles`` then the bounds' and target's guides."""
-    _decorate_grid(grid, variables, labels, bounds, target, data)
+    legend: ``handles`` then the bounds' and target's guides; ``panel`` the clearance below."""
+    _decorate_grid(grid, variables, labels, bounds, target, data, panel)
     grid[-1, 0].set_xlim(*span)
     _legend(fig, [*handles, *_guides(bounds, target)], title)
 
@@ -283,11 +304,12 @@ def plot_joint_trajectories(
     bounds: Bounds | None,
     target: NDArray[np.float64] | None,
     title: str | None,
+    clearance: Sequence[ClearanceSeries] = (),
 ) -> Figure:
     """Open-loop solutions of an arm, one row per joint; ``labels`` the states' and inputs'
-    names for the panels' titles (checked inputs: see
-    ``robotmpc.reports.figures.plot_trajectories``, which calls this)."""
-    nq, fig, grid, (x_data, u_data) = _joint_canvas(variables)
+    names for the panels' titles, ``clearance`` the obstacle panel's series (none: no panel)
+    (checked inputs: see ``robotmpc.reports.figures.plot_trajectories``, which calls this)."""
+    nq, fig, grid, (x_data, u_data), panel = _joint_canvas(variables, clearance)
     handles = []
     for k, result in enumerate(results):
         colour = f"C{k % 10}"
@@ -299,7 +321,9 @@ def plot_joint_trajectories(
             u_data[j].append(result.u[:, j])
         handles.append(Line2D([], [], color=colour, linewidth=2.0, label=legend_names[k]))
     span = (min(float(r.t[0]) for r in results), max(float(r.t[-1]) for r in results))
-    _finish_joint_figure(fig, grid, variables, labels, bounds, target, (x_data, u_data), span, handles, title)
+    _finish_joint_figure(
+        fig, grid, variables, labels, bounds, target, (x_data, u_data), span, handles, title, panel
+    )
     return fig
 
 
@@ -311,12 +335,13 @@ def plot_joint_closed_loop(
     bounds: Bounds | None,
     target: NDArray[np.float64] | None,
     title: str | None,
+    clearance: Sequence[ClearanceSeries] = (),
 ) -> Figure:
     """A closed loop of an arm, one row per joint: the plant's states with the estimates at
-    the sampling times, the applied inputs with every step's plan; ``labels`` as for
-    ``plot_joint_trajectories`` (checked inputs: see
+    the sampling times, the applied inputs with every step's plan; ``labels`` and
+    ``clearance`` as for ``plot_joint_trajectories`` (checked inputs: see
     ``robotmpc.reports.figures.plot_closed_loop``, which calls this)."""
-    nq, fig, grid, (x_data, u_data) = _joint_canvas(variables)
+    nq, fig, grid, (x_data, u_data), panel = _joint_canvas(variables, clearance)
     applied = result.u.shape[0]
     estimates = result.t_samples.shape[0] > 1  # an open loop's one sample is its start
     for j in range(nq):
@@ -344,5 +369,7 @@ def plot_joint_closed_loop(
         Line2D([], [], color="0.55", alpha=0.6, linewidth=1.0, label="plans"),
     ]
     span = (0.0, float(result.settings.tf))
-    _finish_joint_figure(fig, grid, variables, labels, bounds, target, (x_data, u_data), span, handles, title)
+    _finish_joint_figure(
+        fig, grid, variables, labels, bounds, target, (x_data, u_data), span, handles, title, panel
+    )
     return fig

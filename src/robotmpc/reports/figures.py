@@ -9,7 +9,8 @@ appearance: for the two-link arm angles in rad, then velocities in rad/s), the i
 row per unit (torques in N m); names, units and counts come from the results' ``names``
 (``robotmpc.models.Variables``) or the controller's model. A real arm (``RobotArm``, names
 ``q:JOINT``) gets one row per joint instead, with the columns position, velocity and input
-(``robotmpc.reports.arm_figures``; ``layout=`` chooses).
+(``robotmpc.reports.arm_figures``; ``layout=`` chooses). With obstacle constraints a last panel
+shows the smallest link-obstacle distance over time (``robotmpc.reports.clearance_figures``).
 """
 
 from __future__ import annotations
@@ -34,12 +35,19 @@ from numpy.typing import NDArray
 from robotmpc.errors import ConfigError, OutputError
 from robotmpc.models.base import Model, Variables
 from robotmpc.models.bounds import Bounds
+from robotmpc.ocp.problems import StateConstraint, checked_constraints
 from robotmpc.ocp.results import OcpResult
 from robotmpc.reports.arm_figures import (
     joint_layout_applies,
     plot_joint_closed_loop,
     plot_joint_trajectories,
     results_target,
+)
+from robotmpc.reports.clearance_figures import (
+    CLEARANCE_HEIGHT,
+    ClearanceSeries,
+    draw_clearance,
+    motion_series,
 )
 
 if TYPE_CHECKING:
@@ -478,6 +486,7 @@ def plot_trajectories(
     x_target: Sequence[float] | None = None,
     title: str | None = None,
     layout: str = "auto",
+    constraints: Sequence[StateConstraint] = (),
 ) -> Figure:
     """States and inputs of open-loop solutions over time, one row per unit.
 
@@ -509,12 +518,17 @@ def plot_trajectories(
         (x(tf) - terminal_error) is drawn when they share it. ``"auto"`` (default): joints
         for an arm whose names follow the joint convention (``q:NAME``, a ``RobotArm``),
         else units.
+    constraints:
+        The problem's path constraints; its obstacle constraints
+        (``robotmpc.ocp.obstacles.ObstacleConstraint``) add a last panel, the smallest
+        link-obstacle distance at each result's nodes in mm
+        (``robotmpc.reports.clearance_figures``). Without one the figure is as before.
 
     Returns
     -------
     matplotlib.figure.Figure
-        With one axes per row, top to bottom (states, then inputs); in the joint layout
-        nq x 3 axes, row by row.
+        With one axes per row, top to bottom (states, then inputs, then the clearance); in
+        the joint layout nq x 3 axes, row by row, then the clearance panel.
 
     Raises
     ------
@@ -528,6 +542,7 @@ def plot_trajectories(
     nx, nu = names.variables.nx, names.variables.nu
     limits = _check_bounds(bounds, nx, nu)
     target = _check_target(x_target, nx)
+    clearance = _plan_clearance(constraints, checked, legend_names, nx)
     if joint_layout_applies(names.variables, layout):
         return plot_joint_trajectories(
             checked,
@@ -537,12 +552,12 @@ def plot_trajectories(
             bounds=limits,
             target=target if target is not None else results_target(checked),
             title=title,
+            clearance=clearance,
         )
 
     x_rows, u_rows = names.x_rows, names.u_rows
     rows = [*x_rows, *u_rows]
-    fig = _new_figure((8.0, _figure_height(len(rows))))
-    axes = _row_axes(fig, len(rows))
+    fig, axes, panel = _rows_with_panel(len(rows), bool(clearance))
     x_axes, u_axes = axes[: len(x_rows)], axes[len(x_rows) :]
     single = len(checked) == 1
 
@@ -630,15 +645,41 @@ def plot_trajectories(
         ax.set_ylabel(quantity_label(row.unit, fallback="state"))
     for ax, row in zip(u_axes, u_rows, strict=True):
         ax.set_ylabel(quantity_label(row.unit, fallback="input"))
-    axes[-1].set_xlabel("time t (s)")
+    if panel is not None:
+        draw_clearance(panel, clearance, legend_outside=True)
+    bottom = panel or axes[-1]
+    bottom.set_xlabel("time t (s)")
     t_start = min(float(r.t[0]) for r in checked)
     t_end = max(float(r.t[-1]) for r in checked)
-    axes[-1].set_xlim(t_start, t_end)
+    bottom.set_xlim(t_start, t_end)
     for ax in axes:
         ax.grid(True, alpha=0.4)
     if title is not None:
         set_title(fig, title)
     return fig
+
+
+def _rows_with_panel(rows: int, panel: bool) -> tuple[Figure, list[Axes], Axes | None]:
+    """A figure of ``rows`` rows over a shared time axis, and with ``panel`` one more at the
+    bottom for the clearance (``CLEARANCE_HEIGHT`` in taller)."""
+    extra = CLEARANCE_HEIGHT if panel else 0.0
+    fig = _new_figure((8.0, _figure_height(rows) + extra))
+    axes = _row_axes(fig, rows + int(panel))
+    return fig, axes[:rows], axes[rows] if panel else None
+
+
+def _plan_clearance(
+    constraints: Sequence[StateConstraint], results: Sequence[OcpResult], labels: Sequence[str], nx: int
+) -> list[ClearanceSeries]:
+    """The clearance at each result's nodes (markers in its colour; labelled "at the nodes"
+    for one result, by the results' labels for several); [] without obstacle constraints."""
+    checked = checked_constraints(tuple(constraints), nx)
+    single = len(results) == 1
+    motions = [
+        (r.t, r.x, False, f"C{i % 10}", "at the nodes" if single else labels[i])
+        for i, r in enumerate(results)
+    ]
+    return motion_series(checked, motions)
 
 
 def _overlay_widths(results: Sequence[OcpResult]) -> list[float]:
@@ -814,6 +855,11 @@ def plot_closed_loop(
     layout: ``"units"`` (the rows above), ``"joints"`` (an arm: one row per joint, columns
         position, velocity and input, the plans drawn with the applied input) or
         ``"auto"`` (default: joints for an arm in the joint convention, a ``RobotArm``).
+
+    With obstacle constraints in the settings (``ObstacleConstraint``) a last panel shows the
+    smallest link-obstacle distance (mm) at the nodes of every plan's applied part (markers)
+    and along the plant's dense motion (a line), the margin dashed, contact at 0
+    (``robotmpc.reports.clearance_figures``).
     """
     from robotmpc.control.loop import ClosedLoopResult as _ClosedLoopResult
 
@@ -824,14 +870,22 @@ def plot_closed_loop(
     names = _Names.of(_model_variables(settings.model, nx, nu))
     limits = _check_bounds(bounds if bounds is not None else settings.bounds, nx, nu)
     target = _check_target(x_target if x_target is not None else settings.x_target, nx)
+    clearance = loop_clearance(
+        settings.constraints, result.plans, settings.intervals_per_step, (result.t_dense, result.x_dense)
+    )
     if joint_layout_applies(names.variables, layout):
         return plot_joint_closed_loop(
-            result, names.variables, _panel_labels(names), bounds=limits, target=target, title=title
+            result,
+            names.variables,
+            _panel_labels(names),
+            bounds=limits,
+            target=target,
+            title=title,
+            clearance=clearance,
         )
 
     x_rows, u_rows = names.x_rows, names.u_rows
-    fig = _new_figure((8.0, _figure_height(len(x_rows) + 2 * len(u_rows))))
-    axes = _row_axes(fig, len(x_rows) + 2 * len(u_rows))
+    fig, axes, panel = _rows_with_panel(len(x_rows) + 2 * len(u_rows), bool(clearance))
     x_axes = axes[: len(x_rows)]
     applied_axes = axes[len(x_rows) : len(x_rows) + len(u_rows)]
     planned_axes = axes[len(x_rows) + len(u_rows) :]
@@ -878,11 +932,34 @@ def plot_closed_loop(
         *(quantity_label(row.unit, prefix="planned ", fallback="input") for row in u_rows),
     ]
     _finish_rows(axes, labels, fontsize="small")
-    axes[-1].set_xlabel("time t (s)")
-    axes[-1].set_xlim(0.0, float(settings.tf))
+    if panel is not None:
+        draw_clearance(panel, clearance, legend_outside=True)
+    bottom = panel or axes[-1]
+    bottom.set_xlabel("time t (s)")
+    bottom.set_xlim(0.0, float(settings.tf))
     if title:
         set_title(fig, title)
     return fig
+
+
+def loop_clearance(
+    constraints: Sequence[StateConstraint],
+    plans: Sequence[OcpResult],
+    per_step: int,
+    dense: tuple[Any, Any] | None,
+) -> list[ClearanceSeries]:
+    """A closed loop's clearance: the nodes of every plan's applied part (nodes 1 to
+    ``per_step``: the ones after its start that the plant follows) as markers, the plant's
+    ``dense`` motion (t, x) as a line; [] without obstacle constraints."""
+    motions: list[tuple[Any, Any, bool, str, str]] = []
+    if dense is not None:
+        motions.append((*dense, True, "C0", "plant's motion"))
+    applied = [(plan.t[1 : per_step + 1], plan.x[1 : per_step + 1]) for plan in plans]
+    if any(len(t) for t, _ in applied):
+        t = np.concatenate([t for t, _ in applied])
+        x = np.vstack([x for _, x in applied])
+        motions.append((t, x, False, "C1", "plans' nodes"))
+    return motion_series(constraints, motions) if motions else []
 
 
 # -- stability (issue 4): the region-of-attraction map and the receding-horizon loop ------------
@@ -1005,7 +1082,9 @@ def plot_receding_horizon(result: RecedingHorizonResult, *, title: str | None = 
     Rows: the states by unit (for the arm: angles in rad, velocities in rad/s) with the
     target and their bounds, the applied inputs by unit (torques in N m) with their bounds,
     and on a log scale the optimal value V_k, the stage cost accrued per sample l_k and the
-    level (x - x_f)'P(x - x_f) against alpha (the entry into Omega_alpha marked).
+    level (x - x_f)'P(x - x_f) against alpha (the entry into Omega_alpha marked); with
+    obstacle constraints the clearance (mm) at the plans' applied nodes and along the plant's
+    dense motion (``robotmpc.reports.clearance_figures``).
     """
     from robotmpc.control.receding import RecedingHorizonResult as _Result
 
@@ -1017,8 +1096,9 @@ def plot_receding_horizon(result: RecedingHorizonResult, *, title: str | None = 
     limits = _check_bounds(settings.terminal.design.bounds, nx, nu)
     target = _check_target(settings.terminal.x_target, nx)
     x_rows, u_rows = names.x_rows, names.u_rows
-    fig = _new_figure((8.0, _figure_height(len(x_rows) + len(u_rows) + 1)))
-    axes = _row_axes(fig, len(x_rows) + len(u_rows) + 1)
+    dense = None if result.t_dense is None or result.x_dense is None else (result.t_dense, result.x_dense)
+    clearance = loop_clearance(settings.constraints, result.plans, settings.intervals_per_step, dense)
+    fig, axes, panel = _rows_with_panel(len(x_rows) + len(u_rows) + 1, bool(clearance))
     x_axes, u_axes = axes[: len(x_rows)], axes[len(x_rows) : -1]
     for ax, row in zip(x_axes, x_rows, strict=True):
         colours = _row_colours(row)
@@ -1059,8 +1139,11 @@ def plot_receding_horizon(result: RecedingHorizonResult, *, title: str | None = 
         "value, cost, level",
     ]
     _finish_rows(axes, labels, fontsize="small")
-    axes[-1].set_xlabel("time t (s)")
-    axes[-1].set_xlim(0.0, float(result.t[-1]))
+    if panel is not None:
+        draw_clearance(panel, clearance, legend_outside=True)
+    bottom = panel or axes[-1]
+    bottom.set_xlabel("time t (s)")
+    bottom.set_xlim(0.0, float(result.t[-1]))
     fig.suptitle(
         title
         or (
