@@ -29,6 +29,13 @@ TOML form (all keys of ``[task]`` and ``[loop]`` optional)::
     [loop]
     delta = 0.2                  # s, a multiple of tf / N
     noise_std = 0.001            # rad and rad/s
+
+With ``obstacles = "FILE.toml"`` (and ``obstacle_margin``, ``obstacle_points``, ``link_radius``;
+``robotmpc.reports.arm_obstacles``) every problem keeps the links off the obstacles: the
+fixed-time plan (solved again from the optimum without them when the straight-line guess
+fails), the minimum-time one (from the fixed-time plan, which keeps them) and every solve of
+the closed loop (its first step prepared from the fixed-time plan); the figures get the
+clearance panel, the animations the obstacles, and each motion MuJoCo's replay.
 """
 
 from __future__ import annotations
@@ -45,6 +52,8 @@ from robotmpc.errors import ConfigError
 from robotmpc.models.arms.catalogue import ARMS
 from robotmpc.models.arms.loading import ARM_FILE_SUFFIXES
 from robotmpc.models.arms.model import RobotArm
+from robotmpc.ocp.obstacles import ObstacleConstraint
+from robotmpc.reports.arm_obstacles import RunObstacles, loop_obstacles, plan_obstacles
 from robotmpc.reports.files import write_json_atomic
 
 __all__ = [
@@ -157,7 +166,8 @@ def _pose(
 class RestToRestRun:
     """The problems of a rest-to-rest scenario, posed from its fields (``ArmRun``,
     ``robotmpc.reports.two_link_run.TwoLinkRun``): ``arm`` (the model), ``task``, ``loop``,
-    the start and target states ``x0``, ``x_target`` (nx,), ``bounds`` and the plant."""
+    the start and target states ``x0``, ``x_target`` (nx,), ``bounds``, the plant, and the
+    ``obstacles`` with their path constraint (``constraints``, () without)."""
 
     spec: str
     arm: Any
@@ -165,6 +175,8 @@ class RestToRestRun:
     loop: ArmLoop
     x0: tuple[float, ...]
     x_target: tuple[float, ...]
+    obstacles: RunObstacles | None
+    constraints: tuple[ObstacleConstraint, ...]
 
     @property
     def bounds(self) -> Any:
@@ -204,6 +216,7 @@ class RestToRestRun:
                 R=self.task.R,
                 terminal=self._terminal(),
                 bounds=self.bounds,
+                constraints=self.constraints,
             )
         except ConfigError as exc:
             raise ConfigError(f"task: {exc}") from None
@@ -220,6 +233,7 @@ class RestToRestRun:
                 R=self.task.minimum_time_R,
                 bounds=self.bounds,
                 tf_guess=min(max(self.task.tf, 0.1), 20.0),
+                constraints=self.constraints,
             )
         except ConfigError as exc:
             raise ConfigError(f"task: {exc}") from None
@@ -242,6 +256,7 @@ class RestToRestRun:
                 terminal=terminal,
                 fallback_weight=1e10 if isinstance(terminal, ExactTerminal) else None,
                 bounds=self.bounds,
+                constraints=self.constraints,
             )
             return ClosedLoopScenario(
                 settings=settings,
@@ -268,14 +283,17 @@ class ArmRun(RestToRestRun):
     loop: ArmLoop
     x0: tuple[float, ...]
     x_target: tuple[float, ...]
+    obstacles: RunObstacles | None = None
+    constraints: tuple[ObstacleConstraint, ...] = ()
 
     @classmethod
-    def of(cls, spec: str, task: ArmTask, loop: ArmLoop) -> ArmRun:
+    def of(cls, spec: str, task: ArmTask, loop: ArmLoop, obstacles: RunObstacles | None = None) -> ArmRun:
         arm = load_scenario_arm(spec)
         start = _pose(task.start, arm.home, arm, "task.start")
         target = _pose(task.target, arm.target, arm, "task.target")
         rest = (0.0,) * arm.nq
-        run = cls(spec, arm, task, loop, start + rest, target + rest)
+        constraints = () if obstacles is None else (obstacles.constraint(arm),)
+        run = cls(spec, arm, task, loop, start + rest, target + rest, obstacles, constraints)
         run.check()
         return run
 
@@ -384,48 +402,90 @@ def _save(figure: Any, path: Path, claim: Claim) -> None:
     save_figure(figure, path)
 
 
+def _plan_summary(run: RestToRestRun, result: Any, figure: Path, claim: Claim) -> dict[str, Any]:
+    """A plan's record; with obstacles their ``obstacles`` record (MuJoCo's replay into ``figure``)."""
+    summary = _ocp_summary(result)
+    if run.obstacles is not None:
+        summary["obstacles"] = plan_obstacles(
+            run.arm, run.obstacles, run.constraints[0], result, figure, claim
+        )
+    return summary
+
+
+def _solve(problem: Any, say: Callable[[str], None], guess: Any = None) -> Any:
+    """The problem solved (from ``guess``); with obstacles from the optimum without them when
+    that fails (``solve_past_obstacles``)."""
+    from robotmpc.ocp.obstacles import solve_past_obstacles
+    from robotmpc.ocp.solver import OcpSolver
+
+    def retry(failed: Any) -> None:
+        say(f"    ended {failed.status.value}: solving again from the optimum without the obstacles")
+
+    return solve_past_obstacles(OcpSolver(problem), guess, on_retry=retry)
+
+
 def run_open_loop(
     run: RestToRestRun, out: Path, claim: Claim, trajectories: dict[str, Any], say: Callable[[str], None]
 ) -> None:
     """Solve the fixed-time (and minimum-time) problems; store their records, figures and
     trajectories (``trajectories`` is updated and written)."""
-    from robotmpc.ocp.solver import OcpSolver
     from robotmpc.reports.figures import plot_trajectories
 
     task, name = run.task, run.arm.name
     problem = run.fixed_time_problem()
     say(f"  fixed end time tf = {task.tf:g} s, N = {task.N}")
-    optimum = OcpSolver(problem).solve()
-    records: dict[str, Any] = {"fixed_time": _ocp_summary(optimum)}
+    optimum = _solve(problem, say)
+    figures = out / "figures"
+    records: dict[str, Any] = {
+        "fixed_time": _plan_summary(run, optimum, figures / "arm_open_loop_mujoco.png", claim)
+    }
     title = f"{name}: rest to rest in tf = {task.tf:g} s, N = {task.N}, min ∫u'Ru dt"
-    _save(
-        plot_trajectories([optimum], bounds=problem.bounds, x_target=problem.x_target, title=title),
-        out / "figures" / "arm_open_loop.png",
-        claim,
+    figure = plot_trajectories(
+        [optimum], bounds=problem.bounds, x_target=problem.x_target, title=title, constraints=run.constraints
     )
+    _save(figure, figures / "arm_open_loop.png", claim)
     trajectories["open_loop_optimum"] = _record(
         optimum.t, optimum.x, optimum.u, f"{name}, open-loop optimum, tf = {task.tf:g} s"
     )
     if task.minimum_time:
-        fastest_problem = run.minimum_time_problem()
-        say(f"  minimum time, N = {task.N}")
-        fastest = OcpSolver(fastest_problem).solve()
-        records["minimum_time"] = _ocp_summary(fastest)
-        _save(
-            plot_trajectories(
-                [fastest],
-                bounds=fastest_problem.bounds,
-                x_target=fastest_problem.x_target,
-                title=f"{name}: minimum time {fastest.tf:.3f} s, N = {task.N}",
-            ),
-            out / "figures" / "arm_minimum_time.png",
-            claim,
-        )
-        trajectories["minimum_time"] = _record(
-            fastest.t, fastest.x, fastest.u, f"{name}, minimum time, tf = {fastest.tf:.3f} s"
-        )
+        records["minimum_time"] = _minimum_time(run, optimum, out, claim, trajectories, say)
     write_json_atomic(_claimed(out / "data" / "arm_open_loop.json", claim), records)
     write_json_atomic(_claimed(out / "data" / "trajectories.json", claim), trajectories)
+
+
+def _minimum_time(
+    run: RestToRestRun,
+    optimum: Any,
+    out: Path,
+    claim: Claim,
+    trajectories: dict[str, Any],
+    say: Callable[[str], None],
+) -> dict[str, Any]:
+    """The minimum-time problem (with obstacles from the fixed-time ``optimum``, which keeps
+    them: from the straight line or the free optimum IPOPT finds far slower local optima);
+    its record, figure and trajectory."""
+    from robotmpc.ocp.results import InitialGuess
+    from robotmpc.reports.figures import plot_trajectories
+
+    task, name = run.task, run.arm.name
+    problem = run.minimum_time_problem()
+    say(f"  minimum time, N = {task.N}" + (" (from the fixed-time plan)" if run.constraints else ""))
+    guess = (
+        InitialGuess(x=optimum.x, u=optimum.u, tf=optimum.tf) if run.constraints and optimum.success else None
+    )
+    fastest = _solve(problem, say, guess)
+    figure = plot_trajectories(
+        [fastest],
+        bounds=problem.bounds,
+        x_target=problem.x_target,
+        title=f"{name}: minimum time {fastest.tf:.3f} s, N = {task.N}",
+        constraints=run.constraints,
+    )
+    _save(figure, out / "figures" / "arm_minimum_time.png", claim)
+    trajectories["minimum_time"] = _record(
+        fastest.t, fastest.x, fastest.u, f"{name}, minimum time, tf = {fastest.tf:.3f} s"
+    )
+    return _plan_summary(run, fastest, out / "figures" / "arm_minimum_time_mujoco.png", claim)
 
 
 def run_closed_loop(
@@ -434,17 +494,24 @@ def run_closed_loop(
     """One shrinking-horizon closed loop; its record, figure and trajectory."""
     from robotmpc.control.shrinking import ShrinkingHorizonMpc
     from robotmpc.experiments.scenarios import run_scenario
+    from robotmpc.ocp.results import InitialGuess
     from robotmpc.reports.figures import plot_closed_loop
 
     scenario = run.closed_loop_scenario()
     loop, name = run.loop, run.arm.name
-    say(f"  shrinking-horizon NMPC, delta = {loop.delta:g} s, estimator {loop.estimator}")
     controller = ShrinkingHorizonMpc(scenario.settings)
     controller.prebuild()
+    if run.constraints:  # the first step from a plan around the obstacles, not the straight line
+        say("  its first step prepared from the fixed-time plan around the obstacles")
+        plan = _solve(run.fixed_time_problem(), say)
+        controller.prepare(scenario.x0, guess=InitialGuess(x=plan.x, u=plan.u) if plan.success else None)
+    say(f"  shrinking-horizon NMPC, delta = {loop.delta:g} s, estimator {loop.estimator}")
     result = run_scenario(scenario, controller)
-    write_json_atomic(
-        _claimed(out / "data" / "arm_closed_loop.json", claim), _loop_summary(result, controller.build_time_s)
-    )
+    summary = _loop_summary(result, controller.build_time_s)
+    if run.obstacles is not None:
+        figure = out / "figures" / "arm_closed_loop_mujoco.png"
+        summary["obstacles"] = loop_obstacles(run.arm, run.obstacles, result, figure, claim)
+    write_json_atomic(_claimed(out / "data" / "arm_closed_loop.json", claim), summary)
     payload = f", plant +{loop.plant_payload_kg:g} kg at the tip" if loop.plant_payload_kg > 0 else ""
     _save(
         plot_closed_loop(
@@ -463,21 +530,20 @@ def write_arm_animations(
     run: RestToRestRun, trajectories: dict[str, Any], out: Path, claim: Claim
 ) -> list[Path]:
     """GIFs of the stored motions into ``out/animations``: a real arm in 3D, a planar arm
-    (the two-link arm of a scenario's parameters) in its plane with its own link lengths."""
+    (the two-link arm of a scenario's parameters) in its plane with its own link lengths;
+    the run's obstacles drawn in each."""
     from robotmpc.reports.animation import animate_arm, animate_arm_3d
 
+    obstacles = None if run.obstacles is None else run.obstacles.obstacles
     written = []
     for key, record in trajectories.items():
         path = out / "animations" / f"{key}.gif"
         claim(path)
+        t, x, label = record["t"], record["x"], record["label"]
         if isinstance(run.arm, RobotArm):
-            animate_arm_3d(
-                record["t"], record["x"], path, arm=run.arm, title=record["label"], target=run.x_target
-            )
+            animate_arm_3d(t, x, path, arm=run.arm, title=label, target=run.x_target, obstacles=obstacles)
         else:
-            animate_arm(
-                record["t"], record["x"], path, model=run.arm, title=record["label"], target=run.x_target
-            )
+            animate_arm(t, x, path, model=run.arm, title=label, target=run.x_target, obstacles=obstacles)
         written.append(path)
     return written
 

@@ -547,7 +547,8 @@ def write_page(out: Path, template: str, context: dict[str, Any]) -> Path:
 
 def common_context(out: Path, manifest: dict[str, Any]) -> dict[str, Any]:
     """What every page shows: the figures and animations (``data:`` URIs by file name), the
-    motions' labels (by GIF name), the settings, and the stability record."""
+    motions' labels (by GIF name), the settings, the stability record and the obstacles'
+    (``data/obstacles.json``; None without)."""
     return {
         "manifest": manifest,
         "figures": images(out / "figures", ".png", "image/png"),
@@ -555,4 +556,5 @@ def common_context(out: Path, manifest: dict[str, Any]) -> dict[str, Any]:
         "motions": _trajectory_labels(out),
         "settings": settings_data(manifest),
         "stability": stability_data(read_json_object(out / "data" / "stability.json")),
+        "obstacles": read_json_object(out / "data" / "obstacles.json"),
     }

@@ -35,7 +35,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 from robotmpc.errors import ConfigError
 from robotmpc.limits import check_limit
 from robotmpc.models.two_link import ArmParameters, arm_model
+from robotmpc.ocp.obstacles import DEFAULT_MARGIN, DEFAULT_POINTS, DEFAULT_RADIUS
 from robotmpc.ocp.problems import REPORT_TARGET
+from robotmpc.reports.arm_obstacles import RunObstacles
 from robotmpc.reports.arm_run import (
     ARM_PARTS,
     SKIPPED_FOR_ARMS,
@@ -79,7 +81,8 @@ class MainScenario(BaseModel):
     """What ``robotmpc run`` does; the defaults are the built-in scenario.
 
     TOML form: top-level keys ``parts``, ``seeds``, ``n_sweep``, ``min_time_n``, ``params``,
-    ``horizon``, ``region_grid``, ``reference``; tables ``[task]`` and ``[loop]``. Three kinds
+    ``horizon``, ``region_grid``, ``reference``, ``obstacles``, ``obstacle_margin``,
+    ``obstacle_points``, ``link_radius``; tables ``[task]`` and ``[loop]``. Three kinds
     of run:
 
     - the report's reproduction (``is_report``): ``params = "benchmark"`` (the default) and no
@@ -92,7 +95,10 @@ class MainScenario(BaseModel):
       TOML), its task ``[task]`` and closed loop ``[loop]`` (``robotmpc.reports.arm_run``).
 
     ``seeds``, ``n_sweep`` and ``min_time_n`` apply to the report's reproduction only;
-    ``horizon`` and ``region_grid`` to the stability part of a two-link run.
+    ``horizon`` and ``region_grid`` to the stability part of a two-link run. ``obstacles``
+    (a file relative to the scenario), ``obstacle_margin``, ``obstacle_points`` and
+    ``link_radius`` to an arm or a physical two-link arm (``robotmpc.reports.arm_obstacles``);
+    unset, they are left out of the record.
     """
 
     model_config = ConfigDict(extra="forbid", frozen=True)
@@ -112,6 +118,17 @@ class MainScenario(BaseModel):
     loop: ArmLoop | None = Field(
         default=None, description="the closed loop (an arm's or a two-link problem's)"
     )
+    obstacles: str | None = Field(
+        default=None,
+        min_length=1,
+        max_length=4096,
+        description="[[obstacles]] file, relative to the scenario",
+    )
+    obstacle_margin: float | None = Field(
+        default=None, ge=0, le=10, description=f"m (default {DEFAULT_MARGIN})"
+    )
+    obstacle_points: int | None = Field(default=None, ge=0, le=20, description=f"default {DEFAULT_POINTS}")
+    link_radius: float | None = Field(default=None, gt=0, le=10, description=f"m (default {DEFAULT_RADIUS})")
 
     @model_validator(mode="before")
     @classmethod
@@ -157,6 +174,8 @@ class MainScenario(BaseModel):
         """The scenario as the manifest stores it: the benchmark's keys for the report's
         reproduction (as before arms existed), the keys that apply for the others."""
         data = self.model_dump(mode="json")
+        if self.obstacles is None or self.is_report:
+            data = {key: value for key, value in data.items() if key not in OBSTACLE_KEYS}
         if self.is_arm:
             drop: tuple[str, ...] = (*BENCHMARK_KEYS, "reference")
             data["task"] = (self.task or ArmTask()).model_dump(mode="json")
@@ -176,6 +195,9 @@ REPRODUCTION_KEYS = ("seeds", "n_sweep", "min_time_n")
 """The keys that only the report's reproduction uses (not a two-link problem of the user's)."""
 ARM_KEYS = ("model", "task", "loop")
 """The keys of a scenario that only an arm's run uses."""
+OBSTACLE_KEYS = ("obstacles", "obstacle_margin", "obstacle_points", "link_radius")
+"""The keys of a scenario's obstacles (an arm's or a physical two-link arm's run); unset, the
+record (and the fingerprint) is as before they existed."""
 
 
 def _validated(data: Any, source: str) -> MainScenario:
@@ -213,6 +235,12 @@ def load_scenario(path: str | Path | None) -> MainScenario:
         data["model"] = resolve_model_path(data["model"], path.parent)
     if isinstance(data.get("params"), str) and data["params"].endswith(".toml"):
         data["params"] = resolve_model_path(data["params"], path.parent)
+    if (
+        isinstance(data.get("obstacles"), str)
+        and data["obstacles"]
+        and not Path(data["obstacles"]).is_absolute()
+    ):
+        data["obstacles"] = str(path.parent / data["obstacles"])
     return _validated(data, str(path))
 
 
@@ -229,12 +257,13 @@ def check_scenario(scenario: MainScenario) -> ArmRun | TwoLinkRun | None:
     (the resolved ``ArmRun`` is returned); for a two-link problem of the user's, the
     reproduction's keys keep their defaults and its task and loop can be posed (the
     resolved ``TwoLinkRun``). None for the report's reproduction."""
+    obstacles = _scenario_obstacles(scenario)
     if scenario.is_arm:
         if scenario.reference is not None:
             raise ConfigError(
                 "reference: the report is the reference of its two-link benchmark, not of an arm"
             )
-        return _check_arm_scenario(scenario)
+        return _check_arm_scenario(scenario, obstacles)
     if scenario.reference is not None and (scenario.task is not None or scenario.loop is not None):
         raise ConfigError(
             "reference: the report's reproduction poses the report's task; a scenario with "
@@ -243,7 +272,7 @@ def check_scenario(scenario: MainScenario) -> ArmRun | TwoLinkRun | None:
     if "stability" in scenario.parts:
         check_limit(scenario.region_grid**2, "grid", "region_grid x region_grid")
     if scenario.is_two_link:
-        return _check_two_link_scenario(scenario)
+        return _check_two_link_scenario(scenario, obstacles)
     try:
         ArmParameters.named(scenario.params)
     except OSError as exc:
@@ -259,7 +288,34 @@ def _first_changed(scenario: MainScenario, keys: Iterable[str]) -> str | None:
     return next((key for key in keys if getattr(scenario, key) != getattr(defaults, key)), None)
 
 
-def _check_two_link_scenario(scenario: MainScenario) -> TwoLinkRun:
+def _scenario_obstacles(scenario: MainScenario) -> RunObstacles | None:
+    """The scenario's obstacles, read (None without ``obstacles``); its options refused
+    without the file, the file refused for the report's reproduction and beside the
+    stability part (whose terminal region is designed without obstacles)."""
+    if scenario.obstacles is None:
+        given = next((key for key in OBSTACLE_KEYS if getattr(scenario, key) is not None), None)
+        if given is not None:
+            raise ConfigError(f'{given}: goes with `obstacles = "FILE.toml"` (the obstacles it applies to)')
+        return None
+    if scenario.is_report:
+        raise ConfigError(
+            "obstacles: the report's reproduction poses the report's benchmark arm, whose eight parameters "
+            "have no link lengths; give a physical arm (params with a [physical] table, and a [task]) or a model"
+        )
+    if "stability" in scenario.run_parts:
+        raise ConfigError(
+            "parts: `stability` does not take obstacles (its terminal region and region-of-attraction map "
+            f"are designed without them); with `obstacles` give parts from {', '.join(ARM_PARTS)}"
+        )
+    return RunObstacles.read(
+        scenario.obstacles,
+        margin=scenario.obstacle_margin,
+        points=scenario.obstacle_points,
+        radius=scenario.link_radius,
+    )
+
+
+def _check_two_link_scenario(scenario: MainScenario, obstacles: RunObstacles | None) -> TwoLinkRun:
     key = _first_changed(scenario, REPRODUCTION_KEYS)
     if key is not None:
         raise ConfigError(
@@ -268,10 +324,10 @@ def _check_two_link_scenario(scenario: MainScenario) -> TwoLinkRun:
             'its task is [task], its closed loop [loop] (or declare reference = "report" '
             "without them to reproduce the report with these parameters)"
         )
-    return TwoLinkRun.of(scenario.params, scenario.task, scenario.loop)
+    return TwoLinkRun.of(scenario.params, scenario.task, scenario.loop, obstacles)
 
 
-def _check_arm_scenario(scenario: MainScenario) -> ArmRun:
+def _check_arm_scenario(scenario: MainScenario, obstacles: RunObstacles | None) -> ArmRun:
     key = _first_changed(scenario, BENCHMARK_KEYS)
     if key is not None:
         raise ConfigError(
@@ -286,17 +342,17 @@ def _check_arm_scenario(scenario: MainScenario) -> ArmRun:
                 f"an arm run has: {', '.join(ARM_PARTS)}"
             )
     assert scenario.model is not None
-    return ArmRun.of(scenario.model, scenario.task or ArmTask(), scenario.loop or ArmLoop())
+    return ArmRun.of(scenario.model, scenario.task or ArmTask(), scenario.loop or ArmLoop(), obstacles)
 
 
 def scenario_fingerprint(scenario: MainScenario) -> str:
     """SHA-256 of what the scenario computes: its record (``MainScenario.record``) without
-    ``parts`` (a resume may add parts), and the bytes of the files that ``params`` and
-    ``model`` name (a changed file is another scenario). Two runs with one fingerprint are
-    one run's parts."""
+    ``parts`` (a resume may add parts), and the bytes of the files that ``params``, ``model``
+    and ``obstacles`` name (a changed file is another scenario). Two runs with one
+    fingerprint are one run's parts."""
     record = {key: value for key, value in scenario.record().items() if key != "parts"}
     files = {}
-    for key in ("params", "model"):
+    for key in ("params", "model", "obstacles"):
         spec = getattr(scenario, key)
         try:
             if isinstance(spec, str) and Path(spec).is_file():
@@ -412,6 +468,8 @@ def run_main_job(
             update={"parts": tuple(part for part in scenario.parts if part not in folder.kept)}
         )
 
+    if task_run is not None and task_run.obstacles is not None:
+        store(data / "obstacles.json", task_run.obstacles.record())
     if isinstance(task_run, ArmRun):
         manifest["arm"] = {"name": task_run.arm.name, "spec": task_run.spec}
         manifest["skipped_parts"] = {

@@ -28,6 +28,10 @@ TOML form (every key optional; the defaults are the report's task)::
     dq_max = 4.71238898       # rad/s, one value or one per joint
     [loop]
     delta = 0.2
+
+A physical arm (a ``[physical]`` table) takes obstacles in its plane, as an arm does
+(``obstacles = "FILE.toml"``; ``robotmpc.reports.arm_obstacles``); the eight parameters do
+not fix the links' lengths and are refused with them.
 """
 
 from __future__ import annotations
@@ -43,6 +47,8 @@ from pydantic import Field
 from robotmpc.errors import ConfigError
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.two_link import REPORT_BOUNDS, ArmParameters, TwoLinkArm, arm_model
+from robotmpc.ocp.obstacles import ObstacleConstraint
+from robotmpc.reports.arm_obstacles import RunObstacles
 from robotmpc.reports.arm_run import ArmLoop, ArmTask, RestToRestRun
 
 __all__ = ["TwoLinkRun", "TwoLinkTask", "problem_record", "report_problem", "two_link_description"]
@@ -101,9 +107,13 @@ class TwoLinkRun(RestToRestRun):
     x_target: tuple[float, ...]
     task_bounds: Bounds
     physical: dict[str, float] | None = None
+    obstacles: RunObstacles | None = None
+    constraints: tuple[ObstacleConstraint, ...] = ()
 
     @classmethod
-    def of(cls, spec: str, task: ArmTask | None, loop: ArmLoop | None) -> TwoLinkRun:
+    def of(
+        cls, spec: str, task: ArmTask | None, loop: ArmLoop | None, obstacles: RunObstacles | None = None
+    ) -> TwoLinkRun:
         try:
             params = ArmParameters.named(spec)
         except OSError as exc:
@@ -128,7 +138,8 @@ class TwoLinkRun(RestToRestRun):
                 "loop.plant_payload_kg: a payload needs the arm's masses and lengths (a parameter file "
                 f"with a [physical] table); `{spec}` gives the eight parameters only"
             )
-        run = cls(spec, arm, resolved, loop, start, target, bounds, physical)
+        constraints = () if obstacles is None else (obstacles.constraint(arm),)
+        run = cls(spec, arm, resolved, loop, start, target, bounds, physical, obstacles, constraints)
         run.check()
         return run
 
