@@ -202,9 +202,9 @@ def nlpsol_builds(monkeypatch):
     built: list[str] = []
     build = tail_solvers.build_nlpsol
 
-    def counting(name, nlp, options, equality=None):
+    def counting(name, nlp, options, equality=None, stages=None):
         built.append(type(options).__name__)
-        return build(name, nlp, options, equality)
+        return build(name, nlp, options, equality, stages)
 
     monkeypatch.setattr(tail_solvers, "build_nlpsol", counting)
     return built

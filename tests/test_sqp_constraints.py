@@ -389,3 +389,35 @@ def test_an_rti_loop_passes_an_obstacle_as_the_converged_loop_does():
     assert min(margin(plan.x[1:]) for plan in rti.plans) >= -1e-6
     assert margin(rti.x) == pytest.approx(margin(converged.x), abs=5e-4)
     np.testing.assert_allclose(rti.x[-1], converged.x[-1], rtol=0, atol=1e-3)
+
+
+def test_fatrop_takes_the_rows_in_its_stage_order(arm_case):
+    """fatrop's structure detection refuses the transcription's row order (path rows before
+    the dynamics); ``fatrop_stage_order`` gives it g per stage as [gap; the stage's rows] and
+    the structure, and fatrop then solves the constrained problem as IPOPT does."""
+    from robotmpc.ocp.nlpsol import FatropOptions
+    from robotmpc.ocp.tail_solvers import fatrop_stage_order
+
+    nlp, _, weight = arm_case
+    order, stages = fatrop_stage_order(nlp)
+    assert sorted(order.tolist()) == list(range(nlp.g.numel()))  # a permutation
+    nx, N = nlp.nx, nlp.N
+    assert stages.nx == (nx,) * (N + 1) and stages.nu == (nlp.nu,) * N + (0,)
+    # per stage: its gap first (stage 0 holds the start's pin and its rows inside interval 0)
+    starts = np.cumsum([0] + [nx * (k < N) + stages.ng[k] for k in range(N + 1)])
+    for k in range(N):
+        np.testing.assert_array_equal(order[starts[k] : starts[k] + nx], nlp.gap_rows[k * nx : (k + 1) * nx])
+    assert sum(stages.ng) == nlp.g.numel() - N * nx
+    x0, target = np.asarray(nlp.problem.x0, dtype=float), np.asarray(nlp.problem.x_target)
+    p = nlp.parameters(x0, target, weight, 0)
+    ipopt = PinnedNlpSolver(nlp, IpoptOptions(tol=1e-12, acceptable_tol=1e-12))
+    reference = ipopt.solve(p, 0, nlp.default_guess(x0, target, 0))
+    shifted = x0 + np.array([0.01, -0.01, 0.02, 0.0])
+    nearby = ipopt.solve(nlp.parameters(shifted, target, weight, 0), 0, nlp.default_guess(shifted, target, 0))
+    fatrop = PinnedNlpSolver(nlp, FatropOptions(tol=1e-10)).solve(p, 0, nearby.w, nearby.lam_w, nearby.lam_g)
+    assert fatrop.status.success, fatrop.solver_status
+    assert np.any(np.abs(reference.lam_g[nlp.constraint_rows]) > 1e-3)  # a row holds the solution
+    scale = max(1.0, float(np.abs(reference.w).max()))
+    np.testing.assert_allclose(fatrop.w, reference.w, rtol=0, atol=1e-8 * scale)
+    lam_scale = max(1.0, float(np.abs(reference.lam_g).max()))
+    np.testing.assert_allclose(fatrop.lam_g, reference.lam_g, rtol=0, atol=1e-8 * lam_scale)

@@ -235,7 +235,8 @@ class ArmTask:
         this kind of machine has with Heun's method (killed at 23.8 GB; 371,139 SX
         instructions per stage Hessian); with explicit Euler (100,045) it ran: build 103 s,
         86 ms a step. With ``obstacles``: the baseline, IPOPT on the pinned NLP, the SQP and
-        the real-time iteration (fatrop takes no path constraints)."""
+        the real-time iteration (fatrop takes the rows too: ask for ``fatrop-pinned``; 628 ms
+        a step on the Panda, a build of 25 s)."""
         if self.obstacles is not None:
             return ("baseline", "ipopt-pinned", "sqp", "rti")
         return tuple(name for name in MODE_NAMES if name != "ipopt-per-horizon")

@@ -20,7 +20,15 @@ from robotmpc._validation import positive_number
 from robotmpc.errors import ConfigError
 from robotmpc.ocp.results import SolveStatus
 
-__all__ = ["FatropOptions", "IpoptOptions", "NlpOptions", "build_nlpsol", "classify", "plain_stats"]
+__all__ = [
+    "FatropOptions",
+    "IpoptOptions",
+    "NlpOptions",
+    "StageStructure",
+    "build_nlpsol",
+    "classify",
+    "plain_stats",
+]
 
 # IPOPT's return statuses, classified.
 IPOPT_STATUS = {
@@ -169,12 +177,24 @@ class FatropOptions:
                 f"fatrop `extra` must be a mapping of option names to values, got {self.extra!r}"
             )
 
-    def to_casadi(self, equality: list[bool] | None = None) -> dict[str, Any]:
-        """The nlpsol option dictionary (the one place that spells fatrop option names)."""
+    def to_casadi(
+        self, equality: list[bool] | None = None, stages: StageStructure | None = None
+    ) -> dict[str, Any]:
+        """The nlpsol option dictionary (the one place that spells fatrop option names);
+        ``stages``: the NLP's stage structure given (fatrop's manual detection), else detected."""
         fatrop: dict[str, Any] = {"tol": self.tol, "max_iter": self.max_iter, "print_level": self.print_level}
         fatrop.update(self.extra)
+        structure: dict[str, Any] = {"structure_detection": "auto"}
+        if stages is not None:
+            structure = {
+                "structure_detection": "manual",
+                "N": len(stages.nx) - 1,
+                "nx": list(stages.nx),
+                "nu": list(stages.nu),
+                "ng": list(stages.ng),
+            }
         return {
-            "structure_detection": "auto",
+            **structure,
             "equality": equality or [],
             "fatrop": fatrop,
             "print_time": False,
@@ -182,19 +202,34 @@ class FatropOptions:
         }
 
 
+@dataclass(frozen=True)
+class StageStructure:
+    """An optimal-control NLP's stages for fatrop's manual structure: stage k = 0..N has
+    ``nx[k]`` states, ``nu[k]`` inputs and ``ng[k]`` constraints besides its dynamics; w is
+    [x_0, u_0, ..., x_N] and g, per stage, [x_{k+1} - F_k(x_k, u_k); the stage's other rows]."""
+
+    nx: tuple[int, ...]
+    nu: tuple[int, ...]
+    ng: tuple[int, ...]
+
+
 NlpOptions = IpoptOptions | FatropOptions
 
 
 def build_nlpsol(
-    name: str, nlp: Mapping[str, Any], options: NlpOptions, equality: list[bool] | None = None
+    name: str,
+    nlp: Mapping[str, Any],
+    options: NlpOptions,
+    equality: list[bool] | None = None,
+    stages: StageStructure | None = None,
 ) -> tuple[ca.Function, str]:
     """``nlpsol`` of ``nlp`` (keys x, p, f, g) with IPOPT or fatrop; returns (solver, plugin name).
 
-    ``equality`` marks the rows of g that are equalities (fatrop's structure detection).
-    A rejected option is a ``ConfigError`` in the solver's own words.
+    ``equality`` marks the rows of g that are equalities (fatrop's structure detection);
+    ``stages`` gives fatrop the structure instead (g in its stage order). A rejected option is a ``ConfigError`` in the solver's own words.
     """
     if isinstance(options, FatropOptions):
-        plugin, casadi_options = "fatrop", options.to_casadi(equality)
+        plugin, casadi_options = "fatrop", options.to_casadi(equality, stages)
     elif isinstance(options, IpoptOptions):
         plugin, casadi_options = "ipopt", options.to_casadi()
     else:

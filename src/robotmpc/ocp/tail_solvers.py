@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
@@ -21,6 +22,7 @@ from robotmpc.ocp.nlpsol import (
     STATUS_MESSAGES,
     FatropOptions,
     IpoptOptions,
+    StageStructure,
     build_nlpsol,
     classify,
     plain_stats,
@@ -55,8 +57,16 @@ class PinnedNlpSolver:
         self.nlp = nlp
         self.options = options
         started = time.perf_counter()
-        problem = {"x": nlp.w, "p": nlp.p, "f": nlp.objective, "g": nlp.g}
-        self._solver, self.name = build_nlpsol("pinned_ocp", problem, options, list(nlp.equality))
+        # fatrop with path constraints: g in its stage order and the structure given (its
+        # detection refuses the transcription's order, the rows before the dynamics)
+        stages: StageStructure | None = None
+        self._order: NDArray[np.intp] | slice = slice(None)
+        g, equality = nlp.g, list(nlp.equality)
+        if isinstance(options, FatropOptions) and nlp.constraint_rows.size:
+            order, stages = fatrop_stage_order(nlp)
+            g, equality, self._order = g[[int(r) for r in order]], [equality[r] for r in order], order
+        problem = {"x": nlp.w, "p": nlp.p, "f": nlp.objective, "g": g}
+        self._solver, self.name = build_nlpsol("pinned_ocp", problem, options, equality, stages)
         self.build_time_s = time.perf_counter() - started
 
     def solve(
@@ -68,19 +78,29 @@ class PinnedNlpSolver:
         lam_g0: NDArray[np.float64] | None = None,
     ) -> RawSolution:
         lbw, ubw, lbg, ubg = self.nlp.bounds(first)
-        args: dict[str, Any] = {"x0": w0, "p": p, "lbx": lbw, "ubx": ubw, "lbg": lbg, "ubg": ubg}
+        order = self._order
+        args: dict[str, Any] = {
+            "x0": w0,
+            "p": p,
+            "lbx": lbw,
+            "ubx": ubw,
+            "lbg": lbg[order],
+            "ubg": ubg[order],
+        }
         if lam_w0 is not None and lam_g0 is not None:
             args["lam_x0"] = lam_w0
-            args["lam_g0"] = lam_g0
+            args["lam_g0"] = np.asarray(lam_g0, dtype=float)[order]
         started = time.perf_counter()
         solution = self._solver(**args)
         solve_time = time.perf_counter() - started
         stats = dict(self._solver.stats())
         status, solver_status, message = classify(stats, self.name)
+        lam_g = np.empty(lbg.size)
+        lam_g[order] = np.asarray(solution["lam_g"]).ravel()
         return RawSolution(
             w=np.asarray(solution["x"]).ravel(),
             lam_w=np.asarray(solution["lam_x"]).ravel(),
-            lam_g=np.asarray(solution["lam_g"]).ravel(),
+            lam_g=lam_g,
             status=status,
             solver_status=solver_status,
             iterations=int(stats.get("iter_count", 0)),
@@ -88,6 +108,34 @@ class PinnedNlpSolver:
             stats=plain_stats(stats),
             message=message,
         )
+
+
+def fatrop_stage_order(nlp: PinnedNlp) -> tuple[NDArray[np.intp], StageStructure]:
+    """The rows of the pinned NLP's g in fatrop's stage order (per stage k: the gap
+    x_{k+1} - F_k, then the rows that depend on stage k's x_k and u_k alone, in their order)
+    and its ``StageStructure``; ``ConfigError`` for a row that couples two stages."""
+    nx, nu, N = nlp.nx, nlp.nu, nlp.N
+    nz = nx + nu
+    jacobian_t = ca.jacobian(nlp.g, nlp.w).sparsity().T  # column r: the variables of row r
+    colind, variables = jacobian_t.colind(), jacobian_t.row()
+    gaps = {int(r): k for k, r in enumerate(nlp.gap_rows)}
+    per_stage: list[list[int]] = [[] for _ in range(N + 1)]
+    for r in range(nlp.g.numel()):
+        if r in gaps:
+            continue
+        used = variables[colind[r] : colind[r + 1]]
+        stage = min(used) // nz if used else 0
+        if used and max(used) // nz != stage:
+            raise ConfigError(
+                f"fatrop takes no constraint row coupling two stages (row {r} of the pinned NLP)"
+            )
+        per_stage[stage].append(r)
+    gap_rows = np.asarray(nlp.gap_rows, dtype=np.intp).reshape(N, nx)
+    order = [int(r) for k in range(N + 1) for r in ([*gap_rows[k]] if k < N else []) + per_stage[k]]
+    stages = StageStructure(
+        nx=(nx,) * (N + 1), nu=(nu,) * N + (0,), ng=tuple(len(rows) for rows in per_stage)
+    )
+    return np.asarray(order, dtype=np.intp), stages
 
 
 def tail_result(

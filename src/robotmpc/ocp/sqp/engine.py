@@ -243,7 +243,10 @@ class SqpEngine:
         if problem.guide is not None:
             raise ConfigError("the SQP engine does not support guiding constraints (use IPOPT)")
         if problem.constraints:
-            raise ConfigError("the SQP engine does not take path constraints yet (use IPOPT: PinnedIpopt)")
+            raise ConfigError(
+                "SqpEngine does not take path constraints: ConstrainedSqpEngine does "
+                "(robotmpc.ocp.sqp.constrained.sqp_engine picks the engine by the problem)"
+            )
         started = time.perf_counter()
         self.nlp = nlp
         self.options = options
