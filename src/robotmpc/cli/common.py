@@ -323,7 +323,8 @@ def add_bound_options(parser: argparse.ArgumentParser) -> None:
 
 
 def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
-    """``--obstacles FILE.toml`` and how they become path constraints (``constraints_from``)."""
+    """``--obstacles FILE.toml`` (and ``--self-collision``) and how they become path constraints
+    (``constraints_from``)."""
     group = parser.add_argument_group("obstacles (URDF, MJCF and catalogue arms, physical two-link arms)")
     group.add_argument(
         "--obstacles",
@@ -353,12 +354,19 @@ def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
         help="with --obstacles: m, the capsules along links whose URDF gives no sphere, cylinder or capsule "
         f"(default {DEFAULT_RADIUS:g})",
     )
+    group.add_argument(
+        "--self-collision",
+        action="store_true",
+        help="also keep every pair of link shapes on non-adjacent bodies --obstacle-margin apart (with "
+        "or without --obstacles)",
+    )
 
 
 def constraints_from(args: argparse.Namespace, model: Model) -> tuple[StateConstraint, ...]:
     """The path constraints the options ask for (``--obstacles``), () without."""
     path = getattr(args, "obstacles", None)
-    if path is None:
+    self_collision = bool(getattr(args, "self_collision", False))
+    if path is None and not self_collision:
         defaults = {
             "obstacle_margin": DEFAULT_MARGIN,
             "obstacle_points": DEFAULT_POINTS,
@@ -366,16 +374,19 @@ def constraints_from(args: argparse.Namespace, model: Model) -> tuple[StateConst
         }
         for option, default in defaults.items():
             if getattr(args, option, default) != default:
-                raise UsageError(f"--{option.replace('_', '-')} goes with --obstacles FILE.toml")
+                raise UsageError(
+                    f"--{option.replace('_', '-')} goes with --obstacles FILE.toml or --self-collision"
+                )
         return ()
-    from robotmpc.models.geometry import read_obstacles
+    from robotmpc.models.geometry import Obstacles, read_obstacles
 
     constraint = obstacle_constraint(
         model,
-        read_obstacles(path),
+        Obstacles(()) if path is None else read_obstacles(path),
         margin=args.obstacle_margin,
         intermediate=args.obstacle_points,
         radius=args.link_radius,
+        self_collision=self_collision,
     )
     return (constraint,)
 

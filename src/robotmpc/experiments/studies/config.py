@@ -215,7 +215,9 @@ class BaseScenario(BaseModel):
     ``obstacles`` (an ``[[obstacles]]`` file, relative to the study; its bytes enter the
     fingerprint) keeps the arm's links ``obstacle_margin`` m away at every node and at
     ``obstacle_points`` points inside each interval, the links' capsules of ``link_radius`` m
-    where the URDF has no primitive (defaults: ``robotmpc.ocp.obstacles``'s 0.01 m, 1, 0.05 m).
+    where the URDF has no primitive (defaults: ``robotmpc.ocp.obstacles``'s 0.01 m, 1, 0.05 m);
+    ``self_collision = true`` keeps the shapes of non-adjacent bodies that far apart too (with or
+    without ``obstacles``).
     """
 
     model_config = _MODEL_CONFIG
@@ -263,6 +265,7 @@ class BaseScenario(BaseModel):
     obstacle_margin: Annotated[float, Field(ge=0, le=10)] | None = None
     obstacle_points: Annotated[int, Field(ge=0, le=20)] | None = None
     link_radius: Annotated[float, Field(gt=0, le=10)] | None = None
+    self_collision: bool | None = None
 
 
 AXIS_NAMES: tuple[str, ...] = tuple(BaseScenario.model_fields)
@@ -1105,15 +1108,23 @@ def _scenario_of(resolved: _Resolved) -> ClosedLoopScenario:
 def _obstacle_constraints(resolved: _Resolved, model: Model) -> tuple[StateConstraint, ...]:
     """The ``obstacles`` as the path constraint of every solve (none without)."""
     base = resolved.base
-    if resolved.obstacles is None:
+    if resolved.obstacles is None and not base.self_collision:
         if any(getattr(base, k) is not None for k in ("obstacle_margin", "obstacle_points", "link_radius")):
-            raise ConfigError("obstacle_margin, obstacle_points and link_radius go with `obstacles`")
+            raise ConfigError(
+                "obstacle_margin, obstacle_points and link_radius go with `obstacles` or `self_collision`"
+            )
         return ()
     given = {"margin": base.obstacle_margin, "intermediate": base.obstacle_points, "radius": base.link_radius}
     options = {
         name: value for name, value in given.items() if value is not None
     }  # else obstacle_constraint's
-    constraint = obstacle_constraint(model, resolved.obstacles, **options)  # type: ignore[arg-type]
+    obstacles = Obstacles(()) if resolved.obstacles is None else resolved.obstacles
+    constraint = obstacle_constraint(
+        model,
+        obstacles,
+        self_collision=bool(base.self_collision),
+        **options,  # type: ignore[arg-type]
+    )
     return (constraint,)
 
 
