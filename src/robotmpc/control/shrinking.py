@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -31,6 +32,7 @@ from robotmpc.control.backends import (
 )
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
+from robotmpc.ocp.obstacles import solve_past_obstacles
 from robotmpc.ocp.problems import (
     ExactTerminal,
     SoftTerminal,
@@ -137,6 +139,27 @@ class ShrinkingHorizonMpc:
         self.prepared_start = tuple(float(v) for v in start)
         self.preparation_time_s = time.perf_counter() - started
         return self.preparation_time_s
+
+    def prepare_past_obstacles(
+        self, x0: ArrayLike | None = None, *, on_retry: Callable[[OcpResult], None] | None = None
+    ) -> OcpResult:
+        """``prepare`` from a plan that keeps the path constraints (obstacles): the first step's
+        problem from x0 (nx,; default as ``prepare``) solved by IPOPT with the settings'
+        integrator and options through ``solve_past_obstacles`` (from the optimum without the
+        constraints when the straight line fails; ``on_retry`` gets that failed result), and
+        ``prepare(x0, guess=plan)`` when it converged (else from the straight line). From the
+        straight line through an obstacle the prepared solve ends infeasible, and warm from it
+        every later step. Returns the plan; ``preparation_time_s`` includes its solve."""
+        s = self.settings
+        started = time.perf_counter()
+        start = s.nominal_start(x0)
+        problem = replace(s.problem(s.intervals_total, t0=0.0), x0=tuple(float(v) for v in start))
+        solver = OcpSolver(problem, MultipleShooting(s.integrator), s.ipopt)
+        plan = solve_past_obstacles(solver, on_retry=on_retry)
+        planned = time.perf_counter() - started
+        self.prepare(start, guess=InitialGuess(x=plan.x, u=plan.u) if plan.success else None)
+        self.preparation_time_s += planned
+        return plan
 
     def _guess(
         self, previous: OcpResult | None, x_hat: NDArray[np.float64], intervals: int

@@ -6,7 +6,9 @@ geometry of ``robotmpc.models.geometry``; every solver takes it (IPOPT, and the 
 active-set method on its Riccati factorisation). ``clearance`` measures the smallest distance
 along a trajectory, for plans and for the plant's true motion; ``clearance_profile`` the smallest
 at each sample (what the figures draw). ``solve_past_obstacles`` solves a problem with path
-constraints from the optimum without them when the default guess fails.
+constraints from the optimum without them when the default guess fails; ``solve_from_plan``
+starts a solve from a plan that keeps them (a minimum-time problem from the fixed-time plan of
+``fixed_time_plan_problem``: from the straight line IPOPT stops at far slower local optima).
 
 The arm: a URDF, MJCF or catalogue ``RobotArm`` (or a ``ParametricModel`` of one), or a
 physical two-link arm (``TwoLinkArm`` of ``ArmParameters.from_physical``, with link lengths):
@@ -31,7 +33,7 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.geometry import DEFAULT_RADIUS, ArmCollisionModel, Obstacles, distance_function
 from robotmpc.models.two_link import TwoLinkArm
-from robotmpc.ocp.problems import MinimumTimeProblem, StateConstraint
+from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem, StateConstraint
 from robotmpc.ocp.results import InitialGuess, OcpResult
 from robotmpc.ocp.solver import OcpSolver
 
@@ -39,6 +41,7 @@ __all__ = [
     "DEFAULT_MARGIN",
     "DEFAULT_POINTS",
     "DEFAULT_RADIUS",
+    "PLAN_R",
     "Clearance",
     "ClearanceProfile",
     "ObstacleConstraint",
@@ -46,8 +49,10 @@ __all__ = [
     "clearance_profile",
     "collision_arm",
     "collision_model",
+    "fixed_time_plan_problem",
     "obstacle_constraint",
     "obstacle_constraints",
+    "solve_from_plan",
     "solve_past_obstacles",
 ]
 
@@ -55,6 +60,9 @@ DEFAULT_MARGIN = 0.01
 """The distance every link keeps from every obstacle unless told otherwise, m."""
 DEFAULT_POINTS = 1
 """Points inside each interval where the distance is checked too, unless told otherwise."""
+PLAN_R = 10.0
+"""The input weight of the fixed-time plan a minimum-time solve starts from (the fixed-time
+problem's default, and the report's two-link task's)."""
 
 
 def collision_arm(model: Model) -> RobotArm:
@@ -217,3 +225,38 @@ def solve_past_obstacles(
     tf = free.tf if isinstance(problem, MinimumTimeProblem) else None
     second = solver.solve(initial_guess=InitialGuess(x=free.x, u=free.u, tf=tf))
     return second if second.success else first
+
+
+def solve_from_plan(
+    solver: OcpSolver,
+    plan: OcpResult | None,
+    *,
+    on_retry: Callable[[OcpResult], None] | None = None,
+) -> OcpResult:
+    """``solve_past_obstacles`` of ``solver``'s problem from ``plan`` (a solution of the same
+    transfer on the same N intervals: its x, u and, for a minimum-time problem, its tf as the
+    guess) when it converged; from the default guess when ``plan`` is None or failed."""
+    if plan is None or not plan.success:
+        return solve_past_obstacles(solver, on_retry=on_retry)
+    tf = plan.tf if isinstance(solver.problem, MinimumTimeProblem) else None
+    return solve_past_obstacles(solver, InitialGuess(x=plan.x, u=plan.u, tf=tf), on_retry=on_retry)
+
+
+def fixed_time_plan_problem(
+    problem: MinimumTimeProblem, *, R: float | tuple[float, ...] = PLAN_R
+) -> FixedTimeProblem:
+    """``problem``'s transfer (start, target, N, terminal, bounds, guide, path constraints) at
+    the fixed end time ``problem.tf_guess`` (s) with input weight ``R``: the plan its solve
+    starts from when obstacles are in the way (``solve_from_plan``)."""
+    return FixedTimeProblem(
+        model=problem.model,
+        x0=problem.x0,
+        x_target=problem.x_target,
+        tf=problem.tf_guess,
+        N=problem.N,
+        R=R,
+        terminal=problem.terminal,
+        bounds=problem.bounds,
+        guide=problem.guide,
+        constraints=problem.constraints,
+    )

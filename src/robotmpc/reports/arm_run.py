@@ -412,16 +412,23 @@ def _plan_summary(run: RestToRestRun, result: Any, figure: Path, claim: Claim) -
     return summary
 
 
-def _solve(problem: Any, say: Callable[[str], None], guess: Any = None) -> Any:
-    """The problem solved (from ``guess``); with obstacles from the optimum without them when
-    that fails (``solve_past_obstacles``)."""
-    from robotmpc.ocp.obstacles import solve_past_obstacles
-    from robotmpc.ocp.solver import OcpSolver
+def _retry(say: Callable[[str], None]) -> Callable[[Any], None]:
+    """What ``solve_past_obstacles`` says when the solve from the default guess fails."""
 
     def retry(failed: Any) -> None:
         say(f"    ended {failed.status.value}: solving again from the optimum without the obstacles")
 
-    return solve_past_obstacles(OcpSolver(problem), guess, on_retry=retry)
+    return retry
+
+
+def _solve(problem: Any, say: Callable[[str], None], plan: Any = None) -> Any:
+    """The problem solved from ``plan`` (a converged solution of the same transfer; default
+    the straight line); with obstacles from the optimum without them when that fails
+    (``solve_from_plan``, ``solve_past_obstacles``)."""
+    from robotmpc.ocp.obstacles import solve_from_plan
+    from robotmpc.ocp.solver import OcpSolver
+
+    return solve_from_plan(OcpSolver(problem), plan, on_retry=_retry(say))
 
 
 def run_open_loop(
@@ -464,16 +471,12 @@ def _minimum_time(
     """The minimum-time problem (with obstacles from the fixed-time ``optimum``, which keeps
     them: from the straight line or the free optimum IPOPT finds far slower local optima);
     its record, figure and trajectory."""
-    from robotmpc.ocp.results import InitialGuess
     from robotmpc.reports.figures import plot_trajectories
 
     task, name = run.task, run.arm.name
     problem = run.minimum_time_problem()
     say(f"  minimum time, N = {task.N}" + (" (from the fixed-time plan)" if run.constraints else ""))
-    guess = (
-        InitialGuess(x=optimum.x, u=optimum.u, tf=optimum.tf) if run.constraints and optimum.success else None
-    )
-    fastest = _solve(problem, say, guess)
+    fastest = _solve(problem, say, optimum if run.constraints else None)
     figure = plot_trajectories(
         [fastest],
         bounds=problem.bounds,
@@ -494,7 +497,6 @@ def run_closed_loop(
     """One shrinking-horizon closed loop; its record, figure and trajectory."""
     from robotmpc.control.shrinking import ShrinkingHorizonMpc
     from robotmpc.experiments.scenarios import run_scenario
-    from robotmpc.ocp.results import InitialGuess
     from robotmpc.reports.figures import plot_closed_loop
 
     scenario = run.closed_loop_scenario()
@@ -503,8 +505,7 @@ def run_closed_loop(
     controller.prebuild()
     if run.constraints:  # the first step from a plan around the obstacles, not the straight line
         say("  its first step prepared from the fixed-time plan around the obstacles")
-        plan = _solve(run.fixed_time_problem(), say)
-        controller.prepare(scenario.x0, guess=InitialGuess(x=plan.x, u=plan.u) if plan.success else None)
+        controller.prepare_past_obstacles(scenario.x0, on_retry=_retry(say))
     say(f"  shrinking-horizon NMPC, delta = {loop.delta:g} s, estimator {loop.estimator}")
     result = run_scenario(scenario, controller)
     summary = _loop_summary(result, controller.build_time_s)
