@@ -8,7 +8,12 @@ Both modes take the same sensor, estimator and plant options (``--noise-std``,
 ``--estimator``, ``--ekf-process-std``, ``--seed``, ``--disturbance-std``, ``--payload``,
 ``--plant-integrator``, ``--plant``, ``--plant-effects``) and the obstacles (``--obstacles``,
 moving ones included: the receding horizon's solve at t_k sees them at t_k + j h); the smallest
-distance along the plant's true motion is in the summary and the JSON's ``obstacles``.
+distance along the plant's true motion is in the summary and the JSON's ``obstacles``. With
+obstacles the loop's first solve starts from a plan past them, not from the straight line
+through them (from there it ends infeasible, and warm from it every later solve): the shrinking
+horizon is prepared from the full problem solved past them
+(``ShrinkingHorizonMpc.prepare_past_obstacles``, as ``robotmpc run`` does); the JSON's
+``preparation_time_s`` is that preparation's time.
 
 The plant (``--plant``): ``ode`` (default) integrates the plant's model (``Plant``);
 ``mujoco`` simulates it with MuJoCo (``MujocoPlant``) with the report's Table 1 effects of
@@ -370,10 +375,14 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     task.report(args.json)
     controller = ShrinkingHorizonMpc(scenario.settings)
     controller.prebuild()
+    if scenario.settings.constraints:  # the first solve from a plan past the obstacles
+        controller.prepare_past_obstacles(scenario.x0, on_retry=_say_plan_retry)
     result = run_scenario(scenario, controller)
     if args.json:
         record = result.to_dict(include_plans=args.plans)
         record["build_time_s"] = controller.build_time_s
+        if scenario.settings.constraints:
+            record["preparation_time_s"] = controller.preparation_time_s
         record["plant_model"] = scenario.true_plant_model.name
         record["plant"] = plant_record(scenario.plant(), args)
         record["estimator"] = scenario.estimator.value
@@ -401,6 +410,14 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
     if args.plot_parameters is not None:
         _plot_parameters(result, scenario, args.plot_parameters)
     return _exit_code(result.plant_ok, result.plant_message, result.failures, len(result.steps))
+
+
+def _say_plan_retry(failed: Any) -> None:
+    print(
+        f"robotmpc: the plan past the obstacles from the straight line ended {failed.status.value}; "
+        "planning again from the optimum without them",
+        file=sys.stderr,
+    )
 
 
 def _plant_clearance(result: ClosedLoopResult) -> list[Clearance]:

@@ -44,7 +44,13 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator_from_name
 from robotmpc.models.two_link import ArmParameters, TwoLinkArm, joint_order, offers_joint_order
-from robotmpc.ocp.obstacles import clearance, solve_past_obstacles
+from robotmpc.ocp.obstacles import (
+    PLAN_R,
+    clearance,
+    fixed_time_plan_problem,
+    solve_from_plan,
+    solve_past_obstacles,
+)
 from robotmpc.ocp.problems import (
     TERMINAL_KINDS,
     FixedTimeProblem,
@@ -335,6 +341,7 @@ def _print_result(
     problem: FixedTimeProblem | MinimumTimeProblem,
     task: Task,
     replay: dict[str, Any] | None = None,
+    plan: OcpResult | None = None,
 ) -> None:
     model = problem.model
     defect = PlanDefect.of(result, model) if result.success and isinstance(model, RobotArm) else None
@@ -347,6 +354,8 @@ def _print_result(
             record["plan_defect"] = defect.to_dict()
         if nearest:
             record["obstacles"] = nearest[0].to_dict()
+        if plan is not None:
+            record["fixed_time_plan"] = _plan_record(plan)
         if replay is not None:
             record["mujoco"] = replay
         print_json(record, task)
@@ -360,6 +369,8 @@ def _print_result(
     print(f"iterations      {result.iterations}")
     print(f"solve time      {result.solve_time_s * 1e3:.1f} ms")
     print(f"terminal error  [{error}]  (x(tf) - x_target)")
+    if plan is not None:
+        print(f"started from    {_plan_text(plan)}")
     if defect is not None:
         print(
             f"plan defect     {defect.worst:.3e} ({defect.state}; the exact dynamics from each node, per interval)"
@@ -387,8 +398,9 @@ def _solve_and_report(
     transcription = MultipleShooting(integrator_from(args, problem.model))
     solver = OcpSolver(problem, transcription, options)
     with solver_output_to_stderr(args.json and args.verbose):
-        result = solve_past_obstacles(solver, on_retry=_say_retry)
-    _print_result(result, args.json, problem, task, mujoco_replay(args, problem, result))
+        plan = _fixed_time_plan(problem, transcription, options)
+        result = solve_from_plan(solver, plan, on_retry=_say_retry)
+    _print_result(result, args.json, problem, task, mujoco_replay(args, problem, result), plan)
     print_note(note, args.json)
     write_tables(args, result)
     if args.plot is not None:
@@ -408,9 +420,50 @@ def _solve_and_report(
     return EXIT_OK
 
 
+def _fixed_time_plan(
+    problem: FixedTimeProblem | MinimumTimeProblem, transcription: MultipleShooting, options: IpoptOptions
+) -> OcpResult | None:
+    """For a minimum-time problem with path constraints: the fixed-time plan past them that its
+    solve starts from (``fixed_time_plan_problem``: tf = ``--tf-guess``, R = ``PLAN_R``, through
+    ``solve_past_obstacles``), as ``robotmpc run`` does; from the straight line IPOPT stops at
+    far slower local optima. None for any other problem."""
+    if not isinstance(problem, MinimumTimeProblem) or not problem.constraints:
+        return None
+    fixed = fixed_time_plan_problem(problem)
+    return solve_past_obstacles(OcpSolver(fixed, transcription, options), on_retry=_say_plan_retry)
+
+
+def _plan_record(plan: OcpResult) -> dict[str, Any]:
+    """The JSON's ``fixed_time_plan``: the plan a minimum-time solve started from."""
+    return {
+        "tf": plan.tf,
+        "R": PLAN_R,
+        "status": plan.status.value,
+        "success": plan.success,
+        "cost": plan.cost,
+        "iterations": plan.iterations,
+        "solve_time_s": plan.solve_time_s,
+    }
+
+
+def _plan_text(plan: OcpResult) -> str:
+    what = f"the fixed-time plan past the obstacles (tf = {plan.tf:g} s, R = {PLAN_R:g})"
+    if not plan.success:
+        return f"the straight line: {what} ended {plan.status.value}"
+    return f"{what}, cost {plan.cost:.6e}, {plan.iterations} iterations"
+
+
+def _say_plan_retry(failed: OcpResult) -> None:
+    print(
+        f"robotmpc: the fixed-time plan past the obstacles (the minimum-time solve's start) ended "
+        f"{failed.status.value} from the straight line; planning again from the optimum without them",
+        file=sys.stderr,
+    )
+
+
 def _say_retry(failed: OcpResult) -> None:
     print(
-        f"robotmpc: the solve with --obstacles from the default guess ended {failed.status.value}; "
+        f"robotmpc: the solve with --obstacles from its first guess ended {failed.status.value}; "
         "solving again from the optimum without the obstacles",
         file=sys.stderr,
     )
@@ -546,5 +599,11 @@ def register(commands: Any) -> None:
 
     mintime = commands.add_parser("mintime", help="solve the minimum-time problem (report section 2c-e)")
     _add_problem_options(mintime, fixed_time=False)
-    mintime.add_argument("--tf-guess", type=positive_float, default=3.0, help="initial guess of tf in s")
+    mintime.add_argument(
+        "--tf-guess",
+        type=positive_float,
+        default=3.0,
+        help="initial guess of tf in s (with --obstacles the end time of the fixed-time plan past them "
+        f"that the solve starts from, R = {PLAN_R:g})",
+    )
     mintime.set_defaults(handler=_cmd_mintime)
