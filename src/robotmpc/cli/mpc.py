@@ -9,11 +9,12 @@ Both modes take the same sensor, estimator and plant options (``--noise-std``,
 ``--plant-integrator``, ``--plant``, ``--plant-effects``) and the obstacles (``--obstacles``,
 moving ones included: the receding horizon's solve at t_k sees them at t_k + j h); the smallest
 distance along the plant's true motion is in the summary and the JSON's ``obstacles``. With
-obstacles the loop's first solve starts from a plan past them, not from the straight line
-through them (from there it ends infeasible, and warm from it every later solve): the shrinking
-horizon is prepared from the full problem solved past them
-(``ShrinkingHorizonMpc.prepare_past_obstacles``, as ``robotmpc run`` does); the JSON's
-``preparation_time_s`` is that preparation's time.
+obstacles the shrinking horizon's first step is prepared past them, as ``robotmpc run`` does
+(``ShrinkingHorizonMpc.prepare_past_obstacles``: when the first step's problem fails from the
+straight line through them, it is solved again from the optimum without them; warm from a
+failed first solve every later one failed too); the JSON's ``preparation_time_s`` is that
+preparation's time. The receding horizon retries its first solve from the rest-to-rest optimum
+without them by itself.
 
 The plant (``--plant``): ``ode`` (default) integrates the plant's model (``Plant``);
 ``mujoco`` simulates it with MuJoCo (``MujocoPlant``) with the report's Table 1 effects of
@@ -414,8 +415,8 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
 
 def _say_plan_retry(failed: Any) -> None:
     print(
-        f"robotmpc: the plan past the obstacles from the straight line ended {failed.status.value}; "
-        "planning again from the optimum without them",
+        f"robotmpc: the first step's problem from the straight line ended {failed.status.value}; "
+        "preparing it again from the optimum without the obstacles",
         file=sys.stderr,
     )
 

@@ -32,7 +32,7 @@ from robotmpc.control.backends import (
 )
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
-from robotmpc.ocp.obstacles import solve_past_obstacles
+from robotmpc.ocp.obstacles import free_optimum_guess
 from robotmpc.ocp.problems import (
     ExactTerminal,
     SoftTerminal,
@@ -125,41 +125,52 @@ class ShrinkingHorizonMpc:
         guess: where that solve starts (default the straight line from x0 to the target); with
             obstacles, say, a plan that goes around them.
         """
-        s = self.settings
         self.prebuild()
-        start = s.nominal_start(x0)
         started = time.perf_counter()
+        self._prepare(x0, guess)
+        self.preparation_time_s = time.perf_counter() - started
+        return self.preparation_time_s
+
+    def _prepare(self, x0: ArrayLike | None, guess: InitialGuess | None) -> OcpResult:
+        """``prepare``'s solve (after ``prebuild``); its result, kept when it converged."""
+        s = self.settings
+        start = s.nominal_start(x0)
         weight = s.terminal_weight_at(0.0)
         if isinstance(self.backend, PerHorizonIpopt):
             result = self.solver(s.intervals_total).solve(start, terminal_weight=weight, initial_guess=guess)
             self._prepared = result if result.success else None
         else:
             target = np.asarray(s.x_target)
-            self._engine(False).prepare(start, target, 0.0 if weight is None else weight, guess=guess)
+            result = self._engine(False).prepare(
+                start, target, 0.0 if weight is None else weight, guess=guess
+            )
         self.prepared_start = tuple(float(v) for v in start)
-        self.preparation_time_s = time.perf_counter() - started
-        return self.preparation_time_s
+        return result
 
     def prepare_past_obstacles(
         self, x0: ArrayLike | None = None, *, on_retry: Callable[[OcpResult], None] | None = None
     ) -> OcpResult:
-        """``prepare`` from a plan that keeps the path constraints (obstacles): the first step's
-        problem from x0 (nx,; default as ``prepare``) solved by IPOPT with the settings'
-        integrator and options through ``solve_past_obstacles`` (from the optimum without the
-        constraints when the straight line fails; ``on_retry`` gets that failed result), and
-        ``prepare(x0, guess=plan)`` when it converged (else from the straight line). From the
-        straight line through an obstacle the prepared solve ends infeasible, and warm from it
-        every later step. Returns the plan; ``preparation_time_s`` includes its solve."""
+        """``prepare`` (from the straight line) and, when that solve fails and the settings have
+        path constraints (obstacles), ``prepare`` again from the optimum without them (IPOPT
+        with the settings' integrator and options, ``free_optimum_guess``), as
+        ``solve_past_obstacles`` does; ``on_retry`` gets the failed result. From the straight
+        line through an obstacle the prepared solve can end infeasible, and the loop's first
+        step cold from there too, and warm from it every later one. Returns the last prepared
+        solve's result (kept only when it converged); ``preparation_time_s`` covers both."""
         s = self.settings
+        self.prebuild()
         started = time.perf_counter()
-        start = s.nominal_start(x0)
-        problem = replace(s.problem(s.intervals_total, t0=0.0), x0=tuple(float(v) for v in start))
-        solver = OcpSolver(problem, MultipleShooting(s.integrator), s.ipopt)
-        plan = solve_past_obstacles(solver, on_retry=on_retry)
-        planned = time.perf_counter() - started
-        self.prepare(start, guess=InitialGuess(x=plan.x, u=plan.u) if plan.success else None)
-        self.preparation_time_s += planned
-        return plan
+        result = self._prepare(x0, None)
+        if not result.success and s.constraints:
+            if on_retry is not None:
+                on_retry(result)
+            start = tuple(float(v) for v in s.nominal_start(x0))
+            problem = replace(s.problem(s.intervals_total, t0=0.0), x0=start)
+            free = free_optimum_guess(problem, MultipleShooting(s.integrator), s.ipopt)
+            if free is not None:
+                result = self._prepare(x0, free)
+        self.preparation_time_s = time.perf_counter() - started
+        return result
 
     def _guess(
         self, previous: OcpResult | None, x_hat: NDArray[np.float64], intervals: int

@@ -6,7 +6,8 @@ geometry of ``robotmpc.models.geometry``; every solver takes it (IPOPT, and the 
 active-set method on its Riccati factorisation). ``clearance`` measures the smallest distance
 along a trajectory, for plans and for the plant's true motion; ``clearance_profile`` the smallest
 at each sample (what the figures draw). ``solve_past_obstacles`` solves a problem with path
-constraints from the optimum without them when the default guess fails; ``solve_from_plan``
+constraints from the optimum without them (``free_optimum_guess``) when the default guess
+fails; ``solve_from_plan``
 starts a solve from a plan that keeps them (a minimum-time problem from the fixed-time plan of
 ``fixed_time_plan_problem``: from the straight line IPOPT stops at far slower local optima).
 
@@ -33,9 +34,11 @@ from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.geometry import DEFAULT_RADIUS, ArmCollisionModel, Obstacles, distance_function
 from robotmpc.models.two_link import TwoLinkArm
+from robotmpc.ocp.nlpsol import IpoptOptions
 from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem, StateConstraint
 from robotmpc.ocp.results import InitialGuess, OcpResult
 from robotmpc.ocp.solver import OcpSolver
+from robotmpc.ocp.transcription import MultipleShooting
 
 __all__ = [
     "DEFAULT_MARGIN",
@@ -50,6 +53,7 @@ __all__ = [
     "collision_arm",
     "collision_model",
     "fixed_time_plan_problem",
+    "free_optimum_guess",
     "obstacle_constraint",
     "obstacle_constraints",
     "solve_from_plan",
@@ -214,17 +218,30 @@ def solve_past_obstacles(
     corner around an obstacle); ``on_retry`` gets the failed result first. The first result
     if the retry fails too."""
     first = solver.solve(initial_guess=guess)
-    problem = solver.problem
-    if first.success or not problem.constraints:
+    if first.success or not solver.problem.constraints:
         return first
     if on_retry is not None:
         on_retry(first)
-    free = OcpSolver(replace(problem, constraints=()), solver.transcription, solver.options).solve()
-    if not free.success:
+    free = free_optimum_guess(solver.problem, solver.transcription, solver.options)
+    if free is None:
         return first
-    tf = free.tf if isinstance(problem, MinimumTimeProblem) else None
-    second = solver.solve(initial_guess=InitialGuess(x=free.x, u=free.u, tf=tf))
+    second = solver.solve(initial_guess=free)
     return second if second.success else first
+
+
+def free_optimum_guess(
+    problem: FixedTimeProblem | MinimumTimeProblem,
+    transcription: MultipleShooting | None = None,
+    options: IpoptOptions | None = None,
+) -> InitialGuess | None:
+    """``problem`` solved without its path constraints (from the straight line, with
+    ``transcription`` and ``options``), as the guess of the constrained problem: its x, u and,
+    for a minimum-time problem, tf. None when that solve fails."""
+    free = OcpSolver(replace(problem, constraints=()), transcription, options).solve()
+    if not free.success:
+        return None
+    tf = free.tf if isinstance(problem, MinimumTimeProblem) else None
+    return InitialGuess(x=free.x, u=free.u, tf=tf)
 
 
 def solve_from_plan(

@@ -34,8 +34,8 @@ With ``obstacles = "FILE.toml"`` (and ``obstacle_margin``, ``obstacle_points``, 
 ``robotmpc.reports.arm_obstacles``) every problem keeps the links off the obstacles: the
 fixed-time plan (solved again from the optimum without them when the straight-line guess
 fails), the minimum-time one (from the fixed-time plan, which keeps them) and every solve of
-the closed loop (its first step prepared from the fixed-time plan); the figures get the
-clearance panel, the animations the obstacles, and each motion MuJoCo's replay.
+the closed loop (its first step prepared past them, ``prepare_past_obstacles``); the figures
+get the clearance panel, the animations the obstacles, and each motion MuJoCo's replay.
 """
 
 from __future__ import annotations
@@ -504,7 +504,7 @@ def run_closed_loop(
     controller = ShrinkingHorizonMpc(scenario.settings)
     controller.prebuild()
     if run.constraints:  # the first step from a plan around the obstacles, not the straight line
-        say("  its first step prepared from the fixed-time plan around the obstacles")
+        say("  its first step prepared past the obstacles")
         controller.prepare_past_obstacles(scenario.x0, on_retry=_retry(say))
     say(f"  shrinking-horizon NMPC, delta = {loop.delta:g} s, estimator {loop.estimator}")
     result = run_scenario(scenario, controller)
