@@ -1,5 +1,6 @@
-"""The command line's loops and minimum-time solves start past the obstacles: from a plan that
-keeps them, not from the straight line through them (the physical two-link arm past its ball).
+"""The command line's shrinking-horizon loop and minimum-time solve start past the obstacles:
+from a solution that keeps them, not from the straight line through them (the physical
+two-link arm past its ball).
 
 Independent facts: the straight line from the start to the target runs the forearm through the
 ball (the distance from the ball's centre to each link's segment minus the radii, by hand);
@@ -61,7 +62,7 @@ def test_the_shrinking_loop_starts_from_a_plan_past_the_ball(capsys: pytest.Capt
     # (from the straight line every solve of this loop ended infeasible: 5 of 5)
     code, record = _run(["mpc", *OBSTACLES, "--delta", "0.6", "--json"], capsys)
     assert code == 0 and record["failures"] == 0 and record["plant_ok"]
-    assert record["step_records"][0]["solver_status"].startswith("SQP")  # warm from the prepared plan
+    assert record["step_records"][0]["solver_status"].startswith("SQP")  # warm from the prepared solution
     assert float(np.max(np.abs(record["terminal_error"]))) < 0.05
     near, mujoco = record["obstacles"], record["mujoco"]
     assert near["min_distance"] > 0.0 and near["pair"].endswith("|ball")  # along the plant's motion
