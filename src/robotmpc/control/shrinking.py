@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -31,6 +32,7 @@ from robotmpc.control.backends import (
 )
 from robotmpc.control.settings import ShrinkingHorizonSettings
 from robotmpc.errors import ConfigError
+from robotmpc.ocp.obstacles import free_optimum_guess
 from robotmpc.ocp.problems import (
     ExactTerminal,
     SoftTerminal,
@@ -123,20 +125,52 @@ class ShrinkingHorizonMpc:
         guess: where that solve starts (default the straight line from x0 to the target); with
             obstacles, say, a plan that goes around them.
         """
-        s = self.settings
         self.prebuild()
-        start = s.nominal_start(x0)
         started = time.perf_counter()
+        self._prepare(x0, guess)
+        self.preparation_time_s = time.perf_counter() - started
+        return self.preparation_time_s
+
+    def _prepare(self, x0: ArrayLike | None, guess: InitialGuess | None) -> OcpResult:
+        """``prepare``'s solve (after ``prebuild``); its result, kept when it converged."""
+        s = self.settings
+        start = s.nominal_start(x0)
         weight = s.terminal_weight_at(0.0)
         if isinstance(self.backend, PerHorizonIpopt):
             result = self.solver(s.intervals_total).solve(start, terminal_weight=weight, initial_guess=guess)
             self._prepared = result if result.success else None
         else:
             target = np.asarray(s.x_target)
-            self._engine(False).prepare(start, target, 0.0 if weight is None else weight, guess=guess)
+            result = self._engine(False).prepare(
+                start, target, 0.0 if weight is None else weight, guess=guess
+            )
         self.prepared_start = tuple(float(v) for v in start)
+        return result
+
+    def prepare_past_obstacles(
+        self, x0: ArrayLike | None = None, *, on_retry: Callable[[OcpResult], None] | None = None
+    ) -> OcpResult:
+        """``prepare`` (from the straight line) and, when that solve fails and the settings have
+        path constraints (obstacles), ``prepare`` again from the optimum without them (IPOPT
+        with the settings' integrator and options, ``free_optimum_guess``), as
+        ``solve_past_obstacles`` does; ``on_retry`` gets the failed result. From the straight
+        line through an obstacle the prepared solve can end infeasible, and the loop's first
+        step cold from there too, and warm from it every later one. Returns the last prepared
+        solve's result (kept only when it converged); ``preparation_time_s`` covers both."""
+        s = self.settings
+        self.prebuild()
+        started = time.perf_counter()
+        result = self._prepare(x0, None)
+        if not result.success and s.constraints:
+            if on_retry is not None:
+                on_retry(result)
+            start = tuple(float(v) for v in s.nominal_start(x0))
+            problem = replace(s.problem(s.intervals_total, t0=0.0), x0=start)
+            free = free_optimum_guess(problem, MultipleShooting(s.integrator), s.ipopt)
+            if free is not None:
+                result = self._prepare(x0, free)
         self.preparation_time_s = time.perf_counter() - started
-        return self.preparation_time_s
+        return result
 
     def _guess(
         self, previous: OcpResult | None, x_hat: NDArray[np.float64], intervals: int
