@@ -140,9 +140,9 @@ def test_a_cold_problem_is_solved_by_sqp_when_it_converges(setting, monkeypatch)
     built: list[str] = []
     build = tail_solvers.build_nlpsol
 
-    def counting(name, nlp_, options, equality=None):
+    def counting(name, nlp_, options, equality=None, stages=None):
         built.append(name)
-        return build(name, nlp_, options, equality)
+        return build(name, nlp_, options, equality, stages)
 
     monkeypatch.setattr(tail_solvers, "build_nlpsol", counting)
     problem = _problem()
