@@ -141,3 +141,32 @@ def test_a_study_file_takes_the_obstacles_and_fingerprints_them(in_the_way, tmp_
     (tmp_path / "study.toml").write_text(study_text.replace('obstacles = "sphere.toml"\n', ""))
     with pytest.raises(ConfigError, match="go with `obstacles`"):
         load_study(tmp_path / "study.toml")
+
+
+def test_the_points_inside_the_intervals_are_where_the_constraint_holds(arm, in_the_way):
+    """``constraint_points``: the nodes and the constraint's points inside each interval, each by
+    one RK4 step from its node (an independent RK45 integration agrees); the plan keeps the
+    margin at every one of them, as its NLP asks."""
+    from scipy.integrate import solve_ivp
+
+    from robotmpc.ocp.obstacles import constraint_points
+
+    _, obstacles = in_the_way
+    constraint = obstacle_constraint(arm, obstacles, margin=MARGIN, intermediate=2, radius=0.01)
+    result = OcpSolver(FixedTimeProblem(model=arm, constraints=(constraint,), **TASK)).solve()
+    assert result.success
+    t, x = constraint_points(constraint, arm, result.t, result.x, result.u)
+    assert t.shape == (TASK["N"] * 3 + 1,) and np.all(np.diff(t) > 0)
+    np.testing.assert_array_equal(x[::3], result.x)  # the nodes themselves
+    k = 7  # the points inside interval k against an RK45 integration from node k under u_k
+    ode = arm.ode
+    exact = solve_ivp(
+        lambda _, s: np.asarray(ode(s, result.u[k])).ravel(),
+        (result.t[k], result.t[k + 1]),
+        result.x[k],
+        t_eval=t[3 * k + 1 : 3 * k + 3],
+        rtol=1e-11,
+        atol=1e-12,
+    )
+    np.testing.assert_allclose(x[3 * k + 1 : 3 * k + 3], exact.y.T, rtol=0, atol=1e-5)
+    assert clearance(constraint, t, x).distance >= MARGIN - 1e-7

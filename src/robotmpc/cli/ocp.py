@@ -46,7 +46,9 @@ from robotmpc.models.integrators import INTEGRATOR_NAMES, Integrator, integrator
 from robotmpc.models.two_link import ArmParameters, TwoLinkArm, joint_order, offers_joint_order
 from robotmpc.ocp.obstacles import (
     PLAN_R,
+    Clearance,
     clearance,
+    constraint_points,
     fixed_time_plan_problem,
     solve_from_plan,
     solve_past_obstacles,
@@ -335,6 +337,15 @@ def _plot_obstacles(
     logger.info("wrote %s", save_figure(figure, target))
 
 
+def _clearance_inside(problem: FixedTimeProblem | MinimumTimeProblem, result: OcpResult) -> Clearance | None:
+    """The smallest distance of the first path constraint at its nodes and at its points
+    inside the intervals (``constraint_points``), when it has such points and a plan."""
+    if not problem.constraints or problem.constraints[0].intermediate == 0 or not result.success:
+        return None
+    constraint = problem.constraints[0]
+    return clearance(constraint, *constraint_points(constraint, problem.model, result.t, result.x, result.u))
+
+
 def _print_result(
     result: OcpResult,
     as_json: bool,
@@ -348,12 +359,15 @@ def _print_result(
     if defect is not None:
         _warn_defect(defect)
     nearest = [clearance(c, result.t, result.x) for c in problem.constraints]
+    inside = _clearance_inside(problem, result)
     if as_json:
         record = result.to_dict()
         if defect is not None:
             record["plan_defect"] = defect.to_dict()
         if nearest:
             record["obstacles"] = nearest[0].to_dict()
+            if inside is not None:
+                record["obstacles"]["with_points_inside"] = inside.to_dict()
         if plan is not None:
             record["fixed_time_plan"] = _plan_record(plan)
         if replay is not None:
@@ -379,6 +393,11 @@ def _print_result(
         print(
             f"obstacles       closest {near.distance * 1e3:.2f} mm ({near.pair} at t = {near.t:.3f} s; "
             f"margin {near.margin * 1e3:g} mm, at the nodes)"
+        )
+    if inside is not None:
+        print(
+            f"                with the points inside the intervals {inside.distance * 1e3:.2f} mm "
+            f"({inside.pair} at t = {inside.t:.3f} s)"
         )
     if replay is not None:
         print_replay(replay, "MuJoCo's simulation from each node")

@@ -33,6 +33,7 @@ from robotmpc.models.arms.mjcf_writer import rigid_two_link_chain
 from robotmpc.models.arms.model import RobotArm
 from robotmpc.models.base import Model
 from robotmpc.models.geometry import DEFAULT_RADIUS, ArmCollisionModel, Obstacles, distance_function
+from robotmpc.models.integrators import RK4
 from robotmpc.models.two_link import TwoLinkArm
 from robotmpc.ocp.nlpsol import IpoptOptions
 from robotmpc.ocp.problems import FixedTimeProblem, MinimumTimeProblem, StateConstraint
@@ -52,6 +53,7 @@ __all__ = [
     "clearance_profile",
     "collision_arm",
     "collision_model",
+    "constraint_points",
     "fixed_time_plan_problem",
     "free_optimum_guess",
     "obstacle_constraint",
@@ -199,6 +201,32 @@ def clearance_profile(constraint: StateConstraint, t: ArrayLike, x: ArrayLike) -
     rows = np.argmin(values, axis=1)
     smallest = values[np.arange(times.shape[0]), rows]
     return ClearanceProfile(times, smallest, rows, constraint.names, constraint.margins)
+
+
+def constraint_points(
+    constraint: StateConstraint, model: Model, t: ArrayLike, x: ArrayLike, u: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The times (n,) and states (n, nx) where ``constraint`` holds along a plan of nodes t
+    (N + 1,), x (N + 1, nx) and inputs u (N, nu): the nodes and, inside each interval, its
+    ``intermediate`` points, each state by one RK4 step of ``model`` from the interval's node
+    under its input (as the transcription poses them), in time order."""
+    times = np.asarray(t, dtype=float).ravel()
+    states = np.atleast_2d(np.asarray(x, dtype=float))
+    inputs = np.atleast_2d(np.asarray(u, dtype=float))
+    m = constraint.intermediate
+    if m == 0 or inputs.shape[0] == 0:
+        return times, states
+    xs, us, hs = ca.SX.sym("x", model.nx), ca.SX.sym("u", model.nu), ca.SX.sym("h")
+    step = ca.Function("step", [xs, us, hs], [RK4().interval(model.ode, xs, us, hs, "inside").x_end])
+    all_t, all_x = [times[0]], [states[0]]
+    for k in range(inputs.shape[0]):
+        h = times[k + 1] - times[k]
+        for j in range(1, m + 1):
+            all_t.append(times[k] + j * h / (m + 1))
+            all_x.append(np.asarray(step(states[k], inputs[k], j * h / (m + 1))).ravel())
+        all_t.append(times[k + 1])
+        all_x.append(states[k + 1])
+    return np.asarray(all_t), np.asarray(all_x)
 
 
 def clearance(constraint: StateConstraint, t: ArrayLike, x: ArrayLike) -> Clearance:
