@@ -161,6 +161,14 @@ def test_a_cold_problem_is_solved_by_sqp_when_it_converges(setting, monkeypatch)
     assert limited.built_solvers == ("cold",) and fallback.solve_time_s > 0
     assert fallback.solver_status == "Solve_Succeeded"  # IPOPT's own status
 
+    # cold_max_iter: the cold solve's own limit, above max_iter: the SQP solves it again
+    own = _options(cold_start=True, max_iter=1, cold_max_iter=50)
+    allowed = PinnedEngine(problem, ExplicitEuler(), PinnedSqp(sqp=own))
+    again = allowed.prepare(x0, target, WEIGHT)
+    assert again.success and again.solver_status.startswith("SQP converged") and again.iterations > 1
+    assert allowed.built_solvers == ()
+    np.testing.assert_allclose(again.warm_start.w, solution.w, rtol=0, atol=SqpOptions().step_tol)
+
 
 def test_the_arm_options_start_cold_problems_by_sqp_and_the_flags_are_checked():
     options = arm_sqp_options(ExplicitEuler())

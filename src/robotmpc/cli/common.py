@@ -337,13 +337,13 @@ def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
         "--obstacle-margin",
         type=nonnegative_float,
         default=DEFAULT_MARGIN,
-        help=f"with --obstacles: m (default {DEFAULT_MARGIN:g})",
+        help=f"with --obstacles or --self-collision: m (default {DEFAULT_MARGIN:g})",
     )
     group.add_argument(
         "--obstacle-points",
         type=nonnegative_int,
         default=DEFAULT_POINTS,
-        help=f"with --obstacles: points inside each interval where the distance is checked too (default "
+        help=f"with --obstacles or --self-collision: points inside each interval where the distance is checked too (default "
         f"{DEFAULT_POINTS}; a fast motion can pass an obstacle between them: the MuJoCo replay says, and 4 "
         "or more keep it)",
     )
@@ -351,7 +351,7 @@ def add_obstacle_options(parser: argparse.ArgumentParser) -> None:
         "--link-radius",
         type=positive_float,
         default=DEFAULT_RADIUS,
-        help="with --obstacles: m, the capsules along links whose URDF gives no sphere, cylinder or capsule "
+        help="with --obstacles or --self-collision: m, the capsules along links whose URDF gives no sphere, cylinder or capsule "
         f"(default {DEFAULT_RADIUS:g})",
     )
     group.add_argument(

@@ -116,7 +116,7 @@ def fatrop_stage_order(nlp: PinnedNlp) -> tuple[NDArray[np.intp], StageStructure
     and its ``StageStructure``; ``ConfigError`` for a row that couples two stages."""
     nx, nu, N = nlp.nx, nlp.nu, nlp.N
     nz = nx + nu
-    jacobian_t = ca.jacobian(nlp.g, nlp.w).sparsity().T  # column r: the variables of row r
+    jacobian_t = ca.jacobian_sparsity(nlp.g, nlp.w).T  # column r: the variables of row r
     colind, variables = jacobian_t.colind(), jacobian_t.row()
     gaps = {int(r): k for k, r in enumerate(nlp.gap_rows)}
     per_stage: list[list[int]] = [[] for _ in range(N + 1)]

@@ -175,9 +175,11 @@ def loop_obstacles(
     settings = result.settings
     dense = (result.t_dense, result.x_dense)
     series = loop_clearance(settings.constraints, result.plans, settings.intervals_per_step, dense)
+    motion = [s for s in series if s.dense]
+    nodes = [s for s in series if not s.dense]
     record: dict[str, Any] = {
-        "motion": series[0].profile.closest().to_dict(),
-        "nodes": series[1].profile.closest().to_dict() if len(series) > 1 else None,
+        "motion": motion[0].profile.closest().to_dict() if motion else None,
+        "nodes": nodes[0].profile.closest().to_dict() if nodes else None,
     }
     missing = mujoco_missing()
     if missing is not None:

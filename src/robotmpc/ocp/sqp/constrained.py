@@ -309,7 +309,7 @@ class RowCurvature:
     (nz x nz N, column-major, the KKT function's input) and ``H_end`` (nx x nx). One compiled
     function per constraint and kind of point (a node, each fraction inside an interval),
     called per active point: on the Panda with 33 link rows per node the whole Hessian took
-    1.5 ms a linearisation, one point 0.05 ms."""
+    1.5 ms a linearisation, one point 0.02 ms."""
 
     def __init__(self, nlp: PinnedNlp, options: SqpOptions, chained: ChainedJacobian | None) -> None:
         nx, nz, N = nlp.nx, nlp.nx + nlp.nu, nlp.N

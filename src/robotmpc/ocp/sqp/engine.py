@@ -106,7 +106,7 @@ class SqpOptions:
         does not converge. False (the default): IPOPT solves cold problems.
     cold_max_iter: the iterations of such a cold solve (None: ``max_iter``): from an
         interpolated guess, with an active obstacle, Gauss-Newton steps converge linearly
-        (30 iterations on the Panda bench task with its spheres, 25 ms, against IPOPT's 1.3 s).
+        (29 iterations on the Panda bench task with its spheres, 56-77 ms, against IPOPT's 1.3 s).
     linearization: how a stage's derivatives are computed (``robotmpc.ocp.sqp.stages``):
         ``ExactHessian()`` (flattened SX, exact Newton steps; the default) or
         ``GaussNewton(...)`` (the cost's Hessian only; its Jacobian flattened or chained
