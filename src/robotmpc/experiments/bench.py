@@ -102,6 +102,7 @@ from robotmpc.models.ode import OdeModel
 from robotmpc.models.two_link import ArmParameters, arm_model
 from robotmpc.ocp.obstacles import DEFAULT_MARGIN, obstacle_constraint
 from robotmpc.ocp.problems import SoftTerminal, StateConstraint
+from robotmpc.ocp.results import OcpResult
 from robotmpc.ocp.sqp import SqpOptions
 from robotmpc.ocp.tail_solvers import PinnedNlpSolver
 
@@ -518,15 +519,22 @@ def _cold_step(setup: BenchSetup, controller: Any) -> dict[str, Any]:
     return probe
 
 
+def _path_row_extras(plans: Sequence[OcpResult], stat: str) -> dict[str, Any]:
+    """How many of the plans' last QPs held path-constraint rows (their count in ``stat``)."""
+    return {
+        "plan_steps": len(plans),
+        "path_row_steps": int(sum(bool(p.stats.get(stat)) for p in plans)),
+        "path_rows_max": int(max((p.stats.get(stat, 0) for p in plans), default=0)),
+    }
+
+
 def _sqp_extras(result: ClosedLoopResult) -> dict[str, Any]:
     plans = result.plans
     return {
         "sqp_qp_solver_steps": int(sum(bool(p.stats.get("sqp_qp_solver_calls")) for p in plans)),
         "sqp_conic_qp_steps": int(sum(bool(p.stats.get("sqp_conic_qp_calls")) for p in plans)),
         "ipopt_fallback_steps": int(sum(bool(p.stats.get("sqp_fallback_to_ipopt")) for p in plans)),
-        "plan_steps": len(plans),
-        "path_row_steps": int(sum(bool(p.stats.get("sqp_active_rows")) for p in plans)),
-        "path_rows_max": int(max((p.stats.get("sqp_active_rows", 0) for p in plans), default=0)),
+        **_path_row_extras(plans, "sqp_active_rows"),
     }
 
 
@@ -536,9 +544,7 @@ def _rti_extras(result: ClosedLoopResult) -> dict[str, Any]:
         "preparation_median_s": float(np.median(preparation)) if preparation else 0.0,
         "feedback_steps": len(result.plans) - 1,
         "feedback_qp_steps": int(sum(p.stats.get("feedback") == "qp" for p in result.plans)),
-        "plan_steps": len(result.plans),
-        "path_row_steps": int(sum(bool(p.stats.get("active_rows")) for p in result.plans)),
-        "path_rows_max": int(max((p.stats.get("active_rows", 0) for p in result.plans), default=0)),
+        **_path_row_extras(result.plans, "active_rows"),
     }
 
 

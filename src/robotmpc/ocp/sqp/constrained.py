@@ -768,8 +768,7 @@ class ConstrainedSqpEngine(SqpEngine):
         dual = np.asarray(lam_gap, dtype=float)
         n_gap = self.nx * self.N
         nu = dual[n_gap:].copy() if dual.size == self.dual_size else np.zeros(self.rows.count)
-        guess = self.working_set_guess(lam_w0, first)
-        guess.update(self._row_guess(nu, first))
+        guess = self.working_set_from(lam_w0, dual, first)
         it = _Iterate(
             w=np.array(w, dtype=float),
             lam=dual[:n_gap].copy(),
