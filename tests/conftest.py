@@ -74,3 +74,13 @@ def receding(cart):
     ingredients = design_terminal(TerminalDesign(model=cart, Q=(1.0, 1.0), R=1.0, directions=500, starts=2))
     controller = RecedingHorizonMpc(RecedingHorizonSettings(ingredients, horizon=1.0, h=0.2, delta=0.2))
     return run_receding_horizon(controller, Plant(cart), (0.0, 0.0), duration=1.0)
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--reference-exact",
+        action="store_true",
+        default=False,
+        help="compare the stored reference numbers at 1e-9 relative (bit-for-bit on the machine "
+        "that stored them) instead of each one's tolerance in tests/data/reference/tolerances.toml",
+    )
