@@ -84,3 +84,12 @@ def pytest_addoption(parser: pytest.Parser) -> None:
         help="compare the stored reference numbers at 1e-9 relative (bit-for-bit on the machine "
         "that stored them) instead of each one's tolerance in tests/data/reference/tolerances.toml",
     )
+
+
+@pytest.fixture(scope="session")
+def tolerances(request: pytest.FixtureRequest):
+    """The stored reference numbers' tolerances (``tests/data/reference/tolerances.toml``), or
+    1e-9 relative everywhere with ``--reference-exact``."""
+    from reference_tolerances import Tolerances
+
+    return Tolerances.load(exact=bool(request.config.getoption("--reference-exact")))

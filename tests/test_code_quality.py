@@ -28,3 +28,26 @@ def test_ruff_format():
 def test_mypy_on_src():
     result = _run("mypy")
     assert result.returncode == 0, result.stdout + result.stderr
+
+
+def test_the_lowest_constraints_are_the_pyprojects_lower_bounds():
+    """``constraints/lowest.txt`` pins every direct requirement that has a lower bound at that
+    bound, so that installing with it runs the suite at the bottom of the supported range."""
+    import re
+    import tomllib
+
+    project = tomllib.loads((ROOT / "pyproject.toml").read_text(encoding="utf-8"))["project"]
+    requirements = [*project["dependencies"], *project["optional-dependencies"]["test"]]
+    requirements += project["optional-dependencies"]["arms"]
+    bounds = {}
+    for requirement in requirements:
+        match = re.fullmatch(r"([A-Za-z0-9_.-]+)(?:\[[^]]*\])?>=([0-9.]+)", requirement)
+        if match:
+            bounds[match.group(1).lower()] = match.group(2)
+    text = (ROOT / "constraints" / "lowest.txt").read_text(encoding="utf-8")
+    pins = dict(re.findall(r"^([a-z0-9_.-]+)==(\S+)$", text, re.MULTILINE))
+    assert bounds, requirements
+    for name, bound in bounds.items():
+        assert name in pins, f"constraints/lowest.txt lacks {name}"
+        parts = bound.split(".")
+        assert pins[name].split(".")[: len(parts)] == parts, (name, pins[name], bound)

@@ -9,12 +9,13 @@ from pathlib import Path
 import pytest
 
 EXAMPLES = sorted((Path(__file__).resolve().parents[1] / "examples").glob("*.py"))
-SLOW = {"ur5_moving_sphere.py"}
-"""Examples whose full run takes over a minute; each has a ``--quick`` variant run by default."""
-# As in test_fuzz_cli: the default run has no `-m` expression; this runs only with `-m slow`.
-ONLY_WITH_M_SLOW = pytest.mark.skipif(
-    "'slow' not in (config.getoption('markexpr') or '')", reason="slow: select with -m slow"
-)
+SLOW = {"ur5_moving_sphere.py", "three_link_arm.py"}
+"""Examples that run with ``-m slow`` only. The UR5's full run takes over a minute and even its
+``--quick`` variant about 35 s (its loop with the ball solves by IPOPT per horizon):
+tests/test_receding_obstacles.py covers the same loop by default. The three-link arm's example
+takes about 20 s: tests/test_generic_models.py solves, closes the loop on and checks the same arm."""
+QUICK = {"ur5_moving_sphere.py"}
+"""Slow examples with a ``--quick`` variant (also run with ``-m slow``)."""
 
 
 def _run(path: Path, tmp_path: Path, *options: str) -> None:
@@ -32,13 +33,14 @@ def _run(path: Path, tmp_path: Path, *options: str) -> None:
 
 @pytest.mark.parametrize(
     "path",
-    [pytest.param(p, marks=[pytest.mark.slow, ONLY_WITH_M_SLOW]) if p.name in SLOW else p for p in EXAMPLES],
+    [pytest.param(p, marks=pytest.mark.slow) if p.name in SLOW else p for p in EXAMPLES],
     ids=[p.name for p in EXAMPLES],
 )
 def test_example_runs(path, tmp_path):
     _run(path, tmp_path)
 
 
-@pytest.mark.parametrize("path", [p for p in EXAMPLES if p.name in SLOW], ids=sorted(SLOW))
+@pytest.mark.slow
+@pytest.mark.parametrize("path", [p for p in EXAMPLES if p.name in QUICK], ids=sorted(QUICK))
 def test_slow_example_runs_quick(path, tmp_path):
     _run(path, tmp_path, "--quick")

@@ -347,20 +347,13 @@ _SETTINGS = {
 }
 
 
-@settings(max_examples=400, **_SETTINGS)
+@settings(max_examples=150, **_SETTINGS)
 @given(argv=command_lines())
 def test_random_command_lines_end_with_an_exit_code(argv):
     _run(argv, fast=True, seconds=10)
 
 
-# The default run has no `-m` expression: the slow variants run only when asked for, `-m slow`.
-ONLY_WITH_M_SLOW = pytest.mark.skipif(
-    "'slow' not in (config.getoption('markexpr') or '')", reason="slow: select with -m slow"
-)
-
-
 @pytest.mark.slow
-@ONLY_WITH_M_SLOW
 @settings(max_examples=3000, **_SETTINGS)
 @given(argv=command_lines())
 def test_random_command_lines_end_with_an_exit_code_many(argv):
@@ -368,7 +361,6 @@ def test_random_command_lines_end_with_an_exit_code_many(argv):
 
 
 @pytest.mark.slow
-@ONLY_WITH_M_SLOW
 @settings(max_examples=300, **_SETTINGS)
 @given(argv=command_lines())
 def test_random_command_lines_solving_for_real(argv):

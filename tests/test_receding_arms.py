@@ -193,14 +193,7 @@ def test_the_hautus_test_finds_a_hidden_uncontrollable_mode(so100):
         check_controllable(lin.A, lin.B, rtol=2)
 
 
-# As in test_fuzz_cli: the default run has no `-m` expression; this runs only with `-m slow`.
-ONLY_WITH_M_SLOW = pytest.mark.skipif(
-    "'slow' not in (config.getoption('markexpr') or '')", reason="slow: select with -m slow"
-)
-
-
 @pytest.mark.slow
-@ONLY_WITH_M_SLOW
 def test_receding_horizon_on_so100_decreases_the_value(so100):
     """Five joints under gravity, T = 1 s: every solve feasible, V falls by at least l_k (about 30 s)."""
     nq = so100.nq

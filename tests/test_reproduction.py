@@ -1,4 +1,9 @@
-"""The reproductions of the report's sections 2 and 3 meet the report's figures."""
+"""The reproductions of the report's sections 2 and 3 meet the report's figures, and their
+numbers are the stored reference outputs (``tests/data/reference/open_loop.json`` and
+``closed_loop.json``, at the tolerances of ``tolerances.toml``).
+
+The fixtures are the reproductions that ``robotmpc reproduce open-loop`` and ``robotmpc
+reproduce closed-loop --seeds 5`` print, each computed once for all the tests below."""
 
 from __future__ import annotations
 
@@ -8,6 +13,7 @@ import re
 
 import pytest
 
+from reference_tolerances import load, row_differences
 from robotmpc.cli import main
 from robotmpc.experiments.reproduction import format_table, reproduce_closed_loop, reproduce_open_loop
 from robotmpc.experiments.reproduction.closed_loop import FIGURE12
@@ -15,15 +21,39 @@ from robotmpc.experiments.reproduction.open_loop import extrapolate_limit
 from robotmpc.models.two_link import joint_order
 from robotmpc.reports.reproduction_figures import write_closed_loop_figures, write_open_loop_figures
 
+SEEDS = 5
+"""Seeds per figure-12 case, as the stored closed-loop output was made."""
+
 
 @pytest.fixture(scope="module")
 def open_loop():
-    return reproduce_open_loop(n_sweep=(10, 30), min_time_n=(15, 30, 60))
+    return reproduce_open_loop()
 
 
 @pytest.fixture(scope="module")
 def closed_loop():
-    return reproduce_closed_loop(seeds=2, configurations=FIGURE12[:1])
+    return reproduce_closed_loop(seeds=SEEDS)
+
+
+def _as_printed(rows) -> dict:
+    """The rows as ``--json`` prints them (through JSON, so that floats and None are as read)."""
+    return json.loads(json.dumps({"rows": [row.to_dict() for row in rows]}))
+
+
+@pytest.mark.parametrize("name", ["open_loop", "closed_loop"])
+def test_the_reproductions_agree_with_the_stored_numbers(name, request, tolerances):
+    rows = request.getfixturevalue(name).rows
+    found = row_differences(load(name), _as_printed(rows), name, tolerances)
+    assert not found, "\n".join(found[:20])
+
+
+def test_reproduce_open_loop_cli_json(capsys, monkeypatch, open_loop):
+    """The command prints the reproduction's rows, as the stored output was made."""
+    import robotmpc.experiments.reproduction as reproduction
+
+    monkeypatch.setattr(reproduction, "reproduce_open_loop", lambda *a, **kw: open_loop)
+    assert main(["reproduce", "open-loop", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == _as_printed(open_loop.rows)
 
 
 def _row(rows, experiment, quantity):
@@ -102,8 +132,9 @@ def test_figure10_plans_coincide(closed_loop):
 
 
 def test_noisy_statistics_shape(closed_loop):
-    (stats,) = closed_loop.noisy
-    assert stats.errors.shape == (2, 4) and stats.variation.shape == (2, 2)
+    assert len(closed_loop.noisy) == len(FIGURE12)
+    stats = closed_loop.noisy[0]
+    assert stats.errors.shape == (SEEDS, 4) and stats.variation.shape == (SEEDS, 2)
     assert (stats.worst_error >= stats.median_error).all()
 
 
@@ -140,6 +171,7 @@ def test_reproduce_closed_loop_cli_json(capsys, monkeypatch, closed_loop):
     monkeypatch.setattr(reproduction, "reproduce_closed_loop", lambda **kw: closed_loop)
     assert main(["reproduce", "closed-loop", "--seeds", "1", "--json"]) == 0
     record = json.loads(capsys.readouterr().out)
+    assert record == _as_printed(closed_loop.rows)
     experiments = {row["experiment"] for row in record["rows"]}
     assert any(name.startswith("Table 3, closed loop, mismatched, 0.1 s") for name in experiments)
     assert all({"report", "robotmpc", "difference"} <= set(row) for row in record["rows"])
