@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -25,7 +27,17 @@ def test_ruff_format():
     assert result.returncode == 0, result.stdout + result.stderr
 
 
+TYPED_AGAINST_NUMPY = (2, 4)
+"""The numpy whose stubs src/ is typed against: older stubs type the same expressions otherwise
+(numpy 2.2 makes float64 arithmetic floating[Any]), so mypy runs from this version on and the
+run at the lower bounds (constraints/lowest.txt) checks behaviour, not types."""
+
+
 def test_mypy_on_src():
+    import numpy as np
+
+    if tuple(int(part) for part in np.__version__.split(".")[:2]) < TYPED_AGAINST_NUMPY:
+        pytest.skip(f"src/ is typed against numpy >= {'.'.join(map(str, TYPED_AGAINST_NUMPY))}'s stubs")
     result = _run("mypy")
     assert result.returncode == 0, result.stdout + result.stderr
 

@@ -81,7 +81,8 @@ def test_ipopt_on_collocation_takes_theta_too():
     theirs = OcpSolver(reference, transcription).solve()
     assert ours.success and theirs.success
     np.testing.assert_allclose(ours.u, theirs.u, atol=1e-6)
-    assert ours.cost == pytest.approx(theirs.cost, rel=1e-9)
+    # Two NLPs, each solved by IPOPT to tol = 1e-8: their optima agree to that, not to rounding.
+    assert ours.cost == pytest.approx(theirs.cost, rel=1e-6)
 
 
 def test_a_urdf_arm_with_a_payload_parameter_plans_as_the_arm_carrying_it():

@@ -130,7 +130,7 @@ class TorqueDisturbance(StdSpec):
         count = self.size if nu is None else nu
         if count is None:
             raise ConfigError("`nu` is required to sample a scalar-std disturbance (it fits any input count)")
-        return rng.standard_normal((n, count)) * self.std_for(count)
+        return np.asarray(rng.standard_normal((n, count)) * self.std_for(count), dtype=np.float64)
 
 
 # -- result ---------------------------------------------------------------------------------------

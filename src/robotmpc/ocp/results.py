@@ -67,7 +67,7 @@ class InitialGuess:
     ) -> InitialGuess:
         """States interpolated linearly from x0 to x_target over N intervals, zero input."""
         fraction = np.linspace(0.0, 1.0, N + 1)[:, None]
-        x = x0[None, :] + fraction * (x_target - x0)[None, :]
+        x = np.asarray(x0[None, :] + fraction * (x_target - x0)[None, :], dtype=np.float64)
         return cls(x=x, u=np.zeros((N, nu)), tf=tf)
 
 

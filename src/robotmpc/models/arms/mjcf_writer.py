@@ -394,7 +394,9 @@ def _two_link_masses(params: ArmParameters) -> tuple[float, float, float, float,
 def _rod(mass: float, centre: float, inertia: float) -> BodyInertia:
     """A link along x with its centre at ``centre`` and inertia ``inertia`` about it (every axis:
     planar motion about y feels only the y moment, and a diagonal J I is a valid body)."""
-    return BodyInertia.of(mass, np.array([centre, 0.0, 0.0]), inertia * np.eye(3))
+    return BodyInertia.of(
+        mass, np.array([centre, 0.0, 0.0]), np.asarray(inertia * np.eye(3), dtype=np.float64)
+    )
 
 
 def rigid_two_link_chain(params: ArmParameters) -> Chain:
