@@ -632,6 +632,7 @@ class _Iterate:
     gap_norm: float = math.inf
     stationarity: float = math.inf
     violation: float = math.inf
+    bound_violation: float = math.nan
     frozen_taken: bool = False
     frozen_steps: int = 0
 
@@ -778,6 +779,10 @@ class ConstrainedSqpEngine(SqpEngine):
             max_iter=max_iter or self.options.max_iter,
         )
         converged = self._iterate_rows(it, first)
+        # The verdict: the KKT residuals of this problem at the end point, afresh.
+        converged = self._verified_rows(it, first) and converged
+        if not converged:
+            self._factor_of = None  # an unconverged solve's factorisation starts no later solve
         return ConstrainedSqpOutcome(
             w=it.w,
             lam_gap=np.concatenate([it.lam, it.nu]),
@@ -790,6 +795,7 @@ class ConstrainedSqpEngine(SqpEngine):
             step_norm=it.step_norm,
             gap_norm=it.gap_norm,
             stationarity=it.stationarity,
+            bound_violation=it.bound_violation,
             violation=it.violation,
             active_rows=sum(1 for k in it.working if k >= self.size),
         )
@@ -820,6 +826,8 @@ class ConstrainedSqpEngine(SqpEngine):
             self._row_qp.new_factorisation()
             it.gap_norm = float(self._kkt.out["checks"][0])
             it.iterations += 1
+            if not self._finite_linearisation():
+                return False
             if not self._take(it, self._row_qp.step(it.w, first, it.working)):
                 return False
             frozen_left = options.frozen_steps if self._frozen is not None else 0
@@ -871,6 +879,21 @@ class ConstrainedSqpEngine(SqpEngine):
         it.frozen_taken = self._take(it, step)
         return None
 
+    def _verified_rows(self, it: _Iterate, first: int) -> bool:
+        """The KKT test of the end point afresh: the rows, the gap and the Lagrangian gradient
+        evaluated there (``_converged_rows``), its bounds and start state, all finite; the
+        residuals are recorded in ``it``."""
+        inp = self._kkt.inp
+        inp["w"][:] = it.w
+        inp["lam"][:] = it.lam
+        finite = bool(np.isfinite(it.nu).all())
+        if finite:
+            self.rows.evaluate(it.w)
+        passed = finite and self._converged_rows(it, first)
+        residuals = self._residuals(it.w, it.lam, it.lam_w, first, it.gap_norm, it.stationarity)
+        it.bound_violation = residuals.bound_violation
+        return passed and residuals.within(self.options) and math.isfinite(it.violation)
+
     def _converged_rows(self, it: _Iterate, first: int) -> bool:
         """The convergence test at the iterate (rows evaluated there), by the check function."""
         self._kkt.inp["lam_w"][:] = it.lam_w + self.rows.jacobian_t @ it.nu
@@ -890,7 +913,9 @@ class ConstrainedSqpEngine(SqpEngine):
         it.gap_norm, it.stationarity = gap, stationarity
         options = self.options
         return (
-            gap <= options.gap_tol
+            math.isfinite(gap)
+            and math.isfinite(stationarity)
+            and gap <= options.gap_tol
             and stationarity <= options.stationarity_tol
             and it.violation <= options.gap_tol
             and self.dual_feasible(it.w, it.lam_w, first)

@@ -30,7 +30,7 @@ from robotmpc.ocp.sqp.functions import build_functions, pin_stages
 from robotmpc.ocp.sqp.stages import ExactHessian, GaussNewton, Linearization
 from robotmpc.ocp.tail_solvers import PinnedNlp
 
-__all__ = ["QpData", "QpSolver", "SqpEngine", "SqpOptions", "SqpOutcome"]
+__all__ = ["KktResiduals", "QpData", "QpSolver", "SqpEngine", "SqpOptions", "SqpOutcome"]
 
 Vector = NDArray[np.float64]
 
@@ -188,6 +188,35 @@ class SqpOutcome:
     stationarity: float
     qp_solver_calls: int = 0
     frozen_steps: int = 0
+    bound_violation: float = math.nan
+    """How far the end point leaves the problem's bounds (x_0 excepted: its distance from
+    the start state counts), in the units of w; NaN when not evaluated (see ``converged``)."""
+
+
+@dataclass(frozen=True)
+class KktResiduals:
+    """The KKT residuals of a point of the problem last given to ``SqpEngine.set_problem``,
+    evaluated afresh there (``SqpEngine.kkt_residuals``): max |gap| (units of x), the
+    relative stationarity (``SqpOptions.stationarity_tol``'s measure), how far w leaves its
+    bounds or x_0 the start state (units of w), the bound multipliers' dual feasibility, and
+    whether every number of the point is finite."""
+
+    gap: float
+    stationarity: float
+    bound_violation: float
+    dual_feasible: bool
+    finite: bool
+
+    def within(self, options: SqpOptions) -> bool:
+        """True when the point is a KKT point to the options' tolerances (primal feasibility
+        to ``gap_tol``)."""
+        return (
+            self.finite
+            and self.dual_feasible
+            and self.gap <= options.gap_tol
+            and self.stationarity <= options.stationarity_tol
+            and self.bound_violation <= options.gap_tol
+        )
 
 
 @dataclass(frozen=True)
@@ -518,6 +547,11 @@ class SqpEngine:
             max_iter=max_iter or self.options.max_iter,
         )
         converged = self._iterate(it, x0, first)
+        # The verdict: the KKT residuals of this problem at the end point, afresh.
+        residuals = self.kkt_residuals(it.w, it.lam, it.lam_w, first)
+        converged = converged and residuals.within(self.options)
+        if not converged:
+            self._factor_of = None  # an unconverged solve's factorisation starts no later solve
         return SqpOutcome(
             w=it.w,
             lam_gap=it.lam,
@@ -529,8 +563,44 @@ class SqpEngine:
             frozen_steps=it.frozen_steps,
             solve_time_s=time.perf_counter() - started,
             step_norm=it.step_norm,
-            gap_norm=it.gap_norm,
-            stationarity=it.stationarity,
+            gap_norm=residuals.gap,
+            stationarity=residuals.stationarity,
+            bound_violation=residuals.bound_violation,
+        )
+
+    def kkt_residuals(self, w: Vector, lam: Vector, lam_w: Vector, first: int) -> KktResiduals:
+        """The KKT residuals at (w, lambda, lam_w) of the problem of the last ``set_problem``
+        (its start state, target, weight, tail from ``first`` and parameters), evaluated
+        afresh by the check function (the gap and the Lagrangian gradient at the point; no
+        stored factorisation or earlier iterate enters), with the bounds of the tail."""
+        inp = self._kkt.inp
+        inp["w"][:] = w
+        inp["lam"][:] = lam
+        if lam_w is not inp["lam_w"]:
+            inp["lam_w"][:] = lam_w
+        self._check()
+        gap, stationarity = (float(v) for v in self._check.out["checks"])
+        return self._residuals(w, lam, lam_w, first, gap, stationarity)
+
+    def _residuals(
+        self, w: Vector, lam: Vector, lam_w: Vector, first: int, gap: float, stationarity: float
+    ) -> KktResiduals:
+        """``KktResiduals`` from the gap and stationarity at the point and its bounds."""
+        nx = self.nx
+        finite = bool(
+            np.isfinite(w).all() and np.isfinite(lam).all() and np.isfinite(lam_w).all()
+        ) and math.isfinite(gap) and math.isfinite(stationarity)
+        lbw, ubw = self.qp_bounds(first)
+        with np.errstate(invalid="ignore"):
+            excess = np.maximum(lbw[nx:] - w[nx:], w[nx:] - ubw[nx:])
+        start = np.abs(w[:nx] - self._kkt.inp["x0"])
+        violation = max(float(np.max(excess, initial=0.0)), float(np.max(start, initial=0.0)))
+        return KktResiduals(
+            gap=gap,
+            stationarity=stationarity,
+            bound_violation=violation if finite else math.inf,
+            dual_feasible=finite and self.dual_feasible(w, lam_w, first),
+            finite=finite,
         )
 
     def _iterate(self, it: _Iterate, x0: Vector, first: int) -> bool:
@@ -605,6 +675,9 @@ class SqpEngine:
         gap, stationarity, step, excess = frozen.out["checks"].tolist()
         it.gap_norm, it.stationarity = gap, stationarity
         it.frozen_taken = False
+        # (the compiled max ignores NaN: a non-finite point or step must not pass for small)
+        if not (math.isfinite(gap) and math.isfinite(stationarity)):
+            return False
         if (
             it.step_norm <= options.step_tol
             and gap <= options.gap_tol
@@ -615,7 +688,8 @@ class SqpEngine:
         if it.iterations == it.max_iter:
             return False
         contracts = step <= max(_FROZEN_CONTRACTION * it.step_norm, options.step_tol)
-        if not (math.isfinite(step) and excess <= 0 and contracts and step <= options.trust_radius):
+        finite = math.isfinite(step) and math.isfinite(float(frozen.out["dw"].sum()))
+        if not (finite and excess <= 0 and contracts and step <= options.trust_radius):
             return None
         it.iterations += 1
         it.step_norm = step
@@ -648,10 +722,17 @@ class SqpEngine:
         it.gap_norm, it.stationarity = float(test[0]), float(test[1])
         options = self.options
         return (
-            it.gap_norm <= options.gap_tol
+            math.isfinite(it.gap_norm)
+            and math.isfinite(it.stationarity)
+            and it.gap_norm <= options.gap_tol
             and it.stationarity <= options.stationarity_tol
             and self.dual_feasible(it.w, it.lam_w, first)
         )
+
+    def _finite_linearisation(self) -> bool:
+        """True when the last linearisation's QP data (H, gradient, A, gap) are finite."""
+        out = self._kkt.out
+        return all(math.isfinite(float(out[name].sum())) for name in ("H", "grad", "A", "gap"))
 
     def _riccati_step_accepted(self) -> bool:
         """True when the last linearisation's bound-free step meets the (widened) bounds, has
@@ -666,7 +747,10 @@ class SqpEngine:
         )
 
     def _qp_step(self, it: _Iterate, lbw: Vector, ubw: Vector, x0: Vector, first: int) -> bool:
-        """Take the QP's step with its bounds; False when it is not finite or too long."""
+        """Take the QP's step with its bounds; False when it is not finite or too long (or the
+        linearisation is not finite: no QP is posed on it)."""
+        if not self._finite_linearisation():
+            return False
         dw, lam_new, lam_x, kind, it.working = self.newton_step(it.w, lbw, ubw, x0, first, it.working)
         it.qp_calls += kind is not _StepKind.RICCATI
         it.qp_solver_calls += kind is _StepKind.QP_SOLVER
