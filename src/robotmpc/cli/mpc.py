@@ -330,6 +330,11 @@ def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> No
         )
     if isinstance(scenario, MujocoScenario):
         print(f"plant           {_plant_text(scenario.plant())}")
+    print(
+        f"loop check      prediction error max {result.max_prediction_error:.3g} (tolerance "
+        f"{result.prediction_tol:g}), state bound excess max {result.max_bound_excess:.3g} "
+        f"(tolerance {result.bound_tol:g}); outcome {result.outcome}"
+    )
     if not result.plant_ok:
         print(f"plant           FAILED: {result.plant_message}")
 
@@ -410,7 +415,16 @@ def _cmd_mpc(args: argparse.Namespace) -> int:
         logger.info("wrote %s", save_figure(figure, args.plot))
     if args.plot_parameters is not None:
         _plot_parameters(result, scenario, args.plot_parameters)
-    return _exit_code(result.plant_ok, result.plant_message, result.failures, len(result.steps))
+    return _loop_exit_code(result)
+
+
+def _loop_exit_code(result: ClosedLoopResult) -> int:
+    """The shrinking loop's exit code (see ``EXIT_CODES``), with one line on stderr for each
+    reason it failed (``ClosedLoopResult.failure_reasons``: the plant integration, failed
+    solves, the plant off the state bounds, the plant off the plans' predictions)."""
+    for reason in result.failure_reasons:
+        print(f"robotmpc: {reason}", file=sys.stderr)
+    return EXIT_FAILED if result.failure_reasons else EXIT_OK
 
 
 def _say_plan_retry(failed: Any) -> None:
@@ -499,7 +513,9 @@ def _exit_code(plant_ok: bool, plant_message: str, failures: int, steps: int) ->
 EXIT_CODES = f"""exit codes (every mode):
   {EXIT_OK}  the loop ran and every solve succeeded
   {EXIT_FAILED}  the loop ran, but a solve or the plant integration failed (the summary and
-     the JSON say how many solves failed: "failures"; and whether the plant did: "plant_ok")
+     the JSON say how many solves failed: "failures"; and whether the plant did: "plant_ok"),
+     or (shrinking mode) the plant's path left the state bounds or the plans' predictions by
+     more than the loop's tolerances (the JSON's "outcome" and "failure_reasons")
   {EXIT_USAGE}  bad input (one line on stderr; nothing ran)"""
 
 

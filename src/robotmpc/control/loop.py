@@ -8,6 +8,7 @@ and the receding horizon's (``robotmpc.control.receding.run_receding_horizon``).
 from __future__ import annotations
 
 import logging
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,6 +51,8 @@ from robotmpc.ocp.results import (
 )
 
 __all__ = [
+    "BOUND_TOL",
+    "PREDICTION_TOL",
     "ClosedLoopResult",
     "Controller",
     "Decision",
@@ -63,6 +66,18 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
+
+BOUND_TOL = 1e-2
+"""How far the plant's path may leave the state bounds (in the states' units, rad/s for an
+arm's joint speeds) before the loop counts as failed (``ClosedLoopResult.outcome``
+``bounds_left``). The plans hold the bounds at their nodes; between them, and by the
+integrator's error, the plant may pass them by a little."""
+
+PREDICTION_TOL = 0.1
+"""How far the state the plant reaches at a sample may lie from the state the plan applied
+predicted there (max |difference|, in the states' units) before the loop counts as failed
+(``outcome`` ``prediction_off``): the controller's model no longer describes what its inputs
+do (a wrong or non-finite plan, a coarse integrator, a large model mismatch)."""
 
 
 @dataclass(frozen=True)
@@ -120,6 +135,19 @@ class LoopOutcome:
         return Variables.of(self.settings.model)
 
     @property
+    def failure_reasons(self) -> tuple[str, ...]:
+        """Why the loop failed, one line each (empty when it did not): the plant integration,
+        the failed solves, and (for results that check themselves) the plant's path off the
+        state bounds and the plans' predictions off the plant."""
+        reasons = []
+        if not self.plant_ok:
+            reasons.append(f"plant integration failed: {getattr(self, 'plant_message', '')}")
+        if self.failures:
+            count = len(self.steps)
+            reasons.append(f"{self.failures} of {count} {'solve' if count == 1 else 'solves'} failed")
+        return tuple(reasons)
+
+    @property
     def outcome(self) -> str:
         """``ok``; ``plant_failed`` when the plant integration failed; ``solve_failures`` when
         a step's solve found no (feasible) plan."""
@@ -164,6 +192,13 @@ class ClosedLoopResult(LoopOutcome):
     terminal_error: x(tf) - x_target, signed, shape (nx,).
     energy: integral of u'Ru dt of the commanded input (the report's "energy").
     plant_ok: False when the plant integration failed (the run then stops early).
+    predicted, reached: per step (K, nx), the state the applied plan predicted at the next
+        sample (its node there) and the state the plant reached there (the measured state
+        without the sensor's noise); ``prediction_error`` (K,) their max |difference|.
+    bound_excess: per step (K,), how far the plant's path (its dense trajectory) left the
+        state bounds over the step, in the states' units (0 inside).
+    bound_tol, prediction_tol: the loop's own checks (``BOUND_TOL``, ``PREDICTION_TOL``):
+        beyond either the outcome is ``bounds_left`` or ``prediction_off``.
 
     ``repr`` is one line (model, status, steps, failures, tf, the largest terminal error,
     shapes); ``summary()`` a short table with units; ``to_csv`` and ``to_parquet`` write the
@@ -188,10 +223,68 @@ class ClosedLoopResult(LoopOutcome):
     plant_message: str = ""
     theta_hat: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
     theta_std: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    predicted: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    reached: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    bound_excess: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    bound_tol: float = BOUND_TOL
+    prediction_tol: float = PREDICTION_TOL
 
     @property
     def solve_times(self) -> NDArray[np.float64]:
         return np.array([step.solve_time_s for step in self.steps])
+
+    @property
+    def prediction_error(self) -> NDArray[np.float64]:
+        """Per step, max |reached - predicted| at the next sample (K,), in the states' units
+        (inf where the plan's prediction is not finite)."""
+        if not self.predicted.size:
+            return np.zeros(0)
+        error = np.abs(self.reached - self.predicted)
+        return np.asarray(np.nan_to_num(error, nan=np.inf).max(axis=1), dtype=float)
+
+    @property
+    def max_prediction_error(self) -> float:
+        """The largest prediction error over the run (0 without steps)."""
+        return float(np.max(self.prediction_error, initial=0.0))
+
+    @property
+    def max_bound_excess(self) -> float:
+        """How far the plant's path left the state bounds at worst (0 inside)."""
+        return float(np.max(self.bound_excess, initial=0.0))
+
+    @property
+    def failure_reasons(self) -> tuple[str, ...]:
+        reasons = list(super().failure_reasons)
+        excess = self.max_bound_excess
+        if not excess <= self.bound_tol:
+            k = int(np.argmax(np.nan_to_num(self.bound_excess, nan=np.inf)))
+            reasons.append(
+                f"the plant left the state bounds by {excess:.3g} (tolerance {self.bound_tol:g}) "
+                f"in the step at t = {self.t_samples[k]:.3g} s"
+            )
+        error = self.max_prediction_error
+        if not error <= self.prediction_tol:
+            k = int(np.argmax(self.prediction_error))
+            reasons.append(
+                f"the plant reached a state {error:.3g} from the plan's prediction (tolerance "
+                f"{self.prediction_tol:g}) at the sample after t = {self.t_samples[k]:.3g} s"
+            )
+        return tuple(reasons)
+
+    @property
+    def outcome(self) -> str:
+        """``ok``; ``plant_failed`` when the plant integration failed; ``solve_failures`` when
+        a step's solve found no (feasible) plan; ``bounds_left`` when the plant's path left the
+        state bounds by more than ``bound_tol``; ``prediction_off`` when the plant reached a
+        state farther than ``prediction_tol`` from its plan's prediction."""
+        base = super().outcome
+        if base != "ok":
+            return base
+        if not self.max_bound_excess <= self.bound_tol:
+            return "bounds_left"
+        if not self.max_prediction_error <= self.prediction_tol:
+            return "prediction_off"
+        return "ok"
 
     def input_variation(self, last_seconds: float = 1.0) -> NDArray[np.float64]:
         """Total variation of each commanded input over the last ``last_seconds``, shape (nu,).
@@ -246,8 +339,9 @@ class ClosedLoopResult(LoopOutcome):
         end and terminal error, per commanded input its range."""
         s, times = self.settings, self.solve_times
         head = f"{type(self).__name__} of model {s.model.name!r}: {self.outcome}"
-        if not self.plant_ok:
-            head += f" ({self.plant_message})"
+        reasons = self.failure_reasons
+        if reasons:
+            head += f" ({'; '.join(reasons)})"
         figures = [
             ("end time tf", number(s.tf), "s"),
             ("OCP interval h", number(s.h), "s"),
@@ -257,6 +351,8 @@ class ClosedLoopResult(LoopOutcome):
             ("failed solves", number(self.failures), ""),
             ("fallback solves", number(sum(step.used_fallback for step in self.steps)), ""),
             ("max |x(tf) - x_target|", error_number(abs_max(self.terminal_error)), "(state units)"),
+            ("max |prediction error|", error_number(self.max_prediction_error), "(state units)"),
+            ("max state bound excess", error_number(self.max_bound_excess), "(state units)"),
             ("energy, integral of u'Ru dt", number(self.energy), ""),
             ("solve time, median", number(float(np.median(times)) if times.size else None, 3), "s"),
             ("solve time, max", number(float(np.max(times)) if times.size else None, 3), "s"),
@@ -386,6 +482,12 @@ class ClosedLoopResult(LoopOutcome):
             "steps": len(self.steps),
             "failures": self.failures,
             "plant_ok": self.plant_ok,
+            "outcome": self.outcome,
+            "failure_reasons": list(self.failure_reasons),
+            "max_prediction_error": self.max_prediction_error,
+            "max_bound_excess": self.max_bound_excess,
+            "prediction_tol": self.prediction_tol,
+            "bound_tol": self.bound_tol,
             "solve_time_s": {
                 "median": float(np.median(times)) if len(times) else None,
                 "max": float(np.max(times)) if len(times) else None,
@@ -408,8 +510,12 @@ class ClosedLoopResult(LoopOutcome):
                     "terminal_weight": step.terminal_weight,
                     "used_fallback": step.used_fallback,
                     "applied_previous": step.applied_previous,
+                    "predicted_next": _row(self.predicted, k),
+                    "reached_next": _row(self.reached, k),
+                    "prediction_error": _entry(self.prediction_error, k),
+                    "bound_excess": _entry(self.bound_excess, k),
                 }
-                for step in self.steps
+                for k, step in enumerate(self.steps)
             ],
         }
         if self.theta_hat.size:
@@ -426,18 +532,33 @@ class ClosedLoopResult(LoopOutcome):
         return record
 
 
+def _row(values: NDArray[np.float64], k: int) -> list[float | None] | None:
+    """Row k of (K, n) values as JSON (None for a missing row, null for a non-finite entry)."""
+    if k >= values.shape[0]:
+        return None
+    return [float(v) if np.isfinite(v) else None for v in values[k]]
+
+
+def _entry(values: NDArray[np.float64], k: int) -> float | None:
+    if k >= values.shape[0] or not np.isfinite(values[k]):
+        return None
+    return float(values[k])
+
+
 @dataclass(frozen=True)
 class Decision:
     """What a loop policy decides at one sample.
 
     ``plan`` is the solver's result; ``segment`` (count, nu) the inputs the plant receives
     until the next sample (zero-order hold on the OCP grid); ``record`` the policy's own
-    record of the step (``MpcStep`` for the shrinking horizon).
+    record of the step (``MpcStep`` for the shrinking horizon); ``predicted`` (nx,) the state
+    the applied plan predicts at the next sample (None: the policy does not say).
     """
 
     plan: OcpResult
     segment: NDArray[np.float64]
     record: Any
+    predicted: NDArray[np.float64] | None = None
 
 
 class LoopPolicy(Protocol):
@@ -460,7 +581,10 @@ class LoopTrace:
     sampling times with measurements ``y`` and estimates ``x_hat``, the parameter estimates
     ``theta_hat`` and their standard deviations ``theta_std`` ((K, n_theta); n_theta = 0
     without an estimator of parameters), every decision, and each sample's grid states
-    (``sample_states``, (count+1, nx) each)."""
+    (``sample_states``, (count+1, nx) each); per step the state its decision predicted at the
+    next sample (``predicted``, (K, nx), NaN where it does not say), the state the plant
+    reached there (``reached``) and how far the plant's dense path left the state bounds over
+    the step (``bound_excess``, (K,); 0 without bounds)."""
 
     x: NDArray[np.float64]
     u: NDArray[np.float64]
@@ -476,6 +600,24 @@ class LoopTrace:
     plant_message: str
     theta_hat: NDArray[np.float64]
     theta_std: NDArray[np.float64]
+    predicted: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    reached: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
+    bound_excess: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+
+
+def _bound_excess(
+    x: NDArray[np.float64], bounds: tuple[NDArray[np.float64], NDArray[np.float64]] | None
+) -> float:
+    """How far the states x (m, nx) leave the box (lower, upper) at worst (0 inside; inf for a
+    non-finite state)."""
+    if not np.all(np.isfinite(x)):
+        return math.inf
+    if bounds is None or not x.size:
+        return 0.0
+    lower, upper = bounds
+    with np.errstate(invalid="ignore"):
+        excess = np.maximum(lower - x, x - upper)
+    return float(np.max(np.nan_to_num(excess, nan=0.0), initial=0.0))
 
 
 def _parameter_estimate(state: EstimatorState) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -500,10 +642,15 @@ def drive_loop(
     sensor: Sensor | None = None,
     rng: RngLike = None,
     on_step: Callable[[Any], None] | None = None,
+    x_bounds: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> LoopTrace:
     """The one closed-loop driver: at each of ``samples`` sampling times k delta, sense the
     true state, estimate, let the policy plan (and fall back), apply its inputs to the plant
     over the OCP interval h, record; stop early when the plant fails.
+
+    Each step also records the state its decision predicted at the next sample, the state the
+    plant reached there, and how far the plant's dense path left ``x_bounds`` ((x_min, x_max),
+    (nx,) each; None: not checked).
 
     The plant is any ``PlantLike``; of a ``PlantWithRuns`` the loop starts one run at x0
     (``plant.start``) and simulates that run, each call from the end of the last.
@@ -524,6 +671,9 @@ def drive_loop(
     parameters: list[NDArray[np.float64]] = []
     parameter_stds: list[NDArray[np.float64]] = []
     decisions: list[Decision] = []
+    predicted: list[NDArray[np.float64]] = []
+    reached: list[NDArray[np.float64]] = []
+    excesses: list[float] = []
     state: EstimatorState | None = None
     last_segment = np.zeros((0, nu))
     plant_ok, plant_message = True, ""
@@ -553,6 +703,14 @@ def drive_loop(
         xs.extend(trajectory.x[1:])
         dense_t.append(trajectory.t_dense[1:])
         dense_x.append(trajectory.x_dense[1:])
+        nx = x_true.shape[0]
+        predicted.append(
+            np.full(nx, np.nan) if decision.predicted is None else np.asarray(decision.predicted)
+        )
+        reached.append(np.asarray(trajectory.x[-1], dtype=float))
+        excesses.append(
+            max(_bound_excess(trajectory.x_dense, x_bounds), _bound_excess(trajectory.x, x_bounds))
+        )
         last_segment = decision.segment  # the estimator knows what was commanded, not the disturbance
         if on_step is not None:
             on_step(decision.record)
@@ -577,6 +735,9 @@ def drive_loop(
         plant_message=plant_message,
         theta_hat=np.array(parameters) if parameters else np.zeros((0, 0)),
         theta_std=np.array(parameter_stds) if parameter_stds else np.zeros((0, 0)),
+        predicted=np.array(predicted) if predicted else np.zeros((0, x_true.shape[0])),
+        reached=np.array(reached) if reached else np.zeros((0, x_true.shape[0])),
+        bound_excess=np.array(excesses, dtype=float),
     )
 
 
@@ -612,8 +773,13 @@ class _ShrinkingPolicy:
         self.previous = plan if plan.success else self.previous
         assert self.active is not None
         segment = self.active.u[self.offset : self.offset + count]
+        states = self.active.x
+        end = self.offset + segment.shape[0]
+        predicted = states[end] if end < states.shape[0] else None
         if not np.all(np.isfinite(segment)):
+            logger.warning("step %d at t=%.3f s: the plan's inputs are not finite; zero input applied", k, t)
             segment = np.zeros((count, s.model.nu))
+            predicted = None
         self.offset += count
         record = MpcStep(
             index=k,
@@ -626,7 +792,7 @@ class _ShrinkingPolicy:
             used_fallback=used_fallback,
             applied_previous=applied_previous,
         )
-        return Decision(plan, np.clip(segment, *s.bounds.u_arrays()), record)
+        return Decision(plan, np.clip(segment, *s.bounds.u_arrays()), record, predicted)
 
     def advance(self, decision: Decision, x_next: NDArray[np.float64]) -> None:
         return None
@@ -641,6 +807,8 @@ def simulate_closed_loop(
     sensor: Sensor | None = None,
     rng: RngLike = None,
     on_step: Callable[[MpcStep], None] | None = None,
+    bound_tol: float = BOUND_TOL,
+    prediction_tol: float = PREDICTION_TOL,
 ) -> ClosedLoopResult:
     """Run the shrinking-horizon loop from the true start state x0 (nx,; default the model's) to tf.
 
@@ -656,6 +824,9 @@ def simulate_closed_loop(
     sensor: the measurement noise (default: none).
     rng: seed of the sensor and disturbance noise (SPEC 7); the same seed, the same run.
     on_step: called after every step (progress reporting).
+    bound_tol, prediction_tol: the loop's checks of itself (``BOUND_TOL``,
+        ``PREDICTION_TOL``): the run fails when the plant's path leaves the settings' state
+        bounds by more, or reaches a sample farther from the plan's prediction.
     """
     settings = controller.settings
     model = settings.model
@@ -675,6 +846,7 @@ def simulate_closed_loop(
         sensor=sensor,
         rng=rng,
         on_step=on_step,
+        x_bounds=settings.bounds.x_arrays(),
     )
     h, u = settings.h, trace.u
     energy = float(h * np.einsum("ki,ij,kj->", u, np.diag(settings.R), u))
@@ -697,4 +869,9 @@ def simulate_closed_loop(
         plant_message=trace.plant_message,
         theta_hat=trace.theta_hat,
         theta_std=trace.theta_std,
+        predicted=trace.predicted,
+        reached=trace.reached,
+        bound_excess=trace.bound_excess,
+        bound_tol=float(bound_tol),
+        prediction_tol=float(prediction_tol),
     )

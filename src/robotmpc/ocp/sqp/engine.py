@@ -36,6 +36,9 @@ Vector = NDArray[np.float64]
 
 # The entries of the KKT function's output "checks".
 _MAX_GAP, _MAX_STEP, _BOUND_EXCESS = 0, 1, 2
+_QP_FEASIBILITY_TOL = 1e-6
+"""A QP solver's step that leaves its QP's constraints by more than this (units of x and w) is
+no step: qrqp reports success on the Panda's QPs with about 90 active bounds at points 2 off."""
 _FROZEN_CONTRACTION = 0.5
 """A step on a stored factorisation is taken when at most this times the step before."""
 
@@ -504,7 +507,24 @@ class SqpEngine:
                 lam_w[: self.nx] = out["lam_x0"]
                 return dw, lam, lam_w, _StepKind.RICCATI, {}
         dw, lam, lam_w = self.solve_qp(w, lbw, ubw, x0)
+        if self.qp_violation(w, dw, lbw, ubw, x0) > _QP_FEASIBILITY_TOL:
+            dw = np.full_like(dw, np.nan)  # (a QP solver's "success" off its own constraints)
         return dw, lam, lam_w, _StepKind.QP_SOLVER, {}
+
+    def qp_violation(self, w: Vector, dw: Vector, lbw: Vector, ubw: Vector, x0: Vector) -> float:
+        """How far a step dw leaves the last linearisation's QP constraints: the linearised
+        gaps A dw + gap = 0, the bounds of w + dw and the pinned start (units of x and w)."""
+        out, nx = self._kkt.out, self.nx
+        gaps = _csc(self._a_sparsity, out["A"]) @ dw + out["gap"]
+        end = w + dw
+        with np.errstate(invalid="ignore"):
+            bounds = np.maximum(lbw[nx:] - end[nx:], end[nx:] - ubw[nx:])
+        worst = max(
+            float(np.abs(gaps).max(initial=0.0)),
+            float(np.max(bounds, initial=0.0)),
+            float(np.abs(end[:nx] - x0).max(initial=0.0)),
+        )
+        return worst if math.isfinite(worst) else math.inf
 
     def stationarity(self, lam_w: Vector) -> float:
         """max |grad f + A' lambda + lam_w| at the last linearisation (lambda: its input
@@ -587,9 +607,11 @@ class SqpEngine:
     ) -> KktResiduals:
         """``KktResiduals`` from the gap and stationarity at the point and its bounds."""
         nx = self.nx
-        finite = bool(
-            np.isfinite(w).all() and np.isfinite(lam).all() and np.isfinite(lam_w).all()
-        ) and math.isfinite(gap) and math.isfinite(stationarity)
+        finite = (
+            bool(np.isfinite(w).all() and np.isfinite(lam).all() and np.isfinite(lam_w).all())
+            and math.isfinite(gap)
+            and math.isfinite(stationarity)
+        )
         lbw, ubw = self.qp_bounds(first)
         with np.errstate(invalid="ignore"):
             excess = np.maximum(lbw[nx:] - w[nx:], w[nx:] - ubw[nx:])
