@@ -73,14 +73,16 @@ def test_a_loop_whose_plans_mispredict_the_plant_fails_with_the_reason(controlle
 
 def test_a_loop_whose_plant_leaves_the_state_bounds_fails_with_the_reason(controller, nominal):
     """The nominal run judged against joint-speed bounds of 1 rad/s, tighter than the plans'
-    own: the excess is measured on the plant's dense path."""
+    own: the excess is measured on the plant's grid states (judged) and its dense path."""
     settings = controller.settings
     lo, hi = settings.bounds.x_arrays()
     tight = replace(settings.bounds, x_min=(lo[0], lo[1], -1.0, -1.0), x_max=(hi[0], hi[1], 1.0, 1.0))
-    excess = float(np.max(np.abs(nominal.x_dense[:, 2:]))) - 1.0
-    assert excess > BOUND_TOL  # (the benchmark's move is faster than 1 rad/s)
+    excess = float(np.max(np.abs(nominal.x[:, 2:]))) - 1.0
+    path_excess = float(np.max(np.abs(nominal.x_dense[:, 2:]))) - 1.0
+    assert path_excess >= excess > BOUND_TOL  # (the benchmark's move is faster than 1 rad/s)
     judged = simulate_closed_loop(_Judged(controller, tight), Plant(BENCHMARK))
     assert judged.max_bound_excess == pytest.approx(excess, rel=1e-6)
+    assert judged.max_path_bound_excess == pytest.approx(path_excess, rel=1e-6)
     assert judged.outcome == "bounds_left"
     assert any("left the state bounds" in reason for reason in judged.failure_reasons)
 

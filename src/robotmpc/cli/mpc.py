@@ -332,8 +332,9 @@ def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> No
         print(f"plant           {_plant_text(scenario.plant())}")
     print(
         f"loop check      prediction error max {result.max_prediction_error:.3g} (tolerance "
-        f"{result.prediction_tol:g}), state bound excess max {result.max_bound_excess:.3g} "
-        f"(tolerance {result.bound_tol:g}); outcome {result.outcome}"
+        f"{result.prediction_tol:g}), state bound excess max {result.max_bound_excess:.3g} on the "
+        f"grid (tolerance {result.bound_tol:g}), {result.max_path_bound_excess:.3g} along the path; "
+        f"outcome {result.outcome}"
     )
     if not result.plant_ok:
         print(f"plant           FAILED: {result.plant_message}")

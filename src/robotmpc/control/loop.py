@@ -68,10 +68,12 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 BOUND_TOL = 1e-2
-"""How far the plant's path may leave the state bounds (in the states' units, rad/s for an
-arm's joint speeds) before the loop counts as failed (``ClosedLoopResult.outcome``
-``bounds_left``). The plans hold the bounds at their nodes; between them, and by the
-integrator's error, the plant may pass them by a little."""
+"""How far the plant's states on the OCP grid may leave the state bounds (in the states'
+units, rad/s for an arm's joint speeds) before the loop counts as failed
+(``ClosedLoopResult.outcome`` ``bounds_left``). The plans hold the bounds at their nodes, so
+the plant there is off them by the integrator's error at most. Between the nodes no plan
+bounds the states: how far the plant's dense path leaves them is recorded
+(``path_bound_excess``), not judged."""
 
 PREDICTION_TOL = 0.1
 """How far the state the plant reaches at a sample may lie from the state the plan applied
@@ -195,8 +197,9 @@ class ClosedLoopResult(LoopOutcome):
     predicted, reached: per step (K, nx), the state the applied plan predicted at the next
         sample (its node there) and the state the plant reached there (the measured state
         without the sensor's noise); ``prediction_error`` (K,) their max |difference|.
-    bound_excess: per step (K,), how far the plant's path (its dense trajectory) left the
-        state bounds over the step, in the states' units (0 inside).
+    bound_excess: per step (K,), how far the plant's states on the OCP grid left the state
+        bounds over the step (the nodes where the plans hold them), in the states' units (0
+        inside); ``path_bound_excess`` the same along its dense path (between the nodes too).
     bound_tol, prediction_tol: the loop's own checks (``BOUND_TOL``, ``PREDICTION_TOL``):
         beyond either the outcome is ``bounds_left`` or ``prediction_off``.
 
@@ -226,6 +229,7 @@ class ClosedLoopResult(LoopOutcome):
     predicted: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
     reached: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
     bound_excess: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    path_bound_excess: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     bound_tol: float = BOUND_TOL
     prediction_tol: float = PREDICTION_TOL
 
@@ -249,8 +253,13 @@ class ClosedLoopResult(LoopOutcome):
 
     @property
     def max_bound_excess(self) -> float:
-        """How far the plant's path left the state bounds at worst (0 inside)."""
+        """How far the plant's states on the OCP grid left the state bounds at worst (0 inside)."""
         return float(np.max(self.bound_excess, initial=0.0))
+
+    @property
+    def max_path_bound_excess(self) -> float:
+        """How far the plant's dense path left the state bounds at worst (0 inside)."""
+        return float(np.max(self.path_bound_excess, initial=0.0))
 
     @property
     def failure_reasons(self) -> tuple[str, ...]:
@@ -259,8 +268,8 @@ class ClosedLoopResult(LoopOutcome):
         if not excess <= self.bound_tol:
             k = int(np.argmax(np.nan_to_num(self.bound_excess, nan=np.inf)))
             reasons.append(
-                f"the plant left the state bounds by {excess:.3g} (tolerance {self.bound_tol:g}) "
-                f"in the step at t = {self.t_samples[k]:.3g} s"
+                f"the plant left the state bounds by {excess:.3g} on the OCP grid (tolerance "
+                f"{self.bound_tol:g}) in the step at t = {self.t_samples[k]:.3g} s"
             )
         error = self.max_prediction_error
         if not error <= self.prediction_tol:
@@ -352,7 +361,8 @@ class ClosedLoopResult(LoopOutcome):
             ("fallback solves", number(sum(step.used_fallback for step in self.steps)), ""),
             ("max |x(tf) - x_target|", error_number(abs_max(self.terminal_error)), "(state units)"),
             ("max |prediction error|", error_number(self.max_prediction_error), "(state units)"),
-            ("max state bound excess", error_number(self.max_bound_excess), "(state units)"),
+            ("max state bound excess, grid", error_number(self.max_bound_excess), "(state units)"),
+            ("max state bound excess, path", error_number(self.max_path_bound_excess), "(state units)"),
             ("energy, integral of u'Ru dt", number(self.energy), ""),
             ("solve time, median", number(float(np.median(times)) if times.size else None, 3), "s"),
             ("solve time, max", number(float(np.max(times)) if times.size else None, 3), "s"),
@@ -486,6 +496,7 @@ class ClosedLoopResult(LoopOutcome):
             "failure_reasons": list(self.failure_reasons),
             "max_prediction_error": self.max_prediction_error,
             "max_bound_excess": self.max_bound_excess,
+            "max_path_bound_excess": self.max_path_bound_excess,
             "prediction_tol": self.prediction_tol,
             "bound_tol": self.bound_tol,
             "solve_time_s": {
@@ -514,6 +525,7 @@ class ClosedLoopResult(LoopOutcome):
                     "reached_next": _row(self.reached, k),
                     "prediction_error": _entry(self.prediction_error, k),
                     "bound_excess": _entry(self.bound_excess, k),
+                    "path_bound_excess": _entry(self.path_bound_excess, k),
                 }
                 for k, step in enumerate(self.steps)
             ],
@@ -583,8 +595,9 @@ class LoopTrace:
     without an estimator of parameters), every decision, and each sample's grid states
     (``sample_states``, (count+1, nx) each); per step the state its decision predicted at the
     next sample (``predicted``, (K, nx), NaN where it does not say), the state the plant
-    reached there (``reached``) and how far the plant's dense path left the state bounds over
-    the step (``bound_excess``, (K,); 0 without bounds)."""
+    reached there (``reached``) and how far the plant's states on the grid and along its dense
+    path left the state bounds over the step (``bound_excess``, ``path_bound_excess``, (K,);
+    0 without bounds)."""
 
     x: NDArray[np.float64]
     u: NDArray[np.float64]
@@ -603,6 +616,7 @@ class LoopTrace:
     predicted: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
     reached: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 0)))
     bound_excess: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    path_bound_excess: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
 
 
 def _bound_excess(
@@ -649,8 +663,8 @@ def drive_loop(
     over the OCP interval h, record; stop early when the plant fails.
 
     Each step also records the state its decision predicted at the next sample, the state the
-    plant reached there, and how far the plant's dense path left ``x_bounds`` ((x_min, x_max),
-    (nx,) each; None: not checked).
+    plant reached there, and how far the plant's grid states and its dense path left
+    ``x_bounds`` ((x_min, x_max), (nx,) each; None: not checked).
 
     The plant is any ``PlantLike``; of a ``PlantWithRuns`` the loop starts one run at x0
     (``plant.start``) and simulates that run, each call from the end of the last.
@@ -674,6 +688,7 @@ def drive_loop(
     predicted: list[NDArray[np.float64]] = []
     reached: list[NDArray[np.float64]] = []
     excesses: list[float] = []
+    path_excesses: list[float] = []
     state: EstimatorState | None = None
     last_segment = np.zeros((0, nu))
     plant_ok, plant_message = True, ""
@@ -708,9 +723,8 @@ def drive_loop(
             np.full(nx, np.nan) if decision.predicted is None else np.asarray(decision.predicted)
         )
         reached.append(np.asarray(trajectory.x[-1], dtype=float))
-        excesses.append(
-            max(_bound_excess(trajectory.x_dense, x_bounds), _bound_excess(trajectory.x, x_bounds))
-        )
+        excesses.append(_bound_excess(trajectory.x[1:], x_bounds))
+        path_excesses.append(max(excesses[-1], _bound_excess(trajectory.x_dense, x_bounds)))
         last_segment = decision.segment  # the estimator knows what was commanded, not the disturbance
         if on_step is not None:
             on_step(decision.record)
@@ -738,6 +752,7 @@ def drive_loop(
         predicted=np.array(predicted) if predicted else np.zeros((0, x_true.shape[0])),
         reached=np.array(reached) if reached else np.zeros((0, x_true.shape[0])),
         bound_excess=np.array(excesses, dtype=float),
+        path_bound_excess=np.array(path_excesses, dtype=float),
     )
 
 
@@ -872,6 +887,7 @@ def simulate_closed_loop(
         predicted=trace.predicted,
         reached=trace.reached,
         bound_excess=trace.bound_excess,
+        path_bound_excess=trace.path_bound_excess,
         bound_tol=float(bound_tol),
         prediction_tol=float(prediction_tol),
     )
