@@ -35,11 +35,6 @@ AGREEMENT_TOL = 1e-3
 """How far (state units) two loops that solve the same problems to their tolerances may part:
 the SQP stops at max |dw| <= 1e-4 (``SqpOptions.step_tol``), IPOPT at tol 1e-8."""
 
-# As in test_examples: the default run has no `-m` expression; these run only with `-m slow`.
-ONLY_WITH_M_SLOW = pytest.mark.skipif(
-    "'slow' not in (config.getoption('markexpr') or '')", reason="slow: select with -m slow"
-)
-
 FAST_ARMS = ("twodofs", "double_pendulum")
 PANDA_OPEN = pytest.mark.xfail(
     strict=True,
@@ -133,7 +128,6 @@ def test_a_two_joint_arms_loop_does_not_depend_on_frozen_and_cold_starts(fast):
 
 
 @pytest.mark.slow
-@ONLY_WITH_M_SLOW
 @pytest.mark.parametrize("name", SLOW_ARMS)
 def test_every_named_arms_nominal_loop(name):
     scenario = scenario_of(name)
