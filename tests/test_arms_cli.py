@@ -102,8 +102,11 @@ def test_mpc_payload_loads_the_plant_only(capsys):
     assert _total_mass(scenario.true_plant_model) == pytest.approx(_total_mass(nominal) + 0.3)
     assert _total_mass(scenario.plant().model) == pytest.approx(_total_mass(nominal) + 0.3)
     assert _total_mass(scenario.settings.model) == pytest.approx(_total_mass(load("twodofs")))
-    code, record, _ = _json_run(capsys, [*argv, "--json"])
-    assert code == 0 and record["failures"] == 0
+    code, record, err = _json_run(capsys, [*argv, "--json"])
+    # The unknown 0.3 kg drives the arm past its joint-speed limits at the first step: every
+    # solve succeeds, and the loop says the plant left the bounds (exit 1).
+    assert record["failures"] == 0 and (code, record["outcome"]) == (1, "bounds_left")
+    assert "the plant left the state bounds" in err
     assert record["plant_model"] == "twodofs+0.3kg"
 
 

@@ -39,17 +39,20 @@ def shrinking_ode() -> dict[str, Any]:
     return _module_run([*LOOP])
 
 
-def _module_run(argv: list[str]) -> dict[str, Any]:
-    """A run outside the capsys fixture (for module-scoped fixtures)."""
+def _module_run(argv: list[str], outcome: str = "ok") -> dict[str, Any]:
+    """A run outside the capsys fixture (for module-scoped fixtures); it exits 0, or 1 when
+    ``outcome`` names the loop's honest failure (every solve succeeded)."""
     import contextlib
     import io
 
     out, err = io.StringIO(), io.StringIO()
     with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
         code = main(argv)
-    assert code == 0, err.getvalue()
     text = out.getvalue()
-    return dict(json.loads(text[text.find("{") :]))
+    record = dict(json.loads(text[text.find("{") :]))
+    expected = (0 if outcome == "ok" else 1, outcome, 0)
+    assert (code, record.get("outcome", "ok"), record.get("failures", 0)) == expected, err.getvalue()
+    return record
 
 
 # -- the command line ---------------------------------------------------------------------------
@@ -68,8 +71,9 @@ def test_without_effects_the_mujoco_plant_is_the_ode_plant(shrinking_ode: dict[s
 def test_a_payload_is_the_mujoco_plants_payload_effect(shrinking_ode: dict[str, Any]) -> None:
     """--payload with --plant mujoco loads MuJoCo's tip body; the final state moves away from
     the unloaded loop's, to where robotmpc's own loaded arm model (the ODE plant) goes."""
-    mujoco = _module_run([*LOOP, "--plant", "mujoco", "--payload", PAYLOAD_KG])
-    ode = _module_run([*LOOP, "--payload", PAYLOAD_KG])
+    # The untold payload takes the plant past its speed bounds at the first step (exit 1).
+    mujoco = _module_run([*LOOP, "--plant", "mujoco", "--payload", PAYLOAD_KG], outcome="bounds_left")
+    ode = _module_run([*LOOP, "--payload", PAYLOAD_KG], outcome="bounds_left")
     assert mujoco["plant"]["effects"]["payload"]["mass"] == float(PAYLOAD_KG)
     shift = np.abs(np.array(mujoco["x_final"]) - np.array(shrinking_ode["x_final"])).max()
     assert shift > 1e-3
@@ -81,7 +85,10 @@ def test_an_effects_file_reaches_the_plant(tmp_path: Path, shrinking_ode: dict[s
     ODE plant does; what follows differs from the ODE plant by more than RK4's error."""
     effects = tmp_path / "delay.toml"
     effects.write_text("[effects.delay]\nsteps = 20\n")
-    delayed = _module_run([*LOOP, "--plant", "mujoco", "--plant-effects", str(effects)])
+    # 20 ms of untold delay takes the plant past its speed bounds (exit 1).
+    delayed = _module_run(
+        [*LOOP, "--plant", "mujoco", "--plant-effects", str(effects)], outcome="bounds_left"
+    )
     assert delayed["plant"]["effects"] == {"delay": {"steps": 20}}
     x_ode, x_delayed = np.array(shrinking_ode["x"]), np.array(delayed["x"])
     assert np.abs(x_delayed[-1] - x_ode[-1]).max() > 1e-4

@@ -430,15 +430,17 @@ def test_three_link_ekf_with_enough_process_noise_follows_the_arm(arm_closed_loo
 # -- the same models from the command line ----------------------------------------------------
 
 
-def _cli_json(argv: list[str], capsys: pytest.CaptureFixture[str]) -> dict:
+def _cli_json(argv: list[str], capsys: pytest.CaptureFixture[str], outcome: str = "ok") -> dict:
+    """The command's JSON; it exits 0, or 1 when ``outcome`` names the loop's honest failure."""
     import json
 
     from robotmpc.cli import main
 
     code = main(argv)
     captured = capsys.readouterr()
-    assert code == 0, captured.err
-    return json.loads(captured.out)
+    record = json.loads(captured.out)
+    assert (code, record.get("outcome", "ok")) == (0 if outcome == "ok" else 1, outcome), captured.err
+    return record
 
 
 def test_cli_solves_the_cartpole_like_the_api(cartpole_fixed, capsys):
@@ -477,8 +479,11 @@ def test_cli_runs_the_three_link_closed_loop(capsys):
             "--json",
         ],
         capsys,
+        # The controller's 10 % lighter links drive the true arm 19 % past a joint-speed bound
+        # on the OCP grid at t = 0.4 s: the loop says so and exits 1, and still arrives.
+        outcome="bounds_left",
     )
-    assert record["steps"] == 10 and record["plant_ok"]
+    assert record["steps"] == 10 and record["plant_ok"] and record["failures"] == 0
     assert max(abs(e) for e in record["terminal_error"][:3]) < 0.2
     assert len(record["x"][0]) == 6 and len(record["u"][0]) == 3
 

@@ -80,7 +80,8 @@ def test_an_unknown_payload_hurts(
     """0.5 kg at the tip, unknown to the controller and its EKF (measured: the worst terminal
     error grows from 1.4e-3 to 0.44, on dq2 in rad/s)."""
     loaded = closed_loop(controller, arm, MujocoPlant(arm, effects=PlantEffects(payload=Payload(PAYLOAD_KG))))
-    assert loaded.outcome == "ok"
+    # Every solve succeeds; the unknown payload takes the plant past its speed bounds.
+    assert loaded.failures == 0 and loaded.outcome == "bounds_left"
     nominal_error = np.abs(mujoco.terminal_error).max()
     loaded_error = np.abs(loaded.terminal_error).max()
     assert loaded_error > 30 * nominal_error and loaded_error > 0.05

@@ -332,7 +332,7 @@ def _print_summary(result: ClosedLoopResult, scenario: ClosedLoopScenario) -> No
         print(f"plant           {_plant_text(scenario.plant())}")
     print(
         f"loop check      prediction error max {result.max_prediction_error:.3g} (tolerance "
-        f"{result.prediction_tol:g}), state bound excess max {result.max_bound_excess:.3g} on the "
+        f"{result.prediction_tol:g}), state bound excess max {result.max_bound_excess:.3g} of a bound on the "
         f"grid (tolerance {result.bound_tol:g}), {result.max_path_bound_excess:.3g} along the path; "
         f"outcome {result.outcome}"
     )
