@@ -7,6 +7,8 @@ name takes precedence).
 
 from __future__ import annotations
 
+import os
+
 import casadi as ca
 import pytest
 
@@ -22,6 +24,11 @@ from robotmpc.control.terminal import TerminalDesign, design_terminal
 from robotmpc.models import OdeModel
 from robotmpc.models.bounds import Bounds
 from robotmpc.models.two_link import ArmParameters
+
+# Every library the tests compile is built at -O0 (the tests' processes and the commands they
+# start inherit it): gcc's -O2 time is most of a run on a machine whose cache is empty, and
+# -O0 code gives the same numbers on x86-64 (no fused multiply-adds either way).
+os.environ.setdefault("ROBOTMPC_COMPILE_LEVEL", "O0")
 
 
 def cart_model() -> OdeModel:

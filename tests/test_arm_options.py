@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from robotmpc.cli import build_parser
 from robotmpc.cli.mpc import scenario_from
 from robotmpc.control.arm_options import arm_sqp_options, with_arm_sqp
@@ -46,3 +48,24 @@ def test_mpc_uses_the_arm_options_for_arms_only():
 
 def test_bench_keeps_the_same_builder():
     assert bench.arm_sqp_options is arm_sqp_options
+
+
+def test_the_compile_level_variable_sets_every_librarys_flags(monkeypatch: pytest.MonkeyPatch) -> None:
+    """``$ROBOTMPC_COMPILE_LEVEL`` overrides what the code asks for; unset, the code decides
+    (by the source's size for None); a bad value names the variable and the levels."""
+    from robotmpc.errors import ConfigError
+    from robotmpc.ocp.codegen import LARGE_SOURCE_CHARS, optimization_flags
+
+    small, large = "x" * 10, "x" * (LARGE_SOURCE_CHARS + 1)
+    monkeypatch.setenv("ROBOTMPC_COMPILE_LEVEL", "o2")
+    assert optimization_flags(large) == optimization_flags(small, CompileLevel.O0) == ("-O2",)
+    monkeypatch.setenv("ROBOTMPC_COMPILE_LEVEL", "")
+    assert optimization_flags(small) == ("-O2",) and optimization_flags(large) == ("-O0",)
+    assert optimization_flags(small, CompileLevel.O2_NATIVE) == ("-O2", "-march=native")
+    monkeypatch.delenv("ROBOTMPC_COMPILE_LEVEL")
+    assert optimization_flags(small, False) == ("-O0",)
+    monkeypatch.setenv("ROBOTMPC_COMPILE_LEVEL", "fast")
+    with pytest.raises(
+        ConfigError, match=r"ROBOTMPC_COMPILE_LEVEL must be one of O0, O2, O2_NATIVE, got 'fast'"
+    ):
+        optimization_flags(small)

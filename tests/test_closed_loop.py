@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from robotmpc import ArmParameters, ConfigError, ExactTerminal, FixedTimeProblem, OcpSolver, SoftTerminal
 from robotmpc.cli import main
-from robotmpc.control.loop import simulate_closed_loop
+from robotmpc.control.loop import BOUND_TOL, PREDICTION_TOL, simulate_closed_loop
 from robotmpc.control.plant import Plant
 from robotmpc.control.settings import ShrinkingHorizonSettings, TerminalWeightSchedule
 from robotmpc.control.shrinking import ShrinkingHorizonMpc
@@ -217,3 +218,73 @@ def test_study_base_accepts_the_plant_integrator():
     assert study.configurations[0].scenario.plant_integrator is PlantIntegrator.COMPILED_RK4
     with pytest.raises(ConfigError, match="plant_integrator"):
         parse_study('[study]\nname = "p"\nseeds = 1\n[base]\nplant_integrator = "euler"\n')
+
+
+# -- the loop checks itself: predictions and state bounds (issue 25) ------------------------
+
+
+def test_a_nominal_loop_predicts_its_plant_and_stays_in_its_bounds(nominal_run, soft_controller):
+    """Without mismatch the plan's node at the next sample is the plant's state there to the
+    OCP integrator's (RK4, h = 0.1 s) accuracy against the plant's RK45, and the recorded
+    prediction is the applied plan's own node."""
+    r = nominal_run
+    assert r.outcome == "ok" and r.failure_reasons == ()
+    assert r.predicted.shape == r.reached.shape == (15, 4)
+    m = soft_controller.settings.intervals_per_step
+    for k, plan in enumerate(r.plans):
+        np.testing.assert_array_equal(r.predicted[k], plan.x[m])
+        np.testing.assert_array_equal(r.reached[k], r.x[(k + 1) * m])
+    assert 0 < r.max_prediction_error < 1e-2 < PREDICTION_TOL
+    assert r.max_bound_excess <= BOUND_TOL
+    record = r.to_dict()
+    assert record["outcome"] == "ok" and record["failure_reasons"] == []
+    assert record["step_records"][0]["prediction_error"] == pytest.approx(r.prediction_error[0])
+    assert "max |prediction error|" in r.summary()
+
+
+class _Lying:
+    """A controller whose plans say their states are 1 off what their inputs do."""
+
+    def __init__(self, controller: ShrinkingHorizonMpc) -> None:
+        self.controller = controller
+        self.settings = controller.settings
+
+    def plan(self, step, x_hat, previous, theta=None):
+        plan, used_fallback, weight = self.controller.plan(step, x_hat, previous)
+        return replace(plan, x=plan.x + 1.0), used_fallback, weight
+
+
+def test_a_loop_whose_plans_mispredict_the_plant_fails_with_the_reason(soft_controller):
+    r = simulate_closed_loop(_Lying(soft_controller), Plant(BENCHMARK))
+    assert r.failures == 0 and r.plant_ok  # every solve "succeeded"
+    assert r.max_prediction_error == pytest.approx(1.0, abs=1e-2)
+    assert r.outcome == "prediction_off"
+    assert any("plan's prediction" in reason for reason in r.failure_reasons)
+    assert "prediction_off" in r.summary().splitlines()[0]
+
+
+def test_a_loop_whose_plant_leaves_the_state_bounds_fails_with_the_reason(soft_controller, nominal_run):
+    """The nominal_run run judged against joint-speed bounds of 1 rad/s, tighter than the plans'
+    own: the excess is measured on the plant's grid states (judged) and its dense path."""
+    settings = soft_controller.settings
+    lo, hi = settings.bounds.x_arrays()
+    tight = replace(settings.bounds, x_min=(lo[0], lo[1], -1.0, -1.0), x_max=(hi[0], hi[1], 1.0, 1.0))
+    excess = float(np.max(np.abs(nominal_run.x[:, 2:]))) - 1.0
+    path_excess = float(np.max(np.abs(nominal_run.x_dense[:, 2:]))) - 1.0
+    assert path_excess >= excess > BOUND_TOL  # (the benchmark's move is faster than 1 rad/s)
+    judged = simulate_closed_loop(_Judged(soft_controller, tight), Plant(BENCHMARK))
+    assert judged.max_bound_excess == pytest.approx(excess, rel=1e-6)
+    assert judged.max_path_bound_excess == pytest.approx(path_excess, rel=1e-6)
+    assert judged.outcome == "bounds_left"
+    assert any("left the state bounds" in reason for reason in judged.failure_reasons)
+
+
+class _Judged:
+    """The controller's plans under settings whose state bounds are ``bounds``."""
+
+    def __init__(self, controller: ShrinkingHorizonMpc, bounds) -> None:
+        self.controller = controller
+        self.settings = replace(controller.settings, bounds=bounds)
+
+    def plan(self, step, x_hat, previous, theta=None):
+        return self.controller.plan(step, x_hat, previous)

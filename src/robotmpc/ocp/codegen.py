@@ -7,7 +7,9 @@ flags and the CasADi version, so an unchanged function is compiled once per mach
 every later process (a study's workers, the next benchmark) loads it in milliseconds.
 
 The cache directory is ``$ROBOTMPC_CACHE_DIR`` or ``$XDG_CACHE_HOME/robotmpc/codegen``
-(``~/.cache/robotmpc/codegen``). Without a C compiler, or when compiling fails, the
+(``~/.cache/robotmpc/codegen``). ``$ROBOTMPC_COMPILE_LEVEL`` (a ``CompileLevel`` name: O0, O2,
+O2_NATIVE) sets the flags of every library the process builds, whatever the code asks for:
+the test suite sets O0, since on a machine with an empty cache gcc's -O2 time is most of it. Without a C compiler, or when compiling fails, the
 function is returned as it is (CasADi's virtual machine evaluates it) and a warning is logged:
 slower, never wrong.
 """
@@ -27,6 +29,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import casadi as ca
+
+from robotmpc.errors import ConfigError
 
 __all__ = [
     "CompileLevel",
@@ -68,8 +72,29 @@ def optimization_flag(source: str, optimize: bool | None = None) -> str:
     return "-O2" if optimize else "-O0"
 
 
+COMPILE_LEVEL_VARIABLE = "ROBOTMPC_COMPILE_LEVEL"
+"""The environment variable that sets every library's ``CompileLevel`` by name."""
+
+
+def forced_level() -> CompileLevel | None:
+    """The ``CompileLevel`` that ``$ROBOTMPC_COMPILE_LEVEL`` names, None when it is unset or
+    empty (a ``ConfigError`` naming the variable and the levels for any other value)."""
+    name = os.environ.get(COMPILE_LEVEL_VARIABLE, "").strip()
+    if not name:
+        return None
+    try:
+        return CompileLevel[name.upper()]
+    except KeyError:
+        levels = ", ".join(level.name for level in CompileLevel)
+        raise ConfigError(f"${COMPILE_LEVEL_VARIABLE} must be one of {levels}, got {name!r}") from None
+
+
 def optimization_flags(source: str, optimize: bool | CompileLevel | None = None) -> tuple[str, ...]:
-    """The optimisation flags: a ``CompileLevel``'s, or ``optimization_flag``'s for a bool or None."""
+    """The optimisation flags: ``$ROBOTMPC_COMPILE_LEVEL``'s when set, else a
+    ``CompileLevel``'s, or ``optimization_flag``'s for a bool or None."""
+    level = forced_level()
+    if level is not None:
+        return level.value
     if isinstance(optimize, CompileLevel):
         return optimize.value
     return (optimization_flag(source, optimize),)
