@@ -59,8 +59,11 @@ def test_the_straight_line_runs_through_the_ball(two_link) -> None:  # type: ign
 
 
 def test_the_shrinking_loop_starts_from_a_plan_past_the_ball(capsys: pytest.CaptureFixture[str]) -> None:
-    # (from the straight line every solve of this loop ended infeasible: 5 of 5)
-    code, record = _run(["mpc", *OBSTACLES, "--delta", "0.6", "--json"], capsys)
+    # (from the straight line every solve of this loop ended infeasible: 5 of 5). Two points
+    # inside each interval, not four: the constrained SQP's row function compiles in half the
+    # time (its 2 MB of C were 4 MB), and the plant's motion still keeps clear (1.2 mm).
+    two_points = [*OBSTACLES[:-1], "2"]
+    code, record = _run(["mpc", *two_points, "--delta", "0.6", "--json"], capsys)
     assert code == 0 and record["failures"] == 0 and record["plant_ok"]
     assert record["step_records"][0]["solver_status"].startswith("SQP")  # warm from the prepared solution
     assert float(np.max(np.abs(record["terminal_error"]))) < 0.05
