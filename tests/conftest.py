@@ -26,8 +26,8 @@ from robotmpc.models.bounds import Bounds
 from robotmpc.models.two_link import ArmParameters
 
 # Every library the tests compile is built at -O0 (the tests' processes and the commands they
-# start inherit it): gcc's -O2 time is most of a run on a machine whose cache is empty, and
-# -O0 code gives the same numbers on x86-64 (no fused multiply-adds either way).
+# start inherit it): gcc's -O2 time is most of a run on a machine whose cache is empty. Rounding
+# may differ from the arms' -O2 -march=native (fused multiply-adds), within every tolerance.
 os.environ.setdefault("ROBOTMPC_COMPILE_LEVEL", "O0")
 
 
