@@ -30,6 +30,7 @@ from robotmpc._export import (
     write_parquet,
 )
 from robotmpc._export import shape as shape_text
+from robotmpc._validation import positive_number
 from robotmpc.control.estimators import Estimator, EstimatorState, MeasuredState, Sensor
 from robotmpc.control.plant import PlantLike, PlantWithRuns, RngLike, as_generator
 from robotmpc.control.settings import ShrinkingHorizonSettings
@@ -73,9 +74,9 @@ each bound's magnitude (at least 1 state unit: 0.05 rad/s past a 2.61 rad/s join
 limit), before the loop counts as failed (``ClosedLoopResult.outcome`` ``bounds_left``). The
 plans hold the bounds at their nodes, so the plant there is off them by the integrator's error
 and the model's mismatch over one sample: the report's mismatched arm under offset-free NMPC
-goes 0.4 % past its 4.71 rad/s, while an untold 0.3 kg takes the two-joint arm 32 % past. Between the nodes no plan
-bounds the states: how far the plant's dense path leaves them is recorded
-(``path_bound_excess``), not judged."""
+goes 0.4 % past its 4.71 rad/s, while an untold 0.3 kg takes the two-joint arm 32 % past.
+Between the nodes no plan bounds the states: how far the plant's dense path leaves them is
+recorded (``path_bound_excess``), not judged."""
 
 PREDICTION_TOL = 1.0
 """How far the state the plant reaches at a sample may lie from the state the plan applied
@@ -269,17 +270,29 @@ class ClosedLoopResult(LoopOutcome):
         return float(np.max(self.path_bound_excess, initial=0.0))
 
     @property
+    def left_bounds(self) -> bool:
+        """True when the plant's states on the OCP grid left the state bounds by more than
+        ``bound_tol`` (or were not finite)."""
+        return not self.max_bound_excess <= self.bound_tol
+
+    @property
+    def mispredicted(self) -> bool:
+        """True when the plant reached a sample farther than ``prediction_tol`` from its plan's
+        prediction."""
+        return not self.max_prediction_error <= self.prediction_tol
+
+    @property
     def failure_reasons(self) -> tuple[str, ...]:
         reasons = list(super().failure_reasons)
         excess = self.max_bound_excess
-        if not excess <= self.bound_tol:
+        if self.left_bounds:
             k = int(np.argmax(np.nan_to_num(self.bound_excess, nan=np.inf)))
             reasons.append(
                 f"the plant left the state bounds by {excess:.3g} of a bound on the OCP grid "
                 f"(tolerance {self.bound_tol:g}) in the step at t = {self.t_samples[k]:.3g} s"
             )
         error = self.max_prediction_error
-        if not error <= self.prediction_tol:
+        if self.mispredicted:
             k = int(np.argmax(self.prediction_error))
             reasons.append(
                 f"the plant reached a state {error:.3g} from the plan's prediction (tolerance "
@@ -296,9 +309,9 @@ class ClosedLoopResult(LoopOutcome):
         base = super().outcome
         if base != "ok":
             return base
-        if not self.max_bound_excess <= self.bound_tol:
+        if self.left_bounds:
             return "bounds_left"
-        if not self.max_prediction_error <= self.prediction_tol:
+        if self.mispredicted:
             return "prediction_off"
         return "ok"
 
@@ -368,8 +381,8 @@ class ClosedLoopResult(LoopOutcome):
             ("fallback solves", number(sum(step.used_fallback for step in self.steps)), ""),
             ("max |x(tf) - x_target|", error_number(abs_max(self.terminal_error)), "(state units)"),
             ("max |prediction error|", error_number(self.max_prediction_error), "(state units)"),
-            ("max state bound excess, grid", error_number(self.max_bound_excess), "(state units)"),
-            ("max state bound excess, path", error_number(self.max_path_bound_excess), "(state units)"),
+            ("max state bound excess, grid", error_number(self.max_bound_excess), "(of a bound)"),
+            ("max state bound excess, path", error_number(self.max_path_bound_excess), "(of a bound)"),
             ("energy, integral of u'Ru dt", number(self.energy), ""),
             ("solve time, median", number(float(np.median(times)) if times.size else None, 3), "s"),
             ("solve time, max", number(float(np.max(times)) if times.size else None, 3), "s"),
@@ -853,6 +866,7 @@ def simulate_closed_loop(
         ``PREDICTION_TOL``): the run fails when the plant's path leaves the settings' state
         bounds by more, or reaches a sample farther from the plan's prediction.
     """
+    tolerances = (positive_number(bound_tol, "bound_tol"), positive_number(prediction_tol, "prediction_tol"))
     settings = controller.settings
     model = settings.model
     start = model.default_start if x0 is None else x0
@@ -898,6 +912,6 @@ def simulate_closed_loop(
         reached=trace.reached,
         bound_excess=trace.bound_excess,
         path_bound_excess=trace.path_bound_excess,
-        bound_tol=float(bound_tol),
-        prediction_tol=float(prediction_tol),
+        bound_tol=tolerances[0],
+        prediction_tol=tolerances[1],
     )
